@@ -1,0 +1,45 @@
+# vict: `make study` reproduces the study, `make test` runs the tests, `make bench` the benchmarks.
+PYTHON ?= python3.11
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+CORES  ?= 2
+
+.PHONY: study test bench dry-run lint clean-results system-deps
+
+# The virtual environment, with vict installed in editable mode; rebuilt when the pins change.
+$(BIN)/vict: requirements.txt requirements-test.txt pyproject.toml
+	@command -v $(PYTHON) >/dev/null || { echo "make: $(PYTHON) not found; set PYTHON=/path/to/python3.11"; exit 2; }
+	@$(MAKE) --no-print-directory system-deps
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -r requirements.txt -r requirements-test.txt
+	$(BIN)/pip install --quiet --no-deps -e .
+	@touch $@
+
+# open3d needs libusb-1.0 at import time; install it when we can, else say exactly what to run.
+system-deps:
+	@if ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  echo "installing libusb-1.0-0 (needed by open3d)"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 >/dev/null; \
+	else \
+	  echo "make: open3d needs the system library libusb-1.0; run: sudo apt-get install libusb-1.0-0"; exit 2; \
+	fi
+
+study: $(BIN)/vict
+	$(BIN)/snakemake --cores $(CORES)
+
+dry-run: $(BIN)/vict
+	$(BIN)/snakemake -n --cores $(CORES)
+
+test: $(BIN)/vict
+	$(BIN)/python -m pytest
+
+bench: $(BIN)/vict
+	$(BIN)/python bench/run_all.py
+
+lint: $(BIN)/vict
+	$(BIN)/snakemake --lint
+
+clean-results:
+	rm -rf results/* .snakemake

@@ -1,0 +1,28 @@
+# vict: the Virtual Intraoperative CT study as a Snakemake workflow.
+# `snakemake --cores 2` reproduces the study on the embedded synthetic specimens;
+# see README.md and ../shared/DESIGN.md (docs/design.md) for the data flow.
+import os
+
+from snakemake.utils import min_version
+
+min_version("9.0")
+
+
+configfile: "config/config.yaml"
+
+
+# Scripts import the vict library from this checkout, also in conda envs and on cluster nodes.
+os.environ["PYTHONPATH"] = os.pathsep.join(
+    p for p in (workflow.basedir, os.environ.get("PYTHONPATH")) if p
+)
+
+
+include: "rules/common.smk"
+include: "rules/simulate.smk"
+include: "rules/figures.smk"
+
+
+rule all:
+    input:
+        all_targets(),
+    default_target: True

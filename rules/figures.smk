@@ -1,0 +1,36 @@
+# Figures of each specimen's input data: CT slices and video frames.
+
+
+rule specimen_figures:
+    input:
+        pct=pct,
+        cts=interval_cts,
+        videos=videos,
+    output:
+        slices=report(
+            f"{RESULTS}/figures/{{specimen}}/ct_slices.png",
+            caption="../report/ct_slices.rst",
+            category="Specimens",
+            labels={"specimen": "{specimen}", "figure": "CT slices"},
+        ),
+        montage=report(
+            f"{RESULTS}/figures/{{specimen}}/video_montage.png",
+            caption="../report/video_montage.rst",
+            category="Specimens",
+            labels={"specimen": "{specimen}", "figure": "video frames"},
+        ),
+    params:
+        window=config["figures"]["window"],
+        montage_frames=config["figures"]["montage_frames"],
+        series_uid=config["ct"]["series_uid"],
+        specimen=lambda wc: wc.specimen,
+    log:
+        f"{RESULTS}/logs/specimen_figures/{{specimen}}.log",
+    threads: 1
+    resources:
+        mem_mb=3000,
+        runtime=10,
+    conda:
+        "../envs/vict.yaml"
+    script:
+        "../scripts/specimen_figures.py"

@@ -1,0 +1,39 @@
+# Synthetic specimens: `vict simulate` writes the layout of a real specimen (DESIGN §4).
+
+
+def _simulate_preset(wildcards):
+    return SPECIMENS[wildcards.synthetic].preset
+
+
+def _simulate_seed(wildcards):
+    return SPECIMENS[wildcards.synthetic].seed
+
+
+rule simulate:
+    output:
+        pct=directory(f"{RESULTS}/specimens/{{synthetic}}/pct"),
+        cts=[directory(f"{RESULTS}/specimens/{{synthetic}}/ct_{i}") for i in ALL_INTERVALS],
+        videos=expand(
+            f"{RESULTS}/specimens/{{{{synthetic}}}}/video_{{interval}}_{{side}}.mp4",
+            interval=ALL_INTERVALS,
+            side=["L", "R"],
+        ),
+        landmarks=f"{RESULTS}/specimens/{{synthetic}}/landmarks_ct.fcsv",
+        intrinsics=f"{RESULTS}/specimens/{{synthetic}}/intrinsics.json",
+        truth=directory(f"{RESULTS}/specimens/{{synthetic}}/truth"),
+        summary=f"{RESULTS}/specimens/{{synthetic}}/simulate.json",
+    params:
+        seed=_simulate_seed,
+        preset=_simulate_preset,
+    log:
+        f"{RESULTS}/logs/simulate/{{synthetic}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/simulate/{{synthetic}}.tsv"
+    threads: 2
+    resources:
+        mem_mb=4000,
+        runtime=10,
+    conda:
+        "../envs/vict.yaml"
+    script:
+        "../scripts/simulate.py"

@@ -1,0 +1,11 @@
+"""Rule specimen_figures: CT slices and a montage of video frames of one specimen."""
+from vict.workflow import log_to
+
+log_to(snakemake.log[0])  # noqa: F821 - injected by Snakemake
+
+from vict.report.figures import ct_slices_figure, video_montage_figure  # noqa: E402
+
+inp, out, par = snakemake.input, snakemake.output, snakemake.params  # noqa: F821
+ct_slices_figure(inp.pct, list(inp.cts), out.slices, specimen=par.specimen, window=par.window,
+                 series_uid=par.series_uid)
+video_montage_figure(list(inp.videos), out.montage, specimen=par.specimen, n_frames=par.montage_frames)

@@ -1,0 +1,123 @@
+"""The ``vict`` command: one subcommand per stage of the study (DESIGN §8).
+
+Each subcommand parses plain arguments and calls one library function, so the
+same code runs from Snakemake scripts, tests and the shell. Library modules are
+imported inside the handlers: ``vict --help`` must not pay for torch or open3d.
+
+Bad input ends with exit status 2 and one line ``vict: error: <message>``; the
+traceback is shown only with ``--debug``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Callable, Sequence
+
+from vict import __version__
+from vict.errors import VictError
+
+__all__ = ["main", "build_parser"]
+
+log = logging.getLogger("vict")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the project's one-line error convention."""
+
+    def error(self, message: str) -> None:  # noqa: D401 - argparse API
+        sys.stderr.write(f"vict: error: {self.prog}: {message} (see `{self.prog} --help`)\n")
+        raise SystemExit(2)
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from vict.io import describe
+
+    for path in args.paths:
+        print(describe(path))
+    return 0
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from vict.simulate.specimen import simulate_specimen
+
+    summary = simulate_specimen(args.out, seed=args.seed, preset=args.preset, specimen_id=args.id)
+    print(summary)
+    return 0
+
+
+def _cmd_sfm(args: argparse.Namespace) -> int:
+    import json
+
+    from vict.recon.sfm import run_sfm
+
+    intrinsics = None
+    if args.intrinsics:
+        with open(args.intrinsics) as fh:
+            intrinsics = json.load(fh)
+    report = run_sfm(args.frames, args.out, intrinsics=intrinsics, matching=args.matching)
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+def _add(sub, name: str, func: Callable[[argparse.Namespace], int], help_: str) -> argparse.ArgumentParser:
+    p = sub.add_parser(name, help=help_, description=help_)
+    p.set_defaults(func=func)
+    return p
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``vict`` command."""
+    parser = _Parser(prog="vict", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--version", action="version", version=f"vict {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logging")
+    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    p = _add(sub, "info", _cmd_info, "describe a CT (DICOM folder, .nrrd, .nii.gz), an FCSV or a mesh")
+    p.add_argument("paths", nargs="+", metavar="PATH")
+
+    p = _add(sub, "simulate", _cmd_simulate, "make a synthetic specimen in the layout of a real one")
+    p.add_argument("out", metavar="OUT", help="folder to create (replaced atomically when complete)")
+    p.add_argument("--seed", type=int, default=0, help="seed of anatomy, surgery and video (default 0)")
+    p.add_argument("--preset", default="default", choices=["default", "tiny"],
+                   help="size: default (0.5 mm CT, 320x240 video) or tiny (1 mm, 160x120; for tests)")
+    p.add_argument("--id", default=None, help="specimen id written into the DICOM identity (default: OUT's name)")
+
+    p = _add(sub, "sfm", _cmd_sfm, "structure from motion (COLMAP) on a folder of frames; writes OUT/cameras.json")
+    p.add_argument("frames", metavar="FRAMES", help="folder of frames (PNG/JPEG)")
+    p.add_argument("out", metavar="OUT")
+    p.add_argument("--intrinsics", metavar="FILE", help="intrinsics.json: fx, fy, cx, cy, width, height, dist")
+    p.add_argument("--matching", choices=["sequential", "exhaustive"], default="sequential")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``vict`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.DEBUG if args.debug else logging.WARNING if args.quiet else logging.INFO
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return args.func(args)
+    except VictError as exc:
+        if args.debug:
+            raise
+        sys.stderr.write(f"vict: error: {exc}\n")
+        return 2
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
+        if args.debug:
+            raise
+        sys.stderr.write(f"vict: error: {exc.strerror or exc}: {exc.filename}; check the path\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("vict: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

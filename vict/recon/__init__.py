@@ -1,0 +1,1 @@
+"""Reconstruction from monocular endoscopic video: frames, structure from motion, NeRF, fusion."""

@@ -1,0 +1,1 @@
+"""Synthetic specimens: sinonasal phantom CT, surgical stages, endoscopic video, landmarks."""
