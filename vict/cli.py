@@ -40,10 +40,12 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    import json
+
     from vict.simulate.specimen import simulate_specimen
 
     summary = simulate_specimen(args.out, seed=args.seed, preset=args.preset, specimen_id=args.id)
-    print(summary)
+    print(json.dumps(summary, indent=2))
     return 0
 
 

@@ -1,0 +1,54 @@
+"""The `vict` command's contract (DESIGN §8): subcommands, --help, one-line errors, light start-up."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from conftest import BIN, REPO
+
+VICT = [sys.executable, "-m", "vict.cli"]
+
+
+def run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([*VICT, *args], capture_output=True, text=True, cwd=REPO, timeout=120)
+
+
+def test_console_script_is_installed():
+    res = subprocess.run([str(BIN / "vict"), "--version"], capture_output=True, text=True)
+    assert res.returncode == 0 and res.stdout.startswith("vict ")
+
+
+@pytest.mark.parametrize("command", ["info", "simulate", "sfm"])
+def test_every_subcommand_has_help(command):
+    res = run(command, "--help")
+    assert res.returncode == 0
+    assert res.stdout.startswith(f"usage: vict {command}")
+
+
+def test_usage_error_is_one_line_with_status_2():
+    res = run("simulate")
+    assert res.returncode == 2
+    assert res.stderr.count("\n") == 1 and res.stderr.startswith("vict: error: vict simulate:")
+
+
+def test_bad_input_is_one_line_without_traceback(tmp_path):
+    res = run("info", str(tmp_path / "nothing.nrrd"))
+    assert res.returncode == 2
+    assert res.stderr.count("\n") == 1 and res.stderr.startswith("vict: error:")
+    assert "Traceback" not in res.stderr and "nothing.nrrd" in res.stderr
+
+
+def test_debug_shows_the_traceback(tmp_path):
+    res = run("--debug", "info", str(tmp_path / "nothing.nrrd"))
+    assert res.returncode != 0 and "Traceback" in res.stderr
+
+
+def test_start_up_imports_no_heavy_library():
+    code = ("import sys, vict.cli; vict.cli.build_parser(); "
+            "heavy = {'torch', 'open3d', 'SimpleITK', 'pycolmap', 'cv2', 'scipy', 'pandas', 'matplotlib', 'snakemake'}; "
+            "print(sorted(heavy & set(sys.modules)))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert res.stdout.strip() == "[]"
