@@ -1,0 +1,377 @@
+"""CT volumes: read a DICOM series, NRRD or NIfTI; write a DICOM series or NRRD.
+
+Geometry follows DICOM / ITK (DESIGN §5): the LPS position of voxel index
+``i = (x, y, z)`` is ``origin + direction @ diag(spacing) @ i``; arrays are
+indexed ``[z, y, x]``.
+
+DICOM series are written with pydicom, one file per slice, as int16 HU with
+RescaleSlope 1 / RescaleIntercept 0: SimpleITK, pydicom and :func:`read_ct`
+read them back to the same integers and geometry (DESIGN §9: SimpleITK
+double-shifts values that were written pre-shifted).
+"""
+
+from __future__ import annotations
+
+import datetime
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vict.errors import VictError
+from vict.fsutil import atomic_dir, atomic_file
+
+__all__ = ["CT", "read_ct", "read_image", "write_ct_dicom", "write_ct_nrrd", "to_sitk", "from_sitk",
+           "volume_kind"]
+
+log = logging.getLogger(__name__)
+
+_VOLUME_SUFFIXES = (".nrrd", ".nhdr", ".nii", ".nii.gz", ".mha", ".mhd")
+_CT_IMAGE_STORAGE = "1.2.840.10008.5.1.4.1.1.2"
+
+
+@dataclass
+class CT:
+    """A CT volume in HU with its physical geometry.
+
+    Attributes
+    ----------
+    hu
+        HU values, float32 or int16, indexed [z, y, x].
+    spacing
+        Voxel size (x, y, z) in mm.
+    origin
+        LPS position (x, y, z) of voxel [0, 0, 0] in mm.
+    direction
+        3x3 matrix whose columns are the LPS directions of the x, y, z index axes.
+    meta
+        DICOM attributes needed to write a derived series (PatientName, PatientID,
+        StudyInstanceUID, FrameOfReferenceUID, SeriesInstanceUID, SOPInstanceUIDs, ...);
+        empty for NRRD / NIfTI.
+    source
+        The path it was read from, if any.
+    """
+
+    hu: np.ndarray
+    spacing: tuple[float, float, float]
+    origin: tuple[float, float, float]
+    direction: np.ndarray = field(default_factory=lambda: np.eye(3))
+    meta: dict[str, Any] = field(default_factory=dict)
+    source: Path | None = None
+
+    @property
+    def index_to_lps(self) -> np.ndarray:
+        """4x4 matrix mapping homogeneous index (x, y, z, 1) to LPS mm."""
+        m = np.eye(4)
+        m[:3, :3] = np.asarray(self.direction, float) @ np.diag(self.spacing)
+        m[:3, 3] = self.origin
+        return m
+
+    def with_values(self, values: np.ndarray) -> CT:
+        """A CT with the same geometry and meta and new values (same [z, y, x] shape)."""
+        if values.shape != self.hu.shape:
+            raise ValueError(f"shape {values.shape} differs from the CT's {self.hu.shape}")
+        return CT(hu=values, spacing=self.spacing, origin=self.origin, direction=self.direction,
+                  meta=dict(self.meta), source=self.source)
+
+
+def volume_kind(path: str | os.PathLike) -> str | None:
+    """``"dicom"`` for a folder, ``"volume"`` for a NRRD / NIfTI / MetaImage file, else None."""
+    p = Path(path)
+    if p.is_dir():
+        return "dicom"
+    return "volume" if p.name.lower().endswith(_VOLUME_SUFFIXES) else None
+
+
+def to_sitk(ct: CT) -> Any:
+    """The CT as a SimpleITK image (values and geometry)."""
+    import SimpleITK as sitk
+
+    img = sitk.GetImageFromArray(ct.hu)
+    img.SetSpacing([float(v) for v in ct.spacing])
+    img.SetOrigin([float(v) for v in ct.origin])
+    img.SetDirection([float(v) for v in np.asarray(ct.direction, float).ravel()])
+    return img
+
+
+def from_sitk(img: Any, *, source: Path | None = None) -> CT:
+    """A CT from a 3D SimpleITK image; values keep the image's dtype."""
+    import SimpleITK as sitk
+
+    if img.GetDimension() != 3 or img.GetNumberOfComponentsPerPixel() != 1:
+        raise VictError(f"{source}: expected a 3D scalar volume, got {img.GetDimension()}D with "
+                        f"{img.GetNumberOfComponentsPerPixel()} component(s)")
+    return CT(hu=sitk.GetArrayFromImage(img), spacing=tuple(img.GetSpacing()), origin=tuple(img.GetOrigin()),
+              direction=np.array(img.GetDirection(), float).reshape(3, 3), source=source)
+
+
+def _has_orientation(reader: Any, path: Path) -> bool:
+    keys = set(reader.GetMetaDataKeys())
+    name = path.name.lower()
+    if name.endswith((".nii", ".nii.gz")):
+        codes = [reader.GetMetaData(k) for k in ("qform_code", "sform_code") if k in keys]
+        return any(c.strip() not in ("0", "") for c in codes)
+    if name.endswith((".nrrd", ".nhdr")):
+        return "NRRD_space" in keys or any(k.startswith("NRRD_space directions") for k in keys)
+    return True
+
+
+def read_image(path: str | os.PathLike) -> CT:
+    """Read a NRRD / NIfTI / MetaImage volume keeping its values' dtype (masks, label maps).
+
+    A file without orientation information (NIfTI with qform and sform codes 0,
+    NRRD without ``space``) gets the identity direction, with a warning.
+    """
+    import SimpleITK as sitk
+
+    p = Path(path)
+    if not p.is_file():
+        raise VictError(f"{p}: no such file")
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(str(p))
+    try:
+        reader.ReadImageInformation()
+        img = reader.Execute()
+    except RuntimeError as exc:
+        raise VictError(f"{p}: could not read the volume ({str(exc).strip().splitlines()[-1]}); "
+                        "the file is corrupted or not NRRD / NIfTI") from exc
+    ct = from_sitk(img, source=p)
+    if not _has_orientation(reader, p):
+        log.warning("%s: no orientation in the header; using the identity direction", p)
+        ct.direction = np.eye(3)
+    return ct
+
+
+def read_ct(path: str | os.PathLike, *, series_uid: str | None = None) -> CT:
+    """Read a CT: a DICOM series folder, or a .nrrd / .nii.gz (also .nii, .mha) volume.
+
+    Parameters
+    ----------
+    path
+        Folder of DICOM files, or a volume file.
+    series_uid
+        For a folder holding several series: the SeriesInstanceUID to read.
+
+    Returns
+    -------
+    CT
+        HU indexed [z, y, x] (int16 when integer, else float32), LPS geometry.
+        For DICOM, slices are ordered along the slice normal; uneven spacing and
+        gantry tilt are resampled (see :mod:`vict.io.dicom_series`).
+    """
+    p = Path(path)
+    kind = volume_kind(p)
+    if kind == "dicom":
+        from vict.io.dicom_series import read_dicom_series
+
+        vol = read_dicom_series(p, series_uid=series_uid)
+        return CT(hu=vol.hu, spacing=vol.spacing, origin=vol.origin, direction=vol.direction, meta=vol.meta,
+                  source=p)
+    if kind is None or not p.exists():
+        raise VictError(f"{p}: not a CT; give a DICOM series folder or a .nrrd / .nii.gz file")
+    ct = read_image(p)
+    values = ct.hu
+    if np.issubdtype(values.dtype, np.integer) and values.min() >= -32768 and values.max() <= 32767:
+        ct.hu = values.astype(np.int16, copy=False)
+    else:
+        ct.hu = values.astype(np.float32, copy=False)
+    return ct
+
+
+def write_ct_nrrd(volume: CT | np.ndarray, path: str | os.PathLike, *, like: CT | None = None,
+                  compress: bool = True) -> Path:
+    """Write a volume as .nrrd (or .nii.gz, by suffix) with its geometry.
+
+    Parameters
+    ----------
+    volume
+        A CT, or an array indexed [z, y, x] whose geometry is taken from ``like``.
+        Boolean arrays are written as uint8 (0/1).
+    path
+        Output file; written atomically.
+    like
+        The CT whose geometry an array takes.
+    """
+    import SimpleITK as sitk
+
+    if isinstance(volume, CT):
+        ct = volume
+    else:
+        if like is None:
+            raise ValueError("write_ct_nrrd: an array needs `like=` (a CT giving the geometry)")
+        arr = np.asarray(volume)
+        ct = like.with_values(arr.astype(np.uint8) if arr.dtype == bool else arr)
+    img = to_sitk(ct)
+    target = Path(path)
+    with atomic_file(target) as tmp:
+        sitk.WriteImage(img, str(tmp), useCompression=compress)
+    return target
+
+
+def _ds(value: float) -> str:
+    from pydicom.valuerep import format_number_as_ds
+
+    return format_number_as_ds(float(value) + 0.0)  # + 0.0 turns -0.0 into 0.0
+
+
+def _integer_hu(hu: np.ndarray) -> np.ndarray:
+    if np.issubdtype(hu.dtype, np.integer):
+        lo, hi = int(hu.min()), int(hu.max())
+        values = hu
+    else:
+        if not np.all(np.isfinite(hu)):
+            raise ValueError("write_ct_dicom: HU values contain NaN or infinity")
+        values = np.rint(hu)
+        lo, hi = float(values.min()), float(values.max())
+    if lo < -32768 or hi > 32767:
+        raise ValueError(f"write_ct_dicom: HU range {lo}..{hi} does not fit int16")
+    return values.astype("<i2", copy=False)
+
+
+def write_ct_dicom(ct: CT, folder: str | os.PathLike, *, source: CT | None = None,
+                   description: str = "vict viCT", series_number: int | None = None,
+                   identity: dict[str, Any] | None = None) -> Path:
+    """Write a CT as a DICOM series, one CT Image Storage file per slice.
+
+    Values are written as int16 HU with RescaleSlope 1 and RescaleIntercept 0;
+    float input is rounded to the nearest integer HU (values must fit int16).
+    Geometry (spacing, origin, direction) round-trips exactly: DS strings carry
+    up to 16 characters. The direction's third column should be
+    ``row x col`` (a right-handed direction, as :func:`read_ct` returns);
+    otherwise a reader recovers the same voxels in the opposite slice order.
+
+    Parameters
+    ----------
+    ct
+        The volume, HU indexed [z, y, x].
+    folder
+        Output folder (``IM00001.dcm``, ...), replaced atomically.
+    source
+        The CT this one is derived from (with DICOM ``meta``): the new series keeps
+        its patient, study and frame of reference, gets new Series / SOP Instance
+        UIDs, ImageType DERIVED\\SECONDARY\\AXIAL, a ReferencedSeriesSequence and a
+        DerivationDescription (when the source is a DICOM series), and a
+        SourceImageSequence per slice when the source slices map one to one. Without ``source``: a new study and frame of
+        reference, ImageType ORIGINAL\\PRIMARY\\AXIAL.
+    description
+        SeriesDescription.
+    series_number
+        SeriesNumber; default the source's + 1000, or 1.
+    identity
+        DICOM keywords overriding the identity (e.g. ``{"PatientName":
+        "VICT^SYNTHETIC^s01", "PatientID": "s01", "StudyInstanceUID": ...}``);
+        without source or identity the patient is ``VICT^SYNTHETIC`` / ``VICT``.
+
+    Returns
+    -------
+    Path
+        The folder.
+    """
+    import pydicom
+    from pydicom.dataset import Dataset, FileMetaDataset
+    from pydicom.sequence import Sequence
+    from pydicom.uid import PYDICOM_IMPLEMENTATION_UID, ExplicitVRLittleEndian, generate_uid
+
+    if ct.hu.ndim != 3:
+        raise ValueError(f"write_ct_dicom: expected a 3D [z, y, x] array, got shape {ct.hu.shape}")
+    values = _integer_hu(ct.hu)
+    direction = np.asarray(ct.direction, float)
+    spacing = [float(v) for v in ct.spacing]
+    origin = np.asarray(ct.origin, float)
+    src_meta = dict(source.meta) if source is not None else {}
+    now = datetime.datetime.now()
+    today, clock = now.strftime("%Y%m%d"), now.strftime("%H%M%S")
+
+    ident: dict[str, Any] = {
+        "PatientName": "VICT^SYNTHETIC", "PatientID": "VICT", "PatientBirthDate": "", "PatientSex": "O",
+        "StudyInstanceUID": generate_uid(), "StudyID": "1", "StudyDate": today, "StudyTime": clock,
+        "AccessionNumber": "", "ReferringPhysicianName": "", "FrameOfReferenceUID": generate_uid(),
+        "PositionReferenceIndicator": "", "Manufacturer": "vict", "PatientPosition": "HFS",
+        "BodyPartExamined": "HEAD",  # an unpaired part: dciodvfy then wants no Laterality
+    }
+    for kw in ("PatientName", "PatientID", "PatientBirthDate", "PatientSex", "PatientAge", "StudyInstanceUID",
+               "StudyID", "StudyDate", "StudyTime", "StudyDescription", "AccessionNumber",
+               "ReferringPhysicianName", "FrameOfReferenceUID", "PositionReferenceIndicator", "Manufacturer",
+               "ManufacturerModelName", "InstitutionName", "BodyPartExamined", "PatientPosition", "KVP"):
+        if kw in src_meta:
+            ident[kw] = src_meta[kw]
+    ident.update(identity or {})
+
+    series_uid = generate_uid()
+    if series_number is None:
+        series_number = int(src_meta.get("SeriesNumber", 0) or 0) + 1000 if source is not None else 1
+
+    ds = Dataset()
+    ds.SpecificCharacterSet = "ISO_IR 192"
+    ds.SOPClassUID = _CT_IMAGE_STORAGE
+    ds.ImageType = ["DERIVED", "SECONDARY", "AXIAL"] if source is not None else ["ORIGINAL", "PRIMARY", "AXIAL"]
+    for kw, value in ident.items():
+        setattr(ds, kw, value)
+    ds.Modality = "CT"
+    ds.SeriesInstanceUID = series_uid
+    ds.SeriesNumber = series_number
+    ds.SeriesDescription = description
+    ds.SeriesDate, ds.SeriesTime = today, clock
+    ds.ContentDate, ds.ContentTime = today, clock
+    ds.AcquisitionNumber = 1
+    ds.PatientOrientation = ""
+    ds.KVP = ident.get("KVP", "")  # type 2 in the CT Image module: present, empty when unknown
+    ds.ImageOrientationPatient = [_ds(v) for v in (*direction[:, 0], *direction[:, 1])]
+    ds.PixelSpacing = [_ds(spacing[1]), _ds(spacing[0])]  # row spacing (y), then column spacing (x)
+    ds.SliceThickness = _ds(spacing[2])
+    ds.SpacingBetweenSlices = _ds(spacing[2])
+    ds.SamplesPerPixel = 1
+    ds.PhotometricInterpretation = "MONOCHROME2"
+    ds.Rows, ds.Columns = int(values.shape[1]), int(values.shape[2])
+    ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 1
+    ds.RescaleIntercept, ds.RescaleSlope, ds.RescaleType = "0", "1", "HU"
+    ds.WindowCenter, ds.WindowWidth = "400", "2000"  # a bone window: sinus CT is read in one
+    ds.WindowCenterWidthExplanation = "BONE"
+
+    source_sops = list(src_meta.get("SOPInstanceUIDs", []))
+    one_to_one = (source is not None and not src_meta.get("resampled", False)
+                  and len(source_sops) == values.shape[0] and source.hu.shape == ct.hu.shape)
+    if src_meta.get("SeriesInstanceUID"):
+        ds.DerivationDescription = (f"{description}: derived by vict from series "
+                                    f"{src_meta.get('SeriesInstanceUID', 'unknown')}")
+        ref = Dataset()
+        ref.SeriesInstanceUID = src_meta.get("SeriesInstanceUID", "")
+        instances = []
+        for sop in source_sops:
+            item = Dataset()
+            item.ReferencedSOPClassUID = src_meta.get("SOPClassUID", _CT_IMAGE_STORAGE)
+            item.ReferencedSOPInstanceUID = sop
+            instances.append(item)
+        ref.ReferencedInstanceSequence = Sequence(instances)
+        ds.ReferencedSeriesSequence = Sequence([ref])
+
+    ds.file_meta = FileMetaDataset()
+    ds.file_meta.MediaStorageSOPClassUID = _CT_IMAGE_STORAGE
+    ds.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds.file_meta.ImplementationClassUID = PYDICOM_IMPLEMENTATION_UID
+    ds.file_meta.ImplementationVersionName = "VICT"
+
+    slice_dir = direction[:, 2] * spacing[2]
+    normal = np.cross(direction[:, 0], direction[:, 1])
+    target = Path(folder)
+    with atomic_dir(target) as tmp:
+        for k in range(values.shape[0]):
+            sop_uid = generate_uid()
+            position = origin + k * slice_dir
+            ds.SOPInstanceUID = sop_uid
+            ds.file_meta.MediaStorageSOPInstanceUID = sop_uid
+            ds.InstanceNumber = k + 1
+            ds.ImagePositionPatient = [_ds(v) for v in position]
+            ds.SliceLocation = _ds(position @ normal)
+            if one_to_one:
+                item = Dataset()
+                item.ReferencedSOPClassUID = src_meta.get("SOPClassUID", _CT_IMAGE_STORAGE)
+                item.ReferencedSOPInstanceUID = source_sops[k]
+                ds.SourceImageSequence = Sequence([item])
+            ds.PixelData = values[k].tobytes()
+            pydicom.dcmwrite(tmp / f"IM{k + 1:05d}.dcm", ds, enforce_file_format=True)
+    log.info("wrote %d DICOM slices to %s", values.shape[0], target)
+    return target
