@@ -25,3 +25,4 @@ dependencies:
       - jsonschema==4.26.0
       - imageio==2.38.2
       - imageio-ffmpeg==0.8.2
+      - pillow==13.0.0

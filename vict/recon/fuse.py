@@ -1,0 +1,318 @@
+"""Fuse stage: TSDF fusion of depth maps into ``recon.stl``, and the cameras as ``cameras.fcsv``.
+
+Depth maps are integrated into a truncated signed distance field (Curless and Levoy,
+"A volumetric method for building complex models from range images", SIGGRAPH 1996) held
+in Open3D's sparse :class:`open3d.t.geometry.VoxelBlockGrid` (the legacy
+``ScalableTSDFVolume`` of open3d 0.20 returns empty meshes), and the zero level set is
+extracted by marching cubes. The mesh is cleaned (duplicate vertices merged, degenerate
+and duplicate faces removed, only the largest connected component(s) kept) and its faces
+are wound so that the normals face the cameras, i.e. point from tissue into air.
+
+Conventions: cameras are OpenCV / COLMAP pinholes (x right, y down, z forward) with pixel
+centres at u + 0.5; ``cam_from_world`` maps world to camera. Open3D's integration looks
+up the depth pixel at ``int(u)`` of u = fx x / z + cx, i.e. pixel i covers [i, i + 1): the
+same convention, so K is passed unchanged (shifting cx, cy by -0.5 tripled the error on
+ray-cast truth depth). All outputs are in the cameras' units (``cameras.json`` ``units``:
+arbitrary COLMAP units until registration, or mm); ``recon.stl`` and ``cameras.fcsv`` carry
+the LPS/mm labels of their formats, which hold only once registration has mapped them.
+
+``cameras.fcsv`` holds every camera centre c = -R^T t (label = frame name) and a point
+``origin``: the paper's single camera origin o_c, from which the update casts one ray to each
+mesh vertex. It is the camera centre nearest the centroid of all centres: a camera centre
+is known to be in air (the centroid of a curved scope path may lie in tissue, and rays from
+there would carve tissue), and the most central one keeps the rays to every part of the
+reconstruction short.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vict.errors import VictError
+from vict.fsutil import atomic_dir
+
+__all__ = ["fuse_depth", "camera_centres", "camera_origin"]
+
+log = logging.getLogger(__name__)
+
+_BLOCK_RESOLUTION = 8  # voxels per block side; 8^3 voxels x 8 bytes = 4 kB a block
+
+
+def camera_centres(cam_from_world: np.ndarray) -> np.ndarray:
+    """Camera centres c = -R^T t (N, 3) of poses ``cam_from_world`` (N, 4, 4)."""
+    T = np.asarray(cam_from_world, dtype=np.float64).reshape(-1, 4, 4)
+    return -np.einsum("nji,nj->ni", T[:, :3, :3], T[:, :3, 3])
+
+
+def camera_origin(centres: np.ndarray) -> int:
+    """Index of the camera origin o_c: the centre nearest the centroid of all ``centres`` (N, 3)."""
+    c = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+    return int(np.argmin(np.linalg.norm(c - c.mean(axis=0), axis=1)))
+
+
+def _read_cameras(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray], int, int, str]:
+    """(K 3x3, {name: cam_from_world 4x4}, width, height, units) from cameras.json."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise VictError(f"{path}: not a readable cameras.json ({exc}); rerun `vict sfm`") from exc
+    missing = [k for k in ("width", "height", "K", "frames") if k not in data]
+    if missing:
+        raise VictError(f"{path}: cameras.json lacks {', '.join(missing)}; rerun `vict sfm`")
+    K = np.asarray(data["K"], dtype=np.float64)
+    if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise VictError(f"{path}: K must be a 3x3 pinhole matrix with positive focal lengths")
+    poses = {}
+    for k, frame in enumerate(data["frames"]):
+        try:
+            T = np.asarray(frame["cam_from_world"], dtype=np.float64)
+            name = str(frame["name"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise VictError(f"{path}: frame {k} needs a name and a 4x4 cam_from_world") from exc
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise VictError(f"{path}: frame {name!r}: cam_from_world must be a finite 4x4 matrix")
+        if name in poses:
+            raise VictError(f"{path}: frame name {name!r} appears twice; names must be unique")
+        poses[name] = T
+    if not poses:
+        raise VictError(f"{path}: no frames; SfM registered no camera")
+    return K, poses, int(data["width"]), int(data["height"]), str(data.get("units", "colmap"))
+
+
+def _read_depth(path: Path) -> tuple[list[str], np.ndarray, np.ndarray | None]:
+    """(names, depth float32 [N, H, W], valid bool [N, H, W] or None) from depth.npz."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in ("names", "depth") if k not in z.files]
+            if missing:
+                raise VictError(f"{path}: depth.npz lacks {', '.join(missing)}; rerun `vict nerf`")
+            names = [str(n) for n in z["names"]]
+            depth = np.asarray(z["depth"], dtype=np.float32)
+            valid = np.asarray(z["valid"], dtype=bool) if "valid" in z.files else None
+    except VictError:
+        raise
+    except (OSError, ValueError) as exc:
+        raise VictError(f"{path}: not a readable depth.npz ({exc}); rerun `vict nerf`") from exc
+    if depth.ndim != 3 or len(names) != len(depth):
+        raise VictError(f"{path}: depth must be [N, H, W] with one name per map, got {depth.shape} for "
+                        f"{len(names)} names")
+    if valid is not None and valid.shape != depth.shape:
+        raise VictError(f"{path}: valid has shape {valid.shape}, depth {depth.shape}; they must match")
+    return names, depth, valid
+
+
+def _auto_voxel_size(depth: np.ndarray, ok: np.ndarray, K: np.ndarray, poses: list[np.ndarray],
+                     voxels_across: float) -> float:
+    """Largest side of the robust (1st-99th percentile) box of the back-projected points / voxels_across."""
+    h, w = depth.shape[1:]
+    step = max(1, int(np.sqrt(h * w / 4000)))  # about 4000 points a map is plenty for percentiles
+    v, u = np.mgrid[0:h:step, 0:w:step]
+    pts = []
+    for d, m, T in zip(depth[:, ::step, ::step], ok[:, ::step, ::step], poses):
+        z = d[m]
+        x_cam = np.stack([(u[m] + 0.5 - K[0, 2]) / K[0, 0] * z, (v[m] + 0.5 - K[1, 2]) / K[1, 1] * z, z], 1)
+        pts.append((x_cam - T[:3, 3]) @ T[:3, :3])  # world = R^T (x_cam - t)
+    pts = np.concatenate(pts)
+    lo, hi = np.percentile(pts, [1, 99], axis=0)
+    extent = float((hi - lo).max())
+    if not extent > 0:
+        extent = float(np.median(depth[ok]))
+    return extent / voxels_across
+
+
+def fuse_depth(depth_npz: str | os.PathLike, cameras_json: str | os.PathLike, out_dir: str | os.PathLike, *,
+               voxel_size: float | None = None, voxels_across: float = 150.0, sdf_trunc_voxels: float = 4.0,
+               depth_max: float | None = None, min_observations: int = 1, min_component_fraction: float = 0.05,
+               keep_components: int | None = 1, block_count: int | None = None, device: str = "CPU:0") -> dict:
+    """Fuse depth maps into a surface mesh; write ``recon.stl``, ``cameras.fcsv`` and ``fuse_report.json``.
+
+    Parameters
+    ----------
+    depth_npz
+        ``names`` (str [N]), ``depth`` (float32 [N, H, W] z-depth in the cameras' units; NaN,
+        inf or <= 0 is invalid) and optionally ``valid`` (bool [N, H, W]). Maps whose size
+        differs from the cameras' are fused with K scaled to their size (same aspect).
+    cameras_json
+        ``{"width", "height", "K", "units", "frames": [{"name", "cam_from_world"}]}``. Frames
+        present in both files are fused.
+    out_dir
+        Output folder, written atomically.
+    voxel_size
+        TSDF voxel size in the cameras' units. None: the largest side of the robust
+        bounding box of the back-projected depth divided by ``voxels_across``.
+    voxels_across
+        See ``voxel_size``.
+    sdf_trunc_voxels
+        Truncation distance of the TSDF in voxels.
+    depth_max
+        Depth beyond which pixels are ignored. None: no limit.
+    min_observations
+        Marching cubes skips voxels seen by fewer depth maps than this.
+    min_component_fraction
+        Connected components with fewer faces than this fraction of all faces are dropped.
+    keep_components
+        Keep at most this many components, largest first (None: no limit). The largest is
+        always kept.
+    block_count
+        Capacity of the voxel-block hash map. None: the number of blocks the depth maps
+        touch (a first, cheap pass over the maps), plus a margin.
+    device
+        Open3D device, ``"CPU:0"`` or ``"CUDA:0"``.
+
+    Returns
+    -------
+    dict
+        The content of ``fuse_report.json``: units, frames fused, voxel size, vertices,
+        faces, components found and kept, the origin's frame and point, timings.
+
+    Raises
+    ------
+    VictError
+        Unreadable inputs, no frame in both files, no valid depth, an empty mesh.
+    """
+    import open3d as o3d
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    from vict.io import Markups, write_fcsv, write_stl
+
+    t_start = time.perf_counter()
+    depth_path, cam_path = Path(depth_npz), Path(cameras_json)
+    for p in (depth_path, cam_path):
+        if not p.is_file():
+            raise VictError(f"{p}: no such file; run the previous stage first")
+    K, poses, cam_w, cam_h, units = _read_cameras(cam_path)
+    names, depth, valid = _read_depth(depth_path)
+    if "origin" in poses:
+        raise VictError(f"{cam_path}: a frame is named 'origin', which cameras.fcsv reserves for o_c; rename it")
+    use = [k for k, n in enumerate(names) if n in poses]
+    if not use:
+        raise VictError(f"{depth_path}: none of its {len(names)} depth maps has a camera in {cam_path}; the two "
+                        "files must come from the same reconstruction")
+    h, w = depth.shape[1:]
+    if (w, h) != (cam_w, cam_h):
+        if abs(w / h - cam_w / cam_h) > 0.01 * cam_w / cam_h:
+            raise VictError(f"{depth_path}: depth maps are {w}x{h} but the cameras {cam_w}x{cam_h}, another aspect; "
+                            "render depth at the cameras' aspect")
+        # Whole-image resize in the u + 0.5 convention: every pixel coordinate scales.
+        K = np.diag([w / cam_w, h / cam_h, 1.0]) @ K
+    depth = depth[use]
+    ok = np.isfinite(depth) & (depth > 0)
+    if valid is not None:
+        ok &= valid[use]
+    if depth_max is not None:
+        ok &= depth <= depth_max
+    if not ok.any():
+        raise VictError(f"{depth_path}: no valid depth (all {len(use)} fused maps are NaN, <= 0 or masked); "
+                        "check the NeRF / stereo stage")
+    fused_names = [names[k] for k in use]
+    fused_poses = [poses[n] for n in fused_names]
+    depth = np.where(ok, depth, 0.0).astype(np.float32)  # Open3D skips zero depth
+    d_max = float(depth_max) if depth_max is not None else float(depth.max()) * 1.01
+    if voxel_size is None:
+        voxel_size = _auto_voxel_size(depth, ok, K, fused_poses, voxels_across)
+    if not voxel_size > 0:
+        raise VictError(f"voxel_size must be positive, got {voxel_size}")
+
+    dev = o3d.core.Device(device)
+    K_t = o3d.core.Tensor(K, o3d.core.float64)
+
+    def frames():
+        for d, T in zip(depth, fused_poses):
+            yield o3d.t.geometry.Image(o3d.core.Tensor(d).to(dev)), o3d.core.Tensor(T, o3d.core.float64)
+
+    def make_grid(capacity: int):
+        return o3d.t.geometry.VoxelBlockGrid(
+            attr_names=("tsdf", "weight"), attr_dtypes=(o3d.core.float32, o3d.core.float32),
+            attr_channels=((1), (1)), voxel_size=float(voxel_size), block_resolution=_BLOCK_RESOLUTION,
+            block_count=int(capacity), device=dev)
+
+    if block_count is None:
+        probe = make_grid(1024)
+        coords = [probe.compute_unique_block_coordinates(img, K_t, T, 1.0, d_max, sdf_trunc_voxels).cpu().numpy()
+                  for img, T in frames()]
+        n_blocks = len(np.unique(np.concatenate(coords, axis=0), axis=0))
+        block_count = int(n_blocks * 1.2) + 256
+        del probe
+    log.info("fusing %d depth maps %dx%d, voxel %.4g %s, %d blocks (%.0f MB)", len(use), w, h, voxel_size,
+             units, block_count, block_count * _BLOCK_RESOLUTION**3 * 8 / 1e6)
+    grid = make_grid(block_count)
+    t0 = time.perf_counter()
+    for img, T in frames():
+        blocks = grid.compute_unique_block_coordinates(img, K_t, T, 1.0, d_max, sdf_trunc_voxels)
+        grid.integrate(blocks, img, K_t, T, 1.0, d_max, sdf_trunc_voxels)
+    t_integrate = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    vertices = faces = None
+    try:
+        # Each map adds 1 to a voxel's weight and Open3D keeps weights above the threshold
+        # (strictly: at 1.0, voxels seen once vanish), hence the half.
+        tmesh = grid.extract_triangle_mesh(weight_threshold=float(min_observations) - 0.5)
+        if "positions" in tmesh.vertex and "indices" in tmesh.triangle:
+            vertices = tmesh.vertex.positions.cpu().numpy().astype(np.float64)
+            faces = tmesh.triangle.indices.cpu().numpy().astype(np.int64)
+    except RuntimeError as exc:  # open3d 0.20 raises on zero triangles instead of returning an empty mesh
+        log.debug("extract_triangle_mesh: %s", exc)
+    t_extract = time.perf_counter() - t0
+    if vertices is None or faces is None or len(faces) == 0:
+        raise VictError(f"{depth_path}: fusion produced an empty mesh (voxel {voxel_size:.4g} {units}); the depth "
+                        "maps and poses may disagree: check the cameras, or lower min_observations")
+
+    t0 = time.perf_counter()
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=True)
+    mesh.update_faces(mesh.nondegenerate_faces())
+    mesh.update_faces(mesh.unique_faces())
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
+    sizes = np.bincount(labels)
+    order = np.argsort(sizes)[::-1]
+    big = order[sizes[order] >= min_component_fraction * len(mesh.faces)]
+    keep = big[:keep_components] if keep_components is not None else big
+    if len(keep) == 0:
+        keep = order[:1]
+    mesh.update_faces(np.isin(labels, keep))
+    mesh.remove_unreferenced_vertices()
+    all_centres = camera_centres(np.stack(list(poses.values())))
+    # Wind faces so that normals point into air: towards the nearest fused camera.
+    fused_centres = camera_centres(np.stack(fused_poses))
+    _, nearest = cKDTree(fused_centres).query(mesh.triangles_center)
+    toward = np.einsum("ij,ij->i", mesh.face_normals, fused_centres[nearest] - mesh.triangles_center) > 0
+    if toward.mean() < 0.5:
+        mesh.invert()
+        toward = ~toward
+    t_clean = time.perf_counter() - t0
+
+    cam_names = list(poses)
+    o_idx = camera_origin(all_centres)
+    report = {
+        "depth": str(depth_path), "cameras": str(cam_path), "units": units,
+        "note": f"recon.stl and cameras.fcsv are in the cameras' frame and units ({units}), not LPS mm, "
+                "until registration maps them",
+        "frames_fused": len(use), "depth_maps": len(names), "cameras_total": len(poses),
+        "depth_size": [w, h], "valid_depth_fraction": round(float(ok.mean()), 4),
+        "voxel_size": float(voxel_size), "sdf_trunc": float(voxel_size * sdf_trunc_voxels),
+        "depth_max": d_max, "min_observations": int(min_observations), "block_count": int(block_count),
+        "blocks_used": int(grid.hashmap().size()), "vertices": int(len(mesh.vertices)),
+        "faces": int(len(mesh.faces)), "components_found": int(len(sizes)),
+        "components_kept": int(len(keep)), "faces_in_dropped_components": int(sizes.sum() - sizes[keep].sum()),
+        "normals_toward_cameras": round(float(toward.mean()), 4),
+        "origin": {"frame": cam_names[o_idx], "point": all_centres[o_idx].tolist(),
+                   "rule": "camera centre nearest the centroid of all camera centres"},
+    }
+    markups = Markups(labels=[*cam_names, "origin"], points_lps=np.vstack([all_centres, all_centres[o_idx]]),
+                      descriptions=[""] * len(cam_names) + [f"camera origin o_c (centre of {cam_names[o_idx]})"])
+    with atomic_dir(out_dir) as tmp:
+        write_stl(mesh, tmp / "recon.stl")
+        write_fcsv(markups, tmp / "cameras.fcsv")
+        report["timing_s"] = {"integrate": round(t_integrate, 3), "extract": round(t_extract, 3),
+                              "clean": round(t_clean, 3), "total": round(time.perf_counter() - t_start, 3)}
+        (tmp / "fuse_report.json").write_text(json.dumps(report, indent=2))
+    log.info("fused %d maps: %d vertices, %d faces, %d of %d components kept", len(use), len(mesh.vertices),
+             len(mesh.faces), len(keep), len(sizes))
+    return report
