@@ -334,19 +334,23 @@ def write_ct_dicom(ct: CT, folder: str | os.PathLike, *, source: CT | None = Non
     source_sops = list(src_meta.get("SOPInstanceUIDs", []))
     one_to_one = (source is not None and not src_meta.get("resampled", False)
                   and len(source_sops) == values.shape[0] and source.hu.shape == ct.hu.shape)
+    def instance_ref(sop: str) -> Dataset:
+        item = Dataset()
+        item.ReferencedSOPClassUID = src_meta.get("SOPClassUID", _CT_IMAGE_STORAGE)
+        item.ReferencedSOPInstanceUID = sop
+        return item
+
+    series_ref = None
     if src_meta.get("SeriesInstanceUID"):
         ds.DerivationDescription = (f"{description}: derived by vict from series "
                                     f"{src_meta.get('SeriesInstanceUID', 'unknown')}")
-        ref = Dataset()
-        ref.SeriesInstanceUID = src_meta.get("SeriesInstanceUID", "")
-        instances = []
-        for sop in source_sops:
-            item = Dataset()
-            item.ReferencedSOPClassUID = src_meta.get("SOPClassUID", _CT_IMAGE_STORAGE)
-            item.ReferencedSOPInstanceUID = sop
-            instances.append(item)
-        ref.ReferencedInstanceSequence = Sequence(instances)
-        ds.ReferencedSeriesSequence = Sequence([ref])
+        series_ref = Dataset()
+        series_ref.SeriesInstanceUID = src_meta.get("SeriesInstanceUID", "")
+        # Each slice references the source slice it derives from; listing every source
+        # instance in every file made writing 300 slices 10x slower (90,000 items).
+        if not one_to_one:
+            series_ref.ReferencedInstanceSequence = Sequence([instance_ref(sop) for sop in source_sops])
+        ds.ReferencedSeriesSequence = Sequence([series_ref])
 
     ds.file_meta = FileMetaDataset()
     ds.file_meta.MediaStorageSOPClassUID = _CT_IMAGE_STORAGE
@@ -367,10 +371,9 @@ def write_ct_dicom(ct: CT, folder: str | os.PathLike, *, source: CT | None = Non
             ds.ImagePositionPatient = [_ds(v) for v in position]
             ds.SliceLocation = _ds(position @ normal)
             if one_to_one:
-                item = Dataset()
-                item.ReferencedSOPClassUID = src_meta.get("SOPClassUID", _CT_IMAGE_STORAGE)
-                item.ReferencedSOPInstanceUID = source_sops[k]
-                ds.SourceImageSequence = Sequence([item])
+                ds.SourceImageSequence = Sequence([instance_ref(source_sops[k])])
+                if series_ref is not None:
+                    series_ref.ReferencedInstanceSequence = Sequence([instance_ref(source_sops[k])])
             ds.PixelData = values[k].tobytes()
             pydicom.dcmwrite(tmp / f"IM{k + 1:05d}.dcm", ds, enforce_file_format=True)
     log.info("wrote %d DICOM slices to %s", values.shape[0], target)

@@ -1,0 +1,239 @@
+"""Benchmark: the viCT update on a 512 x 512 x 300 pCT (DESIGN §10).
+
+Targets: update compute under 0.5 s; at least 10x faster than the plain whole-volume rule
+(:func:`reference_update_volume`, also the tests' reference); under 5 s wall from DICOM in to DICOM out.
+Input: a synthetic head (soft tissue, a bony shell, an air cavity, noise) at 0.45 x 0.45 x 0.8 mm and a
+reconstructed-surface mesh of about 60k vertices over a 40 mm region in one corner, as a sinus cavity is.
+
+Usage: ``python bench/bench_update.py [--repeats N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from common import peak_rss_mb, row, timer, write  # noqa: E402
+
+SHAPE_ZYX = (300, 512, 512)
+SPACING_XYZ = (0.45, 0.45, 0.8)
+
+
+def reference_update_volume(hu, *, origin_xyz, spacing_xyz, direction, meshes_vertices_lps, origins_lps,
+                            tau_hu=-300.0, air_hu=-1000.0, step_fraction=0.5, dilation_mm=0.5, closing_mm=1.0,
+                            fill_holes=True):
+    """The paper's rule, written plainly on the whole volume: the baseline and the tests' reference.
+
+    Samples ``o + t d_m`` at ``t = k l_m / (n_m - 1)``, ``n_m = max(ceil(l_m / step) + 1, 2)``, in LPS,
+    maps them to voxels by solving ``x = o_CT + D diag(s) i`` and rounding half up, then dilation,
+    closing and hole filling on the full grid for each side; ``M_rec`` is the sides' union.
+
+    Returns
+    -------
+    (hu_out, m_rec)
+        The viCT and ``M_rec``, full grid.
+    """
+    from vict.update import structuring_element
+
+    spacing = np.asarray(spacing_xyz, float)
+    A = np.asarray(direction, float) @ np.diag(spacing)
+    step = step_fraction * spacing.min()
+    shape_xyz = np.array(hu.shape[::-1])
+    m_rec = np.zeros(hu.shape, bool)
+    for vertices, o in zip(meshes_vertices_lps, origins_lps):
+        o = np.asarray(o, float).reshape(3)
+        d = np.asarray(vertices, float) - o
+        lengths = np.linalg.norm(d, axis=1)
+        n = np.maximum(np.ceil(lengths / step).astype(np.int64) + 1, 2)
+        ray = np.repeat(np.arange(len(n)), n)
+        k = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
+        points = o + (k / (n - 1)[ray])[:, None] * d[ray]
+        idx = np.floor(np.linalg.solve(A, (points - np.asarray(origin_xyz, float)).T).T + 0.5).astype(np.int64)
+        idx = idx[np.all((idx >= 0) & (idx < shape_xyz), axis=1)]
+        rec = np.zeros(hu.shape, bool)
+        rec[idx[:, 2], idx[:, 1], idx[:, 0]] = True
+        rec = ndimage.binary_dilation(rec, structure=structuring_element(dilation_mm, spacing[::-1]))
+        rec = ndimage.binary_closing(rec, structure=structuring_element(closing_mm, spacing[::-1]))
+        if fill_holes:
+            rec = ndimage.binary_fill_holes(rec)
+        m_rec |= rec
+    out = hu.copy()
+    out[m_rec & (hu > tau_hu)] = air_hu
+    return out, m_rec
+
+
+def synthetic_case(seed: int = 0):
+    """pCT (int16, [z, y, x]), geometry, and a cavity mesh with its origin and camera path (LPS mm)."""
+    from skimage import measure
+
+    rng = np.random.default_rng(seed)
+    spacing = np.array(SPACING_XYZ)
+    origin = np.array([-115.0, -115.0, -120.0])
+    direction = np.eye(3)
+    nz, ny, nx = SHAPE_ZYX
+    x = origin[0] + spacing[0] * np.arange(nx)
+    y = origin[1] + spacing[1] * np.arange(ny)
+    z = origin[2] + spacing[2] * np.arange(nz)
+    r2 = (z[:, None, None] / 105.0) ** 2 + (y[None, :, None] / 100.0) ** 2 + (x[None, None, :] / 90.0) ** 2
+    hu = np.full(SHAPE_ZYX, -1000, np.int16)
+    hu[r2 < 1.0] = 1200  # bone shell
+    hu[r2 < 0.94] = 40  # soft tissue
+    sinus_c = np.array([-45.0, -40.0, 10.0])  # a sinus in one corner of the head
+    s2 = (((z[:, None, None] - sinus_c[2]) / 14.0) ** 2 + ((y[None, :, None] - sinus_c[1]) / 16.0) ** 2
+          + ((x[None, None, :] - sinus_c[0]) / 12.0) ** 2)
+    hu[(s2 < 1.0) & (s2 >= 0.8)] = 900  # its bony wall
+    hu[s2 < 0.8] = -1000  # its air
+    hu += rng.integers(-20, 21, size=SHAPE_ZYX, dtype=np.int16)
+
+    # The resected cavity as the reconstruction sees it: a lumpy blob ~40 mm across around the sinus.
+    h = 0.35
+    g = np.arange(-24.0, 24.0 + h / 2, h)
+    gz, gy, gx = np.meshgrid(g, g, g, indexing="ij", sparse=True)
+    rho = np.sqrt((gx / 19.0) ** 2 + (gy / 17.0) ** 2 + (gz / 15.0) ** 2)
+    lumps = 0.06 * np.sin(gx / 3.1) * np.sin(gy / 2.7 + 1.0) * np.cos(gz / 3.7)
+    verts_zyx, faces, _, _ = measure.marching_cubes(rho - lumps, level=1.0, spacing=(h, h, h))
+    vertices = verts_zyx[:, ::-1] + (sinus_c - 24.0)
+    cavity_origin = sinus_c + np.array([6.0, 5.0, 0.0])
+    t = np.linspace(0, 1, 60)[:, None]
+    cameras = sinus_c + np.array([12.0, 8.0, -4.0]) * (1 - t) + np.array([-8.0, -6.0, 4.0]) * t
+    return hu, origin, spacing, direction, vertices, faces.astype(np.int64), cavity_origin, cameras
+
+
+def _files_run(pct_dir: str, work: str, repeats: int, profile: bool) -> dict:
+    """DICOM in to DICOM out, in a process started before the benchmark allocated, so that its peak
+    memory is its own (Linux keeps a parent's peak RSS across fork and exec)."""
+    import cProfile
+    import io
+    import pstats
+
+    from vict.io import read_ct, write_ct_dicom
+    from vict.update import update_ct_files
+
+    def once(k: int) -> dict:
+        start = time.perf_counter()
+        rep = update_ct_files(pct_dir, Path(work) / f"vict{k}", meshes=[Path(work) / "recon.stl"],
+                              cameras=[Path(work) / "cameras.fcsv"], mode="paper")
+        rep["wall_s"] = time.perf_counter() - start
+        return rep
+
+    reports = [once(k) for k in range(repeats)]
+    peak = peak_rss_mb()
+    ct = read_ct(pct_dir)
+    start = time.perf_counter()
+    write_ct_dicom(ct, Path(work) / "plain", description="no source")
+    plain_s = time.perf_counter() - start
+    text = None
+    if profile:
+        prof = cProfile.Profile()
+        prof.enable()
+        once(repeats)
+        prof.disable()
+        buf = io.StringIO()
+        pstats.Stats(prof, stream=buf).sort_stats("cumulative").print_stats(25)
+        text = buf.getvalue()
+    return {"reports": reports, "peak_mb": peak, "plain_dicom_write_s": plain_s, "profile": text}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--profile", action="store_true", help="also profile one DICOM-to-DICOM run")
+    args = parser.parse_args()
+    # Started now, before the benchmark allocates anything (see _files_run).
+    pool = multiprocessing.get_context("spawn").Pool(1)
+
+    from vict.io import CT, Markups, write_ct_dicom, write_fcsv, write_stl
+    from vict.update import update_volume
+
+    hu, origin, spacing, direction, vertices, faces, cavity_origin, cameras = synthetic_case()
+    geometry = dict(origin_xyz=origin, spacing_xyz=spacing, direction=direction)
+    rows = []
+
+    fast, results = [], None
+    for _ in range(args.repeats):
+        with timer() as t:
+            results = update_volume(hu, **geometry, meshes_vertices_lps=[vertices], origins_lps=[cavity_origin])
+        fast.append(t())
+    fast_s = statistics.median(fast)
+    st = results.stats
+    z0, z1, y0, y1, x0, x1 = results.roi_bbox
+    phases = ", ".join(f"{k[:-2]} {v:.3f}" for k, v in st["timings"].items() if k != "total_s")
+    rows.append(row("update compute (paper mode)", round(fast_s, 3), "s", target=0.5,
+                    note=f"median of {args.repeats} (min {min(fast):.3f}); {st['n_rays']} rays, "
+                         f"{st['n_samples'] / 1e6:.1f} M samples, ROI {z1 - z0}x{y1 - y0}x{x1 - x0} of "
+                         f"{'x'.join(map(str, hu.shape))} [z,y,x]; last run s: {phases}"))
+
+    slow = []
+    ref_hu = ref_mrec = None
+    for _ in range(max(1, min(2, args.repeats))):
+        with timer() as t:
+            ref_hu, ref_mrec = reference_update_volume(hu, **geometry, meshes_vertices_lps=[vertices],
+                                                       origins_lps=[cavity_origin])
+        slow.append(t())
+    slow_s = statistics.median(slow)
+    same = bool(np.array_equal(ref_hu, results.hu) and np.array_equal(ref_mrec, results.m_rec))
+    rows.append(row("whole-volume baseline", round(slow_s, 3), "s",
+                    note=f"median of {len(slow)}; plain rule on the full grid; identical output: {same}"))
+    rows.append(row("speed-up vs whole volume", round(slow_s / fast_s, 1), "x", target=10,
+                    note="baseline / ROI-box compute, same run"))
+    rows.append(row("removed tissue", round(st["removed_ml"], 2), "mL", note=f"{st['removed_voxels']} voxels"))
+    del ref_hu, ref_mrec
+
+    occ = []
+    occ_stats = None
+    for _ in range(max(1, min(3, args.repeats))):
+        with timer() as t:
+            occ_res = update_volume(hu, **geometry, meshes_vertices_lps=[vertices], mode="occlusion",
+                                    meshes_faces=[faces], camera_centres_lps=[cameras])
+        occ.append(t())
+        occ_stats = occ_res.stats
+    rows.append(row("update compute (occlusion mode)", round(statistics.median(occ), 3), "s",
+                    note=f"median of {len(occ)}; {occ_stats['n_cameras_used']} of {len(cameras)} cameras, "
+                         f"{occ_stats['n_visibility_rays']} visibility rays (vertex stride "
+                         f"{occ_stats['vertex_stride']}), {occ_stats['n_visible_pairs']} visible, "
+                         f"visibility {occ_stats['timings']['visibility_s']:.3f} s, "
+                         f"{occ_stats['removed_ml']:.2f} mL removed"))
+    del occ_res
+
+    with tempfile.TemporaryDirectory() as work:
+        import trimesh
+
+        pct = CT(hu=hu, spacing=tuple(spacing), origin=tuple(origin), direction=direction)
+        write_ct_dicom(pct, Path(work) / "pct", description="synthetic pCT")
+        write_stl(trimesh.Trimesh(vertices=vertices, faces=faces, process=False), Path(work) / "recon.stl")
+        write_fcsv(Markups(labels=["origin", *[f"cam{k:03d}" for k in range(len(cameras))]],
+                           points_lps=np.vstack([cavity_origin, cameras])), Path(work) / "cameras.fcsv")
+        del hu, pct
+        n_files = max(1, min(3, args.repeats))
+        out = pool.apply(_files_run, (str(Path(work) / "pct"), work, n_files, args.profile))
+        pool.close()
+    walls = [r["wall_s"] for r in out["reports"]]
+    mid = out["reports"][int(np.argsort(walls)[len(walls) // 2])]["timings"]
+    rows.append(row("DICOM in -> DICOM out (update_ct_files)", round(statistics.median(walls), 2), "s",
+                    target=5.0, note=f"median of {len(walls)}; read_ct {mid['read_ct_s']:.2f} s, other inputs "
+                                     f"{mid['read_s'] - mid['read_ct_s']:.2f} s, compute {mid['compute_s']:.2f} s, "
+                                     f"write DICOM {mid['write_dicom_s']:.2f} s, write 2 nrrd masks "
+                                     f"{mid['write_masks_s']:.2f} s"))
+    rows.append(row("write_ct_dicom without source (same volume)", round(out["plain_dicom_write_s"], 2), "s",
+                    note="no ReferencedSeriesSequence: shows the cost of listing every pCT instance in "
+                         "every slice when source= is a DICOM pCT"))
+    rows.append(row("peak RSS, DICOM in -> DICOM out", round(out["peak_mb"]), "MB",
+                    note="own process: read_ct + update + write"))
+    rows.append(row("peak RSS, whole benchmark", round(peak_rss_mb()), "MB"))
+    if out["profile"]:
+        print(out["profile"])
+    write("update", rows)
+
+
+if __name__ == "__main__":
+    main()
