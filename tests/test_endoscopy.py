@@ -1,0 +1,155 @@
+"""Tests of the endoscopic video renderer: conventions, camera path, determinism, image content, mp4."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vict.errors import VictError
+from vict.geometry import camera_centres
+from vict.simulate.endoscopy import intrinsics_matrix, read_mp4, render_video, tube_cavity, write_mp4
+
+SPACING = 1.0
+PLANE_Y = 30.0  # mm: the wall of the plane scene
+
+
+@pytest.fixture(scope="module")
+def tube():
+    return tube_cavity(spacing_mm=0.5, seed=3)
+
+
+@pytest.fixture(scope="module")
+def tube_video(tube):
+    return render_video(tube.air_fraction, tube.origin_lps, tube.spacing_mm, tube.waypoints_lps[:4],
+                        tube.targets_lps, width=160, height=120, n_frames=12, seed=1, texture_seed=2)
+
+
+def plane_scene():
+    """Air for y < PLANE_Y, tissue beyond; the 0.5 level lies exactly on y = PLANE_Y (linear ramp)."""
+    origin = np.array([-40.0, 0.0, -40.0])
+    shape = (81, 41, 81)  # z, y, x at 1 mm
+    y = origin[1] + np.arange(shape[1]) * SPACING
+    air = np.clip(0.5 + (PLANE_Y - y) / SPACING, 0.0, 1.0).astype(np.float32)
+    return np.broadcast_to(air[None, :, None], shape).copy(), origin
+
+
+def test_intrinsics_matrix_pixel_centres():
+    K = intrinsics_matrix(320, 240, 90.0)
+    np.testing.assert_allclose(K, [[160.0, 0.0, 160.0], [0.0, 160.0, 120.0], [0.0, 0.0, 1.0]])
+
+
+def test_plane_depth_and_projection_match_pose_and_K():
+    air, origin = plane_scene()
+    waypoints = np.array([[0.0, 8.0, 0.0], [0.0, 12.0, 0.0]])
+    video = render_video(air, origin, SPACING, waypoints, np.zeros((0, 3)), width=64, height=48, n_frames=5,
+                         seed=4)
+    K, T = video.K, video.cam_from_world
+    h, w = video.depth.shape[1:]
+    u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    rays_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    for i in range(len(T)):
+        R, t = T[i, :3, :3], T[i, :3, 3]
+        c = -R.T @ t
+        # z-depth of the plane y = PLANE_Y along each pixel's ray, from the pose and K alone.
+        expected = (PLANE_Y - c[1]) / (rays_cam @ R)[..., 1]
+        np.testing.assert_allclose(video.depth[i], expected, atol=0.02)
+        # A point on the plane projects to the pixel whose depth says it is there.
+        p_world = np.array([1.5, PLANE_Y, -2.0])
+        p_cam = R @ p_world + t
+        uv = (K @ p_cam)[:2] / p_cam[2]
+        col, rowi = int(uv[0]), int(uv[1])  # pixel (col, row) spans [col, col + 1)
+        assert abs(video.depth[i, rowi, col] - p_cam[2]) < 0.25
+    # The scope looks along the path (+y, posterior) with the patient's superior up on screen.
+    assert np.all(T[:, 2, 1] > 0.95)
+    assert np.all(T[:, 1, 2] < -0.9)
+    assert np.all(T[:, 0, 0] > 0.9)  # image right = patient's left (+x LPS), seen from the front
+
+
+def test_camera_centres_keep_clearance_in_air(tube):
+    import open3d as o3d
+    from skimage.measure import marching_cubes
+
+    # Waypoints pulled 4 mm off the tube axis (radius about 5 mm): the path must be pushed back.
+    off = tube.waypoints_lps + np.array([4.0, 0.0, 0.0])
+    video = render_video(tube.air_fraction, tube.origin_lps, tube.spacing_mm, off, tube.targets_lps,
+                         width=16, height=12, n_frames=40, clearance_mm=2.0)
+    centres = camera_centres(video.cam_from_world)
+    verts, faces, _, _ = marching_cubes(tube.air_fraction, 0.5, spacing=(tube.spacing_mm,) * 3)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor((verts[:, ::-1] + tube.origin_lps).astype(np.float32)),
+                        o3d.core.Tensor(faces.astype(np.uint32)))
+    dist = scene.compute_distance(o3d.core.Tensor(centres.astype(np.float32))).numpy()
+    assert dist.min() >= 2.0 - 0.15
+    idx = np.rint((centres - tube.origin_lps) / tube.spacing_mm).astype(int)[:, ::-1]
+    assert np.all(tube.air_fraction[idx[:, 0], idx[:, 1], idx[:, 2]] > 0.99)
+    # Roughly constant speed: no step more than 2.5x the mean one, all forward.
+    steps = np.linalg.norm(np.diff(centres, axis=0), axis=1)
+    assert steps.max() < 2.5 * steps.mean()
+    assert np.all(np.diff(centres[:, 1]) > -0.2)
+
+
+def test_consecutive_views_overlap(tube_video):
+    T = tube_video.cam_from_world
+    rel = np.einsum("nij,nkj->nik", T[1:, :3, :3], T[:-1, :3, :3])
+    angle = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    assert angle.max() < 8.0
+    step = np.linalg.norm(np.diff(camera_centres(T), axis=0), axis=1)
+    assert step.max() < 0.5 * np.median(tube_video.depth)
+
+
+def test_render_is_deterministic(tube, tube_video):
+    again = render_video(tube.air_fraction, tube.origin_lps, tube.spacing_mm, tube.waypoints_lps[:4],
+                         tube.targets_lps, width=160, height=120, n_frames=12, seed=1, texture_seed=2)
+    np.testing.assert_array_equal(again.frames, tube_video.frames)
+    np.testing.assert_array_equal(again.cam_from_world, tube_video.cam_from_world)
+    other = render_video(tube.air_fraction, tube.origin_lps, tube.spacing_mm, tube.waypoints_lps[:4],
+                         tube.targets_lps, width=160, height=120, n_frames=12, seed=2, texture_seed=2)
+    assert np.abs(other.cam_from_world - tube_video.cam_from_world).max() > 1e-3
+
+
+def test_texture_is_fixed_in_the_world(tube, tube_video):
+    """Another interval (tissue changed out of the way of the path) looks the same where the
+    walls did not change; another texture_seed changes every wall."""
+    air = tube.air_fraction.copy()
+    y = tube.origin_lps[1] + np.arange(air.shape[1]) * tube.spacing_mm
+    air[:, y > 55.0] = 0.0  # "resect" backwards: the far end of the tube closes earlier
+    changed = render_video(air, tube.origin_lps, tube.spacing_mm, tube.waypoints_lps[:4], tube.targets_lps,
+                           width=160, height=120, n_frames=12, seed=1, texture_seed=2)
+    np.testing.assert_array_equal(changed.cam_from_world, tube_video.cam_from_world)
+    same = np.all(changed.frames == tube_video.frames, axis=-1)
+    assert 0.6 < same.mean() < 1.0  # the far end differs, the near walls are identical
+    near = tube_video.depth < 15.0
+    assert same[near].mean() > 0.99
+    retextured = render_video(tube.air_fraction, tube.origin_lps, tube.spacing_mm, tube.waypoints_lps[:4],
+                              tube.targets_lps, width=160, height=120, n_frames=12, seed=1, texture_seed=3)
+    assert np.abs(retextured.frames.astype(float) - tube_video.frames).mean() > 8.0
+
+
+def test_frames_look_like_mucosa(tube_video):
+    import cv2
+
+    f = tube_video.frames
+    assert f.dtype == np.uint8 and f.shape == (12, 120, 160, 3)
+    assert 50 < f.mean() < 200
+    assert f.std() > 25
+    r, g, b = (f[..., k].mean() for k in range(3))
+    assert r > g + 20 and r > b + 20  # pink-red
+    sift = cv2.SIFT_create()
+    kps = [len(sift.detect(cv2.cvtColor(fr, cv2.COLOR_RGB2GRAY), None)) for fr in f[::4]]
+    assert min(kps) > 50  # a blur of sigma 2 px leaves about 4
+    assert np.isfinite(tube_video.depth).all() and tube_video.depth.dtype == np.float32
+
+
+def test_path_outside_air_is_an_error(tube):
+    with pytest.raises(VictError, match="air"):
+        render_video(tube.air_fraction, tube.origin_lps, tube.spacing_mm, tube.waypoints_lps + [15.0, 0, 0],
+                     tube.targets_lps, width=16, height=12, n_frames=4)
+
+
+def test_mp4_round_trip(tube_video, tmp_path):
+    path = tmp_path / "v.mp4"
+    write_mp4(tube_video.frames, path, fps=10)
+    back = read_mp4(path)
+    assert back.shape == tube_video.frames.shape
+    assert np.abs(back.astype(float) - tube_video.frames).mean() < 4.0
+    assert [p.name for p in tmp_path.iterdir()] == ["v.mp4"]

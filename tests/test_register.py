@@ -1,0 +1,263 @@
+"""Tests of vict.register: landmark pairing, Umeyama fits, reports, ITK files, ICP and automatic mode."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from vict.errors import VictError
+from vict.io import CT, Markups, read_fcsv, read_stl, write_fcsv, write_stl
+from vict.register import (apply_transform, ct_surface, estimate_transform, pair_landmarks, refine_icp,
+                           register_automatic, register_files, registration_report, write_itk_transform)
+
+LABELS = ["nasion", "ANS", "L-MO", "R-MO", "L-EB", "R-EB", "sella", "PNS"]
+
+
+def similarity(scale: float, rotvec_deg: list[float], t: list[float]) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = scale * Rotation.from_rotvec(rotvec_deg, degrees=True).as_matrix()
+    T[:3, 3] = t
+    return T
+
+
+@pytest.fixture
+def case() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """8 reconstruction landmarks (COLMAP-like units), the true rec_to_ct and noisy CT landmarks."""
+    rng = np.random.default_rng(7)
+    moving = rng.uniform(-3.0, 3.0, size=(8, 3))
+    T_true = similarity(12.3, [20.0, -35.0, 50.0], [-10.0, 25.0, 40.0])
+    fixed = apply_transform(T_true, moving) + rng.normal(scale=0.2, size=(8, 3))
+    return moving, fixed, T_true
+
+
+def bumpy_surface(subdivisions: int = 5):
+    """An asymmetric closed surface, about 40 x 32 x 26 mm: no pose of it is ambiguous."""
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
+    v = sphere.vertices
+    r = (20 + 3 * np.sin(3 * v[:, 0]) * np.cos(2 * v[:, 1]) + 2.5 * v[:, 2] ** 3
+         + 4 * np.exp(-8 * ((v - [0.6, 0.5, 0.6]) ** 2).sum(axis=1)))
+    return trimesh.Trimesh(v * r[:, None] * [1.0, 0.8, 0.65], sphere.faces, process=False)
+
+
+def test_similarity_recovered_with_fre_and_loo(case):
+    moving, fixed, T_true = case
+    T, scale = estimate_transform(moving, fixed)
+    assert scale == pytest.approx(12.3, rel=0.01)
+    assert np.abs(T[:3, :3] - T_true[:3, :3]).max() < 0.1  # entries are ~12
+    assert np.linalg.norm(T[:3, 3] - T_true[:3, 3]) < 0.5
+    report = registration_report(LABELS, fixed, moving, T)
+    # 0.2 mm per axis: RMS residual ~ 0.2 * sqrt(3 - 7 / 8) ~ 0.29 mm for a 7-parameter fit of 8 points.
+    assert 0.15 < report["fre_mm"] < 0.5
+    residuals = np.linalg.norm(apply_transform(T, moving) - fixed, axis=1)
+    assert report["residuals_mm"]["sella"] == pytest.approx(residuals[6])
+    assert report["fre_mm"] == pytest.approx(np.sqrt(np.mean(residuals ** 2)))
+    keep = np.arange(8) != 2
+    T_wo, _ = estimate_transform(moving[keep], fixed[keep])
+    by_hand = np.linalg.norm(apply_transform(T_wo, moving[2]) - fixed[2])
+    assert report["loo_tre_mm"]["L-MO"] == pytest.approx(by_hand)
+    assert report["loo_tre_mm"]["L-MO"] > residuals[2]  # a left-out point fits worse than a fitted one
+    assert report["loo_tre_max_mm"] == pytest.approx(max(report["loo_tre_mm"].values()))
+    assert report["scale"] == pytest.approx(scale)
+
+
+def test_exact_and_rigid_cases():
+    rng = np.random.default_rng(3)
+    moving = rng.normal(size=(6, 3)) * 20
+    T_true = similarity(1.0, [-70.0, 10.0, 100.0], [5.0, -3.0, 2.0])
+    fixed = apply_transform(T_true, moving)
+    T, scale = estimate_transform(moving, fixed, mode="rigid")
+    assert scale == 1.0
+    np.testing.assert_allclose(T, T_true, atol=1e-9)
+    noisy = fixed + rng.normal(scale=0.1, size=fixed.shape)
+    T, scale = estimate_transform(moving, noisy, mode="rigid")
+    assert scale == 1.0 and np.linalg.det(T[:3, :3]) == pytest.approx(1.0)
+    T_exact, scale = estimate_transform(moving / 12.3, fixed)  # similarity on exact data
+    assert scale == pytest.approx(12.3, rel=1e-12)
+
+
+def test_reflection_is_not_returned():
+    rng = np.random.default_rng(4)
+    moving = rng.normal(size=(5, 3))
+    mirrored = moving * [-1.0, 1.0, 1.0]
+    T, scale = estimate_transform(moving, mirrored)
+    R = T[:3, :3] / scale
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+
+
+def test_pairing_by_stripped_case_sensitive_label():
+    fixed = Markups(["A", "B", "C", "D"], [[10.0, 0, 0], [0, 10, 0], [0, 0, 10], [1, 1, 1]])
+    moving_pts = np.array([[1.0, 2, 3], [4, -5, 6], [7, 8, -9], [0, 1, 1]])
+    labels, f, m = pair_landmarks(fixed, Markups([" D", "C ", "b", "A"], moving_pts))
+    assert labels == ["A", "C", "D"]  # "b" is not "B"
+    np.testing.assert_array_equal(f, fixed.points_lps[[0, 2, 3]])
+    np.testing.assert_array_equal(m, moving_pts[[3, 1, 0]])
+
+
+def test_fewer_than_three_shared_labels_names_them():
+    fixed = Markups(["A", "B", "C"], np.eye(3))
+    moving = Markups(["A", "B", "c", "E"], np.eye(4, 3) + 1)
+    with pytest.raises(VictError, match=r"only 2 labels shared between landmarks_ct.fcsv and "
+                                        r"landmarks_rec_ethmoid_L.fcsv: A, B \(unmatched in fixed: C, "
+                                        r"in moving: E, c\); place at least 3 of the same labels"):
+        pair_landmarks(fixed, moving, fixed_name="landmarks_ct.fcsv",
+                       moving_name="landmarks_rec_ethmoid_L.fcsv")
+
+
+@pytest.mark.parametrize("bad, pattern", [
+    ("collinear", r"P1, P2, P3, P4 are collinear"),
+    ("duplicate_point", r"same position \(P2 = P4\)"),
+    ("duplicate_label", r"label 'P2' is used twice"),
+    ("nan", r"P3 have non-finite"),
+])
+def test_bad_landmarks(bad, pattern):
+    labels = ["P1", "P2", "P3", "P4"]
+    good = np.array([[0.0, 0, 0], [10, 0, 0], [0, 10, 0], [0, 0, 10]])
+    moving = good.copy()
+    if bad == "collinear":
+        moving = np.outer(np.arange(4.0), [1.0, 2.0, 3.0]) + [[0, 0, 0], [0, 1e-6, 0], [0, 0, 0], [0, 0, 0]]
+    elif bad == "duplicate_point":
+        moving[3] = moving[1]
+    elif bad == "duplicate_label":
+        labels = ["P1", "P2", "P3", "P2 "]
+    elif bad == "nan":
+        moving[2, 1] = np.nan
+    with pytest.raises(VictError, match=pattern):
+        pair_landmarks(Markups(["P1", "P2", "P3", "P4"], good), Markups(labels, moving))
+
+
+def test_itk_file_maps_ct_to_rec(tmp_path):
+    import SimpleITK as sitk
+
+    T = similarity(12.3, [30.0, 0.0, -60.0], [1.0, 2.0, 3.0])
+    path = write_itk_transform(T, tmp_path / "rec_to_ct.tfm")
+    assert path.read_text().splitlines()[0] == "#Insight Transform File V1.0"
+    tx = sitk.ReadTransform(str(path))
+    p_rec = np.array([0.4, -1.5, 2.0])
+    p_ct = apply_transform(T, p_rec)[0]
+    np.testing.assert_allclose(tx.TransformPoint(p_ct.tolist()), p_rec, atol=1e-12)
+    np.testing.assert_allclose(tx.GetInverse().TransformPoint(p_rec.tolist()), p_ct, atol=1e-9)
+
+
+def write_inputs(tmp_path, T_true):
+    import trimesh
+
+    rng = np.random.default_rng(11)
+    mesh_rec = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    moving = rng.uniform(-2, 2, size=(6, 3))
+    labels = LABELS[:6]
+    write_fcsv(Markups(labels, apply_transform(T_true, moving) + rng.normal(scale=0.1, size=(6, 3))),
+               tmp_path / "landmarks_ct.fcsv")
+    write_fcsv(Markups(labels[::-1], moving[::-1]), tmp_path / "landmarks_rec_maxillary_L.fcsv")
+    write_stl(mesh_rec, tmp_path / "recon.stl")
+    write_fcsv(Markups(["frame_0001", "frame_0002", "origin"], [[0, 0, -3.0], [0.5, 0, -3.0], [0.2, 0, -3.5]]),
+               tmp_path / "cameras.fcsv")
+    return mesh_rec
+
+
+def test_register_files_end_to_end(tmp_path):
+    import SimpleITK as sitk
+
+    T_true = similarity(12.3, [10.0, 80.0, -20.0], [-30.0, 12.0, 55.0])
+    write_inputs(tmp_path, T_true)
+    out = tmp_path / "reg"
+    report = register_files(tmp_path / "landmarks_ct.fcsv", tmp_path / "landmarks_rec_maxillary_L.fcsv",
+                            tmp_path / "recon.stl", tmp_path / "cameras.fcsv", out)
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
+    meta = json.loads((out / "rec_to_ct.json").read_text())
+    T = np.array(meta["matrix"])
+    assert meta["direction"] == "rec -> ct" and meta["mode"] == "similarity"
+    assert meta["scale"] == pytest.approx(12.3, rel=0.02)
+    assert meta["fre_mm"] == pytest.approx(report["landmarks"]["fre_mm"]) and meta["fre_mm"] < 0.3
+    mesh_in = read_stl(tmp_path / "recon.stl")
+    registered = read_stl(out / "registered.stl")
+    expected = apply_transform(T, mesh_in.vertices)
+    assert len(registered.vertices) == len(expected)
+    assert cKDTree(registered.vertices).query(expected)[0].max() < 1e-3  # float32 STL
+    cams = read_fcsv(out / "registered_cameras.fcsv")
+    assert cams.labels == ["frame_0001", "frame_0002", "origin"]
+    np.testing.assert_allclose(cams.point("origin"), apply_transform(T, [0.2, 0, -3.5])[0], atol=1e-9)
+    np.testing.assert_allclose(cams.point("origin"), apply_transform(T_true, [0.2, 0, -3.5])[0], atol=0.5)
+    tx = sitk.ReadTransform(str(out / "rec_to_ct.tfm"))
+    np.testing.assert_allclose(tx.TransformPoint(cams.point("origin").tolist()), [0.2, 0, -3.5], atol=1e-9)
+    saved = json.loads((out / "register_report.json").read_text())
+    assert saved["landmarks"]["n_landmarks"] == 6 and set(saved["landmarks"]["loo_tre_mm"]) == set(LABELS[:6])
+
+    with pytest.raises(VictError, match="need the pCT"):
+        register_files(tmp_path / "landmarks_ct.fcsv", tmp_path / "landmarks_rec_maxillary_L.fcsv",
+                       tmp_path / "recon.stl", tmp_path / "cameras.fcsv", out, icp=True)
+    with pytest.raises(VictError, match="needs both"):
+        register_files(tmp_path / "landmarks_ct.fcsv", None, tmp_path / "recon.stl", tmp_path / "cameras.fcsv",
+                       out)
+
+
+def ball_ct(direction: np.ndarray) -> tuple[CT, np.ndarray]:
+    """A CT of a tissue ball (surface at radius 11.6 mm at -300 HU) in air; returns it and the centre (LPS)."""
+    spacing, origin, shape = (0.8, 0.9, 1.2), (-10.0, 20.0, 5.0), (30, 40, 38)
+    k, j, i = np.meshgrid(*[np.arange(n) for n in shape], indexing="ij")
+    ijk = np.stack([i, j, k], axis=-1).reshape(-1, 3).astype(float)
+    lps = ijk @ (direction @ np.diag(spacing)).T + origin
+    centre = lps.mean(axis=0)
+    r = np.linalg.norm(lps - centre, axis=1)
+    hu = np.clip(-500.0 * (r - 11.0), -1000.0, 0.0).reshape(shape).astype(np.float32)
+    return CT(hu=hu, spacing=spacing, origin=origin, direction=direction), centre
+
+
+@pytest.mark.parametrize("direction", [np.eye(3), np.array([[0.0, 1, 0], [1, 0, 0], [0, 0, -1]])])
+def test_ct_surface_in_lps_with_outward_normals(direction):
+    ct, centre = ball_ct(direction)
+    mesh = ct_surface(ct.hu, ct.origin, ct.spacing, ct.direction)
+    radius = np.linalg.norm(mesh.vertices - centre, axis=1)
+    assert abs(radius.mean() - 11.6) < 0.05 and radius.std() < 0.05
+    outward = np.einsum("ij,ij->i", mesh.face_normals, mesh.triangles_center - centre)
+    assert (outward > 0).all()
+    cropped = ct_surface(ct.hu, ct.origin, ct.spacing, ct.direction, around_lps=centre + [[11.6, 0, 0]],
+                         margin_mm=4.0)
+    assert 0 < len(cropped.vertices) < len(mesh.vertices) / 5
+    assert np.abs(cropped.vertices - (centre + [11.6, 0, 0])).max() < 4.0 + 1.2
+
+
+@pytest.mark.parametrize("mode", ["rigid", "similarity"])
+def test_icp_recovers_small_offset(mode):
+    import trimesh
+
+    surface = bumpy_surface()
+    points, _ = trimesh.sample.sample_surface(surface, 3000, seed=3)
+    offset = similarity(1.0, [0.6, 1.6, 1.0], [0.6, -0.5, 0.6])  # 2 degrees, 1 mm
+    moved = apply_transform(offset, points)
+    T_delta, fitness, rmse = refine_icp(moved, surface, mode=mode)
+    assert fitness == 1.0 and rmse < 0.3  # points against the target's vertices, ~0.7 mm apart
+    assert np.linalg.norm(apply_transform(T_delta, moved) - points, axis=1).max() < 0.05
+
+
+def test_automatic_recovers_similarity():
+    import trimesh
+
+    surface = bumpy_surface()
+    points, _ = trimesh.sample.sample_surface(surface, 3000, seed=5)
+    ct_to_rec = similarity(1 / 12.3, [70.0, -40.0, 120.0], [3.0, -1.0, 2.0])
+    rec = apply_transform(ct_to_rec, points)
+    T, fitness = register_automatic(rec, surface, voxel_mm=2.0)
+    assert fitness > 0.95
+    assert np.cbrt(np.linalg.det(T[:3, :3])) == pytest.approx(12.3, rel=0.01)
+    assert np.linalg.norm(apply_transform(T, rec) - points, axis=1).max() < 0.2
+
+
+def test_register_files_with_icp(tmp_path):
+    T_true = similarity(12.0, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    ct, centre = ball_ct(np.eye(3))
+    T_true[:3, 3] = centre
+    write_inputs(tmp_path, T_true)  # unit sphere: at scale 12 its radius is 12 mm, the ball's 11.6 mm
+    report = register_files(tmp_path / "landmarks_ct.fcsv", tmp_path / "landmarks_rec_maxillary_L.fcsv",
+                            tmp_path / "recon.stl", tmp_path / "cameras.fcsv", tmp_path / "reg", icp=True,
+                            pct=ct, margin_mm=10.0)
+    assert report["method"] == "landmarks+icp" and report["icp"]["fitness"] > 0.9
+    radius = np.linalg.norm(read_stl(tmp_path / "reg" / "registered.stl").vertices - centre, axis=1)
+    assert abs(radius.mean() - 11.6) < 0.1  # ICP corrected the landmarks' scale
+    assert report["scale"] == pytest.approx(11.6, rel=0.01)

@@ -1,0 +1,106 @@
+"""Tests of structure from motion (pycolmap) on a rendered video, its failure path, and Umeyama alignment."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from vict.errors import VictError
+from vict.geometry import camera_centres, similarity_align, umeyama
+from vict.recon.sfm import run_sfm
+from vict.simulate.endoscopy import render_video, tube_cavity
+
+
+def _write_frames(frames, folder):
+    import cv2
+
+    folder.mkdir()
+    for i, frame in enumerate(frames):
+        cv2.imwrite(str(folder / f"frame_{i:04d}.png"), frame[:, :, ::-1])
+
+
+@pytest.fixture(scope="module")
+def video():
+    tube = tube_cavity(spacing_mm=0.5, seed=0)
+    return render_video(tube.air_fraction, tube.origin_lps, tube.spacing_mm, tube.waypoints_lps[:4],
+                        tube.targets_lps, width=160, height=120, n_frames=25, seed=0, texture_seed=0)
+
+
+def test_sfm_recovers_the_rendered_camera_path(video, tmp_path):
+    _write_frames(video.frames, tmp_path / "frames")
+    K = video.K
+    intrinsics = {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "width": 160, "height": 120,
+                  "dist": [0, 0, 0, 0]}
+    out = tmp_path / "sfm"
+    report = run_sfm(tmp_path / "frames", out, intrinsics=intrinsics, seed=0)
+
+    assert report["total"] == 25
+    assert report["registered"] >= 23
+    assert report["mean_reprojection_error_px"] < 1.0
+    assert report["mean_keypoints_per_frame"] > 150
+    assert report["camera_model"] == "PINHOLE"
+    assert json.loads((out / "sfm_report.json").read_text())["registered"] == report["registered"]
+    assert {p.name for p in (out / "sparse").iterdir()} >= {"cameras.bin", "images.bin", "points3D.bin"}
+
+    cameras = json.loads((out / "cameras.json").read_text())
+    assert cameras["units"] == "colmap" and (cameras["width"], cameras["height"]) == (160, 120)
+    np.testing.assert_allclose(cameras["K"], K, atol=1e-6)  # fixed, not refined
+    index = [int(f["name"][6:10]) for f in cameras["frames"]]
+    assert index == sorted(index) and len(index) == report["registered"]
+    est = camera_centres(np.array([f["cam_from_world"] for f in cameras["frames"]]))
+    truth = camera_centres(video.cam_from_world)
+    path_mm = np.linalg.norm(np.diff(truth, axis=0), axis=1).sum()
+    _, _, _, residuals = similarity_align(est, truth[index])
+    assert np.sqrt(np.mean(residuals ** 2)) < 0.02 * path_mm
+
+
+def test_too_few_registered_frames_raises_and_leaves_nothing(tmp_path):
+    import cv2
+
+    rng = np.random.default_rng(0)
+    frames = tmp_path / "noise"
+    frames.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(frames / f"frame_{i:04d}.png"), rng.integers(0, 256, (120, 160, 3), dtype=np.uint8))
+    out = tmp_path / "sfm"
+    with pytest.raises(VictError, match=r"registered \d+ of 3 frames; need at least"):
+        run_sfm(frames, out, min_registered_fraction=0.9)
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["noise"]
+
+
+def test_bad_inputs_are_user_errors(tmp_path):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(VictError, match="found 0 image"):
+        run_sfm(tmp_path / "empty", tmp_path / "out")
+    import cv2
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i in range(2):
+        cv2.imwrite(str(frames / f"{i}.png"), np.zeros((120, 160, 3), np.uint8))
+    with pytest.raises(VictError, match="intrinsics are for 320 x 240"):
+        run_sfm(frames, tmp_path / "out", intrinsics={"fx": 1, "fy": 1, "cx": 1, "cy": 1, "width": 320,
+                                                       "height": 240})
+    assert not (tmp_path / "out").exists()
+
+
+def test_umeyama_recovers_a_similarity():
+    rng = np.random.default_rng(1)
+    src = rng.normal(size=(20, 3))
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    R = q * np.sign(np.linalg.det(q))
+    dst = 2.5 * src @ R.T + [1.0, -2.0, 3.0]
+    s, R_est, t = umeyama(src, dst)
+    assert s == pytest.approx(2.5)
+    np.testing.assert_allclose(R_est, R, atol=1e-10)
+    np.testing.assert_allclose(t, [1.0, -2.0, 3.0], atol=1e-10)
+    s_rigid, _, _ = umeyama(src, src @ R.T, with_scale=False)
+    assert s_rigid == 1.0
+    # A reflection is never returned: mirrored points give a proper rotation and a residual.
+    _, R_m, _, res = similarity_align(src, src * [-1, 1, 1])
+    assert np.linalg.det(R_m) == pytest.approx(1.0) and res.max() > 0.1
+    with pytest.raises(ValueError, match="collinear"):
+        umeyama(np.outer(np.arange(4), [1, 2, 3]), np.outer(np.arange(4), [3, 2, 1]))

@@ -1,0 +1,61 @@
+"""Small geometry helpers shared by the stages: point-set alignment and camera centres."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["umeyama", "similarity_align", "camera_centres"]
+
+
+def umeyama(src: np.ndarray, dst: np.ndarray, *, with_scale: bool = True) -> tuple[float, np.ndarray, np.ndarray]:
+    """Least-squares similarity (or rigid) transform with ``dst ≈ s R src + t``.
+
+    Parameters
+    ----------
+    src, dst
+        (N, 3) corresponding points, N >= 3 and not all collinear.
+    with_scale
+        Estimate the scale s; if False, s = 1 (rigid).
+
+    Returns
+    -------
+    s, R, t
+        Scale, 3x3 rotation (det +1), translation (3,), minimising sum |dst - (s R src + t)|^2.
+
+    References
+    ----------
+    S. Umeyama, "Least-squares estimation of transformation parameters between two point
+    patterns", IEEE TPAMI 13(4), 1991.
+    """
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3:
+        raise ValueError(f"src and dst must both be (N, 3), got {src.shape} and {dst.shape}")
+    if len(src) < 3:
+        raise ValueError(f"need at least 3 point pairs, got {len(src)}")
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    xs, xd = src - mu_s, dst - mu_d
+    cov = xd.T @ xs / len(src)
+    u, sv, vt = np.linalg.svd(cov)
+    if sv[1] < 1e-12 * max(sv[0], 1e-300):
+        raise ValueError("points are collinear (or coincide): the rotation is not determined")
+    sign = np.diag([1.0, 1.0, np.sign(np.linalg.det(u) * np.linalg.det(vt)) or 1.0])
+    rot = u @ sign @ vt
+    var_s = (xs ** 2).sum() / len(src)
+    scale = float(np.trace(np.diag(sv) @ sign) / var_s) if with_scale else 1.0
+    t = mu_d - scale * rot @ mu_s
+    return scale, rot, t
+
+
+def similarity_align(src: np.ndarray, dst: np.ndarray, *, with_scale: bool = True
+                     ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`umeyama`, plus the residual distance of each aligned point: |s R src_i + t - dst_i|."""
+    scale, rot, t = umeyama(src, dst, with_scale=with_scale)
+    residuals = np.linalg.norm(scale * np.asarray(src, float) @ rot.T + t - np.asarray(dst, float), axis=1)
+    return scale, rot, t, residuals
+
+
+def camera_centres(cam_from_world: np.ndarray) -> np.ndarray:
+    """World positions (N, 3) of cameras given as cam_from_world [N, 4, 4] (or [N, 3, 4]): c = -R^T t."""
+    T = np.asarray(cam_from_world, dtype=np.float64)
+    return -np.einsum("nji,nj->ni", T[:, :3, :3], T[:, :3, 3])

@@ -1,0 +1,597 @@
+"""Register a reconstruction to the pCT: landmarks (Umeyama), optional ICP, or automatic.
+
+Frames and directions (DESIGN §5)
+---------------------------------
+The reconstruction ("rec") is in COLMAP's arbitrary units and frame; the pCT
+world ("ct") is LPS mm. Every matrix here is a 4x4 acting on column vectors of
+homogeneous coordinates, ``p_ct = rec_to_ct @ [p_rec, 1]``; a similarity has
+the form ``[[s R, t], [0, 1]]`` with ``R`` a proper rotation (det +1).
+
+Files that :func:`register_files` writes, and which way each maps:
+
+``rec_to_ct.json``
+    ``"matrix"`` maps reconstruction coordinates to pCT LPS mm (modelling
+    direction, ``"direction": "rec -> ct"``), with ``"scale"`` ``s`` reported
+    separately (mm per reconstruction unit).
+``rec_to_ct.tfm``
+    An ITK text transform (``AffineTransform_double_3_3``, scale folded into
+    the matrix, centre 0) whose parameters map **ct -> rec**: the inverse of
+    the JSON matrix. ITK stores transforms in the resampling convention, from
+    the fixed space to the moving one, in LPS; 3D Slicer therefore reads a
+    linear ``.tfm`` as the node's "from parent" transform and applies its
+    inverse ("to parent") to the models placed under it (Slicer developer
+    guide, "Transforms > Transform files", slicer.readthedocs.io). So loading
+    this file in Slicer and placing the raw ``recon.stl`` under it moves the
+    reconstruction onto the pCT, and
+    ``sitk.ReadTransform("rec_to_ct.tfm").TransformPoint(p_ct)`` returns the
+    reconstruction point that lands on ``p_ct``.
+``registered.stl``, ``registered_cameras.fcsv``
+    The mesh and the camera points (every camera centre and ``origin``) already
+    mapped into the pCT frame (LPS mm).
+
+Landmarks are paired by label: exact match after stripping surrounding
+whitespace, case-sensitive (``"Ostium"`` and ``"ostium"`` are different
+landmarks), as Slicer itself treats labels.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from vict.errors import VictError
+from vict.fsutil import atomic_dir, atomic_file
+from vict.geometry import umeyama
+from vict.io import Markups, read_ct, read_fcsv, read_stl, write_fcsv, write_stl
+
+__all__ = ["pair_landmarks", "estimate_transform", "registration_report", "refine_icp", "ct_surface",
+           "register_automatic", "register_files", "write_itk_transform", "apply_transform"]
+
+log = logging.getLogger(__name__)
+
+Mode = Literal["similarity", "rigid"]
+
+#: Landmarks are collinear when the second singular value of the centred points
+#: is below this fraction of the first.
+COLLINEAR_TOL = 1e-3
+#: Two landmarks closer than this fraction of the landmark cloud's extent are duplicates.
+DUPLICATE_TOL = 1e-9
+#: Threshold of the pCT's air/tissue surface (DESIGN §6, tau).
+SURFACE_HU = -300.0
+#: The ICP uses at most this many points of the moving mesh (a fixed-seed random subset).
+ICP_MAX_POINTS = 20000
+
+
+def apply_transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Map (N, 3) points with a 4x4 matrix (column-vector convention)."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    return pts @ T[:3, :3].T + T[:3, 3]
+
+
+def _join(labels: list[str] | set[str]) -> str:
+    return ", ".join(sorted(labels)) if labels else "none"
+
+
+def _check_cloud(labels: list[str], pts: np.ndarray, name: str) -> None:
+    """Refuse NaN, duplicated or collinear landmark sets, naming the labels."""
+    bad = [lab for lab, p in zip(labels, pts) if not np.all(np.isfinite(p))]
+    if bad:
+        raise VictError(f"{name}: landmarks {', '.join(bad)} have non-finite (NaN) coordinates; "
+                        "place or delete them in Slicer")
+    extent = float(np.ptp(pts, axis=0).max()) if len(pts) else 0.0
+    dist = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1)
+    i, j = np.nonzero(np.triu(dist <= DUPLICATE_TOL * max(extent, 1.0), k=1))
+    if len(i):
+        pairs = "; ".join(f"{labels[a]} = {labels[b]}" for a, b in zip(i, j))
+        raise VictError(f"{name}: landmarks at the same position ({pairs}); each landmark must be placed "
+                        "at its own anatomical point")
+    sv = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
+    if sv[1] <= COLLINEAR_TOL * sv[0]:
+        raise VictError(f"{name}: landmarks {', '.join(labels)} are collinear (singular values "
+                        f"{sv[0]:.4g}, {sv[1]:.4g}), so rotation about their line is undetermined; "
+                        "place at least one landmark off that line")
+
+
+def _stripped(markups: Markups, name: str) -> dict[str, int]:
+    index: dict[str, int] = {}
+    for k, raw in enumerate(markups.labels):
+        label = raw.strip()
+        if label in index:
+            raise VictError(f"{name}: label {label!r} is used twice; labels pair landmarks across "
+                            "files, so make them unique")
+        index[label] = k
+    return index
+
+
+def pair_landmarks(fixed: Markups, moving: Markups, *, fixed_name: str = "fixed landmarks",
+                   moving_name: str = "moving landmarks") -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Pair the landmarks of two point lists by label.
+
+    Labels match exactly after stripping surrounding whitespace; matching is
+    case-sensitive. Pairs keep the order of ``fixed``.
+
+    Parameters
+    ----------
+    fixed, moving
+        The pCT landmarks (LPS mm) and the reconstruction landmarks (rec units).
+    fixed_name, moving_name
+        How error messages name the two lists (their file names).
+
+    Returns
+    -------
+    labels, fixed_pts, moving_pts
+        The shared labels and the (K, 3) points of each list, row k for labels[k].
+
+    Raises
+    ------
+    VictError
+        Fewer than 3 shared labels, a label used twice, NaN coordinates,
+        coincident points or collinear points; the message names the labels.
+    """
+    fixed_index = _stripped(fixed, fixed_name)
+    moving_index = _stripped(moving, moving_name)
+    labels = [lab for lab in fixed_index if lab in moving_index]
+    if len(labels) < 3:
+        raise VictError(
+            f"only {len(labels)} labels shared between {fixed_name} and {moving_name}: {_join(set(labels))} "
+            f"(unmatched in fixed: {_join(fixed_index.keys() - moving_index.keys())}, in moving: "
+            f"{_join(moving_index.keys() - fixed_index.keys())}); place at least 3 of the same labels "
+            "(labels match case-sensitively)")
+    fixed_pts = np.array([fixed.points_lps[fixed_index[lab]] for lab in labels], dtype=float)
+    moving_pts = np.array([moving.points_lps[moving_index[lab]] for lab in labels], dtype=float)
+    _check_cloud(labels, fixed_pts, fixed_name)
+    _check_cloud(labels, moving_pts, moving_name)
+    return labels, fixed_pts, moving_pts
+
+
+def estimate_transform(moving_pts: np.ndarray, fixed_pts: np.ndarray, *,
+                       mode: Mode = "similarity") -> tuple[np.ndarray, float]:
+    """Least-squares similarity or rigid transform from moving to fixed points (Umeyama).
+
+    Minimises ``sum_k |fixed_k - (s R moving_k + t)|^2`` in closed form with
+    :func:`vict.geometry.umeyama` (Umeyama 1991, IEEE TPAMI 13(4)): from the
+    cross-covariance ``S = U D V^T``, ``R = U diag(1, 1, d) V^T`` where
+    ``d = sign(det U det V)`` keeps R a rotation (no reflection),
+    ``s = tr(D diag(1, 1, d)) / var(moving)`` (``s = 1`` in rigid mode) and
+    ``t = mean(fixed) - s R mean(moving)``.
+
+    Parameters
+    ----------
+    moving_pts, fixed_pts
+        (K, 3) corresponding points, K >= 3, not collinear.
+    mode
+        ``"similarity"`` (default: COLMAP reconstructions have no scale) or
+        ``"rigid"`` (metric reconstructions).
+
+    Returns
+    -------
+    rec_to_ct, scale
+        The 4x4 matrix mapping moving to fixed, and s.
+    """
+    if mode not in ("similarity", "rigid"):
+        raise ValueError(f"mode must be 'similarity' or 'rigid', not {mode!r}")
+    scale, R, t = umeyama(np.asarray(moving_pts, dtype=float).reshape(-1, 3),
+                          np.asarray(fixed_pts, dtype=float).reshape(-1, 3), with_scale=mode == "similarity")
+    T = np.eye(4)
+    T[:3, :3] = scale * R
+    T[:3, 3] = t
+    return T, scale
+
+
+def _transform_scale(T: np.ndarray) -> float:
+    return float(np.cbrt(np.linalg.det(T[:3, :3])))
+
+
+def registration_report(labels: list[str], fixed_pts: np.ndarray, moving_pts: np.ndarray,
+                        rec_to_ct: np.ndarray, *, mode: Mode = "similarity") -> dict[str, Any]:
+    """Accuracy of a landmark registration, in pCT millimetres.
+
+    Keys
+    ----
+    ``mode``, ``n_landmarks``, ``labels``
+        The fit's mode and the paired labels.
+    ``scale``
+        mm per reconstruction unit of ``rec_to_ct`` (cube root of its determinant).
+    ``fre_mm``
+        Fiducial registration error: RMS over landmarks of ``|rec_to_ct(moving_k) - fixed_k|``.
+    ``residuals_mm``
+        {label: that distance}.
+    ``loo_tre_mm``
+        {label: leave-one-out target registration error}: refit with ``mode``
+        on the other landmarks, then the distance at the left-out one; None
+        where the others are fewer than 3 or collinear.
+    ``loo_tre_mean_mm``, ``loo_tre_max_mm``
+        Mean and maximum of the defined LOO TREs (None when none is defined).
+    """
+    fixed_pts = np.asarray(fixed_pts, dtype=float)
+    moving_pts = np.asarray(moving_pts, dtype=float)
+    residuals = np.linalg.norm(apply_transform(rec_to_ct, moving_pts) - fixed_pts, axis=1)
+    loo: dict[str, float | None] = {}
+    for i, label in enumerate(labels):
+        keep = np.arange(len(labels)) != i
+        rest = moving_pts[keep]
+        if len(rest) < 3:
+            loo[label] = None
+            continue
+        sv = np.linalg.svd(rest - rest.mean(axis=0), compute_uv=False)
+        if sv[1] <= COLLINEAR_TOL * sv[0]:
+            loo[label] = None
+            continue
+        T_i, _ = estimate_transform(rest, fixed_pts[keep], mode=mode)
+        loo[label] = float(np.linalg.norm(apply_transform(T_i, moving_pts[i]) - fixed_pts[i]))
+    defined = [v for v in loo.values() if v is not None]
+    if len(defined) < len(labels):
+        log.warning("leave-one-out TRE undefined for %d of %d landmarks (fewer than 3 non-collinear "
+                    "landmarks remain); place more landmarks", len(labels) - len(defined), len(labels))
+    return {
+        "mode": mode,
+        "n_landmarks": len(labels),
+        "labels": list(labels),
+        "scale": _transform_scale(rec_to_ct),
+        "fre_mm": float(np.sqrt(np.mean(residuals ** 2))),
+        "residuals_mm": {lab: float(r) for lab, r in zip(labels, residuals)},
+        "loo_tre_mm": loo,
+        "loo_tre_mean_mm": float(np.mean(defined)) if defined else None,
+        "loo_tre_max_mm": float(np.max(defined)) if defined else None,
+    }
+
+
+def _surface_points(surface: Any) -> tuple[np.ndarray, np.ndarray | None]:
+    """Points (and vertex normals, when a mesh) of a trimesh or an (N, 3) array."""
+    if hasattr(surface, "vertices") and hasattr(surface, "faces"):
+        return np.asarray(surface.vertices, dtype=float), np.asarray(surface.vertex_normals, dtype=float)
+    return np.asarray(surface, dtype=float).reshape(-1, 3), None
+
+
+def _point_cloud(points: np.ndarray, normals: np.ndarray | None = None) -> Any:
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(points, dtype=float)))
+    if normals is not None:
+        pcd.normals = o3d.utility.Vector3dVector(np.array(normals, dtype=float))
+    return pcd
+
+
+def _subset(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+    if len(points) <= n:
+        return points
+    return points[np.random.default_rng(seed).choice(len(points), n, replace=False)]
+
+
+def refine_icp(mesh_rec_ct: Any, ct_surface: Any, *, max_distance_mm: float = 2.0,
+               mode: Mode = "similarity", iterations: int = 50) -> tuple[np.ndarray, float, float]:
+    """Refine a registration by ICP of the registered mesh against the pCT surface.
+
+    Rigid mode runs point-to-plane ICP (target normals from the surface mesh,
+    or estimated for a point cloud). Open3D's point-to-plane estimator has no
+    scale, so similarity mode first runs point-to-point ICP with scale, then
+    the same point-to-plane ICP from there (point-to-point alone slides slowly
+    along smooth surfaces). Both are local: the input must already be within
+    about ``max_distance_mm`` of the surface.
+
+    Parameters
+    ----------
+    mesh_rec_ct
+        The reconstruction already mapped into the pCT frame (trimesh or (N, 3) points, LPS mm).
+    ct_surface
+        The pCT's air/tissue surface (trimesh or (M, 3) points, LPS mm), e.g. from :func:`ct_surface`.
+    max_distance_mm
+        Correspondences farther apart than this are ignored.
+    mode
+        ``"similarity"`` or ``"rigid"``.
+    iterations
+        ICP iteration limit.
+
+    Returns
+    -------
+    T_delta, fitness, inlier_rmse
+        ``T_delta`` maps the input CT-frame mesh to its refined position
+        (the refined ``rec_to_ct`` is ``T_delta @ rec_to_ct``); ``fitness`` is
+        the fraction of mesh points with a correspondence within
+        ``max_distance_mm`` and ``inlier_rmse`` their RMS distance (mm).
+    """
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    if mode not in ("similarity", "rigid"):
+        raise ValueError(f"mode must be 'similarity' or 'rigid', not {mode!r}")
+    src_pts, _ = _surface_points(mesh_rec_ct)
+    dst_pts, dst_normals = _surface_points(ct_surface)
+    source = _point_cloud(_subset(src_pts, ICP_MAX_POINTS))
+    target = _point_cloud(dst_pts, dst_normals)
+    if dst_normals is None:
+        target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * max_distance_mm, max_nn=30))
+    criteria = reg.ICPConvergenceCriteria(max_iteration=iterations)
+    T_init = np.eye(4)
+    if mode == "similarity":
+        T_init = reg.registration_icp(source, target, max_distance_mm, T_init,
+                                      reg.TransformationEstimationPointToPoint(with_scaling=True),
+                                      criteria).transformation
+    result = reg.registration_icp(source, target, max_distance_mm, T_init,
+                                  reg.TransformationEstimationPointToPlane(), criteria)
+    log.info("ICP (%s): fitness %.3f, inlier RMSE %.3f mm", mode, result.fitness, result.inlier_rmse)
+    return np.asarray(result.transformation, dtype=float), float(result.fitness), float(result.inlier_rmse)
+
+
+def ct_surface(hu: np.ndarray, origin: Any, spacing: Any, direction: Any, *, level_hu: float = SURFACE_HU,
+               around_lps: np.ndarray | None = None, margin_mm: float = 20.0) -> Any:
+    """The pCT's air/tissue iso-surface (marching cubes at ``level_hu``) in LPS mm.
+
+    Parameters
+    ----------
+    hu
+        CT values indexed [z, y, x].
+    origin, spacing
+        (x, y, z) in mm, LPS; ``x(i) = origin + direction @ diag(spacing) @ i``.
+    direction
+        3x3, columns the LPS directions of the x, y, z index axes.
+    level_hu
+        Iso-value (DESIGN §6 tau, -300 HU).
+    around_lps
+        Optional (N, 3) LPS points (landmarks): only the box around them,
+        grown by ``margin_mm``, is meshed (much faster on a whole head).
+    margin_mm
+        Margin of that box.
+
+    Returns
+    -------
+    trimesh.Trimesh
+        Vertices in LPS mm; faces wound so that the normals point from tissue (HU above
+        ``level_hu``) into air.
+
+    Raises
+    ------
+    VictError
+        The box lies outside the CT, or no surface crosses it.
+    """
+    import trimesh
+    from skimage.measure import marching_cubes
+
+    hu = np.asarray(hu)
+    index_to_lps = np.eye(4)
+    index_to_lps[:3, :3] = np.asarray(direction, dtype=float) @ np.diag(np.asarray(spacing, dtype=float))
+    index_to_lps[:3, 3] = np.asarray(origin, dtype=float)
+    lo = np.zeros(3, dtype=int)
+    hi = np.array(hu.shape[::-1])  # (x, y, z) sizes
+    if around_lps is not None:
+        pts = np.asarray(around_lps, dtype=float).reshape(-1, 3)
+        box = np.array([[x, y, z] for x in (pts[:, 0].min() - margin_mm, pts[:, 0].max() + margin_mm)
+                        for y in (pts[:, 1].min() - margin_mm, pts[:, 1].max() + margin_mm)
+                        for z in (pts[:, 2].min() - margin_mm, pts[:, 2].max() + margin_mm)])
+        ijk = apply_transform(np.linalg.inv(index_to_lps), box)
+        lo = np.maximum(np.floor(ijk.min(axis=0)).astype(int), 0)
+        hi = np.minimum(np.ceil(ijk.max(axis=0)).astype(int) + 1, hi)
+        if np.any(hi - lo < 2):
+            raise VictError(f"the box {margin_mm} mm around the landmarks lies outside the CT; check that "
+                            "the landmarks are on this pCT")
+    sub = hu[lo[2]:hi[2], lo[1]:hi[1], lo[0]:hi[0]].astype(np.float32)
+    if not (sub.min() < level_hu < sub.max()):
+        raise VictError(f"no {level_hu:g} HU surface in the CT region meshed (values {sub.min():g} to "
+                        f"{sub.max():g} HU); check the pCT and the landmarks")
+    verts_zyx, faces, _, _ = marching_cubes(sub, level=level_hu)
+    verts_lps = apply_transform(index_to_lps, verts_zyx[:, ::-1] + lo)
+    # skimage's faces (right-hand rule, in [z, y, x] index space) face towards higher HU, as a ball of
+    # tissue in air shows. Reversing the axis order is a reflection, which turns them towards air; a
+    # direction matrix with det < 0 reflects them back, so flip the winding then.
+    if np.linalg.det(index_to_lps[:3, :3]) < 0:
+        faces = faces[:, ::-1]
+    return trimesh.Trimesh(vertices=verts_lps, faces=faces, process=False)
+
+
+def _pca_radius(points: np.ndarray) -> float:
+    return float(np.sqrt(np.linalg.eigvalsh(np.cov(points.T)).clip(min=0).sum()))
+
+
+def register_automatic(mesh_rec: Any, ct_surface: Any, *, voxel_mm: float = 2.0, scale: float | None = None,
+                       mode: Mode = "similarity", seed: int = 0) -> tuple[np.ndarray, float]:
+    """Landmark-free registration: scale guess, FPFH + RANSAC, then ICP.
+
+    A fallback for specimens without ``landmarks_rec_*.fcsv`` files, and less
+    reliable than landmarks: it needs a distinctive, well-overlapping shape and
+    can lock onto a wrong, symmetric pose. Steps:
+
+    1. Scale initialisation: ``scale`` if given, else the ratio of the PCA
+       radii ``sqrt(trace(cov))`` of the CT surface and the mesh. That ratio is
+       right only when both cover the same anatomy: crop the CT surface to the
+       reconstructed region (``ct_surface(..., around_lps=...)``) or pass a
+       known ``scale``; a partial reconstruction against a whole head gives a
+       scale that is too large. Rigid mode uses scale 1.
+    2. Global registration: voxel downsampling at ``voxel_mm``, FPFH features,
+       RANSAC on feature matches (``open3d.pipelines.registration``).
+    3. Local refinement with :func:`refine_icp` (``max_distance_mm = 1.5 * voxel_mm``).
+
+    Parameters
+    ----------
+    mesh_rec
+        The reconstruction in its own units (trimesh or (N, 3) points).
+    ct_surface
+        The pCT surface (trimesh or (M, 3) points, LPS mm).
+    voxel_mm
+        Feature scale in CT millimetres.
+    scale
+        Known mm per reconstruction unit, overriding the PCA guess.
+    mode
+        ``"similarity"`` or ``"rigid"``.
+    seed
+        RANSAC random seed (results are reproducible for a given seed).
+
+    Returns
+    -------
+    rec_to_ct, fitness
+        The 4x4 matrix and the ICP fitness (fraction of mesh points within
+        ``1.5 * voxel_mm`` of the surface after refinement).
+    """
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    src_pts, _ = _surface_points(mesh_rec)
+    dst_pts, _ = _surface_points(ct_surface)
+    if mode == "rigid":
+        s0 = 1.0
+    else:
+        s0 = float(scale) if scale is not None else _pca_radius(dst_pts) / _pca_radius(src_pts)
+    log.info("automatic registration: initial scale %.4g mm per unit", s0)
+    S0 = np.diag([s0, s0, s0, 1.0])
+
+    def features(points: np.ndarray) -> tuple[Any, Any]:
+        pcd = _point_cloud(points).voxel_down_sample(voxel_mm)
+        pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel_mm, max_nn=30))
+        fpfh = reg.compute_fpfh_feature(pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel_mm,
+                                                                                   max_nn=100))
+        return pcd, fpfh
+
+    source, source_fpfh = features(src_pts * s0)
+    target, target_fpfh = features(dst_pts)
+    o3d.utility.random.seed(seed)
+    distance = 1.5 * voxel_mm
+    ransac = reg.registration_ransac_based_on_feature_matching(
+        source, target, source_fpfh, target_fpfh, True, distance,
+        reg.TransformationEstimationPointToPoint(False), 3,
+        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(distance)],
+        reg.RANSACConvergenceCriteria(100000, 0.999))
+    T_global = np.asarray(ransac.transformation, dtype=float) @ S0
+    log.info("RANSAC fitness %.3f", ransac.fitness)
+    moved = apply_transform(T_global, src_pts)
+    T_delta, fitness, rmse = refine_icp(moved, ct_surface, max_distance_mm=distance, mode=mode)
+    return T_delta @ T_global, fitness
+
+
+def write_itk_transform(rec_to_ct: np.ndarray, path: str | os.PathLike) -> Path:
+    """Write ``rec_to_ct`` as an ITK text transform file that 3D Slicer loads.
+
+    The file holds the inverse, ct -> rec (ITK's resampling convention, LPS),
+    as an ``AffineTransform_double_3_3`` with centre 0; see the module
+    docstring for how Slicer and SimpleITK read it. Written atomically.
+    """
+    ct_to_rec = np.linalg.inv(np.asarray(rec_to_ct, dtype=float))
+    params = [*ct_to_rec[:3, :3].ravel(), *ct_to_rec[:3, 3]]
+    text = ("#Insight Transform File V1.0\n#Transform 0\nTransform: AffineTransform_double_3_3\n"
+            f"Parameters: {' '.join(repr(float(v) + 0.0) for v in params)}\nFixedParameters: 0 0 0\n")
+    p = Path(path)
+    with atomic_file(p) as tmp:
+        tmp.write_text(text, encoding="ascii")
+    return p
+
+
+def _load_ct(pct: Any) -> Any:
+    return read_ct(pct) if isinstance(pct, (str, os.PathLike)) else pct
+
+
+def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.PathLike | None,
+                   mesh_stl: str | os.PathLike, cameras_fcsv: str | os.PathLike, out_dir: str | os.PathLike, *,
+                   mode: Mode = "similarity", icp: bool = False, pct: Any = None, automatic: bool = False,
+                   icp_max_distance_mm: float = 2.0, voxel_mm: float = 2.0,
+                   margin_mm: float = 20.0) -> dict[str, Any]:
+    """Register a reconstruction to the pCT and write the registered files into ``out_dir``.
+
+    Writes (atomically, the whole folder at once) ``registered.stl``,
+    ``registered_cameras.fcsv``, ``rec_to_ct.json``, ``rec_to_ct.tfm`` and
+    ``register_report.json``; the module docstring says which way each maps.
+
+    Parameters
+    ----------
+    fixed_fcsv, moving_fcsv
+        Landmarks on the pCT and on the reconstruction. Required unless
+        ``automatic``; in automatic mode the pCT landmarks, when given, crop
+        the pCT surface, and when both are given their residuals under the
+        automatic transform are reported as an independent check.
+    mesh_stl, cameras_fcsv
+        The reconstruction (rec units) and its camera points (``origin`` included).
+    out_dir
+        Output folder (replaced when it exists).
+    mode
+        ``"similarity"`` or ``"rigid"``.
+    icp
+        Refine the landmark fit by ICP against the pCT surface (needs ``pct``).
+    pct
+        The pCT (a path for :func:`vict.io.read_ct`, or a ``CT``); needed for ``icp`` and ``automatic``.
+    automatic
+        Landmark-free registration (:func:`register_automatic`), needs ``pct``.
+    icp_max_distance_mm, voxel_mm, margin_mm
+        ICP correspondence distance, automatic mode's feature scale, and the
+        margin of the pCT box meshed around the landmarks.
+
+    Returns
+    -------
+    dict
+        The report written to ``register_report.json``.
+    """
+    import trimesh
+
+    if (icp or automatic) and pct is None:
+        raise VictError("ICP refinement and automatic registration need the pCT; pass the pCT (--pct)")
+    fixed = read_fcsv(fixed_fcsv) if fixed_fcsv is not None else None
+    moving = read_fcsv(moving_fcsv) if moving_fcsv is not None else None
+    if not automatic and (fixed is None or moving is None):
+        raise VictError("landmark registration needs both landmarks_ct.fcsv and landmarks_rec_*.fcsv; "
+                        "place the landmarks or use automatic registration")
+    pairs = None
+    if fixed is not None and moving is not None:
+        pairs = pair_landmarks(fixed, moving, fixed_name=Path(fixed_fcsv).name,
+                               moving_name=Path(moving_fcsv).name)
+    mesh = read_stl(mesh_stl)
+    cameras = read_fcsv(cameras_fcsv)
+    if "origin" not in [lab.strip() for lab in cameras.labels]:
+        log.warning("%s: no point labelled 'origin'; the update's paper mode needs it", cameras_fcsv)
+
+    inputs = {"fixed": fixed_fcsv, "moving": moving_fcsv, "mesh": mesh_stl, "cameras": cameras_fcsv,
+              "pct": pct if isinstance(pct, (str, os.PathLike)) else None}
+    report: dict[str, Any] = {"mode": mode,
+                              "inputs": {k: None if v is None else str(v) for k, v in inputs.items()}}
+    surface = None
+    if icp or automatic:
+        ct = _load_ct(pct)
+        if fixed is None:
+            log.info("no pCT landmarks: meshing the whole pCT surface (slow on a whole head)")
+        surface = ct_surface(ct.hu, ct.origin, ct.spacing, ct.direction,
+                             around_lps=fixed.points_lps if fixed is not None else None, margin_mm=margin_mm)
+    if automatic:
+        rec_to_ct, fitness = register_automatic(mesh, surface, voxel_mm=voxel_mm, mode=mode)
+        report["method"] = "automatic"
+        report["automatic"] = {"fitness": fitness, "voxel_mm": voxel_mm}
+        if fitness < 0.5:
+            log.warning("automatic registration: only %.0f%% of the mesh lies near the pCT surface; check it "
+                        "in Slicer or place landmarks", 100 * fitness)
+    else:
+        labels, fixed_pts, moving_pts = pairs
+        rec_to_ct, _ = estimate_transform(moving_pts, fixed_pts, mode=mode)
+        report["method"] = "landmarks"
+        report["landmarks"] = registration_report(labels, fixed_pts, moving_pts, rec_to_ct, mode=mode)
+        if icp:
+            T_delta, fitness, rmse = refine_icp(apply_transform(rec_to_ct, mesh.vertices), surface,
+                                                max_distance_mm=icp_max_distance_mm, mode=mode)
+            rec_to_ct = T_delta @ rec_to_ct
+            report["method"] = "landmarks+icp"
+            report["icp"] = {"fitness": fitness, "inlier_rmse_mm": rmse,
+                             "max_distance_mm": icp_max_distance_mm, "delta": T_delta.tolist()}
+    scale = _transform_scale(rec_to_ct)
+    fre = None
+    if pairs is not None:
+        labels, fixed_pts, moving_pts = pairs
+        residuals = np.linalg.norm(apply_transform(rec_to_ct, moving_pts) - fixed_pts, axis=1)
+        fre = float(np.sqrt(np.mean(residuals ** 2)))
+        report["final_residuals_mm"] = {lab: float(r) for lab, r in zip(labels, residuals)}
+    report.update({"scale": scale, "fre_mm": fre, "rec_to_ct": rec_to_ct.tolist()})
+    transform_json = {"matrix": rec_to_ct.tolist(), "scale": scale, "mode": mode, "direction": "rec -> ct",
+                      "units": "rec units -> mm (LPS)", "method": report["method"], "fre_mm": fre,
+                      "tfm": "rec_to_ct.tfm holds the inverse (ct -> rec), ITK resampling convention"}
+
+    registered = trimesh.Trimesh(vertices=apply_transform(rec_to_ct, mesh.vertices), faces=mesh.faces,
+                                 process=False)
+    cams = Markups(labels=list(cameras.labels), points_lps=apply_transform(rec_to_ct, cameras.points_lps),
+                   descriptions=list(cameras.descriptions))
+    with atomic_dir(out_dir) as tmp:
+        write_stl(registered, tmp / "registered.stl")
+        write_fcsv(cams, tmp / "registered_cameras.fcsv")
+        write_itk_transform(rec_to_ct, tmp / "rec_to_ct.tfm")
+        (tmp / "rec_to_ct.json").write_text(json.dumps(transform_json, indent=2) + "\n", encoding="utf-8")
+        (tmp / "register_report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n",
+                                                  encoding="utf-8")
+    log.info("registered %s to the pCT (%s): scale %.4g mm/unit, FRE %s mm", mesh_stl, report["method"], scale,
+             "n/a" if fre is None else f"{fre:.3f}")
+    return report
