@@ -203,6 +203,24 @@ def test_landmarks_on_surface(ph):
         assert cube.max() > 0.5 > cube.min(), lm
 
 
+def test_landmarks_lie_on_their_own_side(ph):
+    # Each side's landmarks face that side's airway: LPS +x is the patient's left. A septum
+    # landmark found across the midline once revealed a septum only half as dense as tissue.
+    for lm in ph.landmarks():
+        assert np.sign(lm["xyz_lps"][0]) == (1 if lm["side"] == "L" else -1), lm
+        if "septum" in lm["label"]:
+            assert abs(lm["xyz_lps"][0]) < 3.0, lm
+
+
+def test_septum_is_solid_tissue():
+    fine = make_phantom(0, spacing_mm=0.5)
+    an = fine.params
+    air = fine.air_fraction("pre")
+    k, j, i = np.round(fine.lps_to_index(np.array([an.x_sep(an.y_pa + 20, an.z_floor + 9), an.y_pa + 20,
+                                                    an.z_floor + 9]))).astype(int)
+    assert air[k, j, i] == 0.0
+
+
 @pytest.mark.parametrize("stage", STAGES)
 def test_waypoints_clearance(ph, stage):
     air = ph.air_fraction(stage) >= 0.5

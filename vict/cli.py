@@ -44,7 +44,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     from vict.simulate.specimen import simulate_specimen
 
-    summary = simulate_specimen(args.out, seed=args.seed, preset=args.preset, specimen_id=args.id)
+    summary = simulate_specimen(args.out, seed=args.seed, preset=args.preset, specimen_id=args.id,
+                                workers=args.workers)
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -86,6 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default="default", choices=["default", "tiny"],
                    help="size: default (0.5 mm CT, 320x240 video) or tiny (1 mm, 160x120; for tests)")
     p.add_argument("--id", default=None, help="specimen id written into the DICOM identity (default: OUT's name)")
+    p.add_argument("--workers", type=int, default=2, help="processes that render the videos (default 2)")
 
     p = _add(sub, "sfm", _cmd_sfm, "structure from motion (COLMAP) on a folder of frames; writes OUT/cameras.json")
     p.add_argument("frames", metavar="FRAMES", help="folder of frames (PNG/JPEG)")

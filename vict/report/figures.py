@@ -17,7 +17,7 @@ import numpy as np
 from vict.errors import VictError
 from vict.fsutil import atomic_file
 
-__all__ = ["ct_slices_figure", "video_montage_figure", "orthogonal_slices", "read_video_frames"]
+__all__ = ["ct_slices_figure", "video_montage_figure", "orthogonal_slices", "read_video_frames", "resection_focus"]
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +47,24 @@ def _focus_index(ct, focus_lps) -> np.ndarray:
     ijk = np.linalg.solve(np.asarray(ct.direction) * np.asarray(ct.spacing), np.asarray(focus_lps) - ct.origin)
     zyx = np.round(ijk[::-1]).astype(int)
     return np.clip(zyx, 0, np.array(ct.hu.shape) - 1)
+
+
+def resection_focus(truth_dir: str | Path, intervals=("complete", "ethmoid", "maxillary"), side: str = "L"):
+    """LPS centroid of a synthetic specimen's resection (latest interval found), or None.
+
+    Slices through it show the operated sinuses rather than the midline septum.
+    """
+    from vict.io import read_image
+
+    for interval in intervals:
+        path = Path(truth_dir) / f"resection_{interval}_{side}.nrrd"
+        if path.is_file():
+            mask = read_image(path)
+            idx = np.argwhere(mask.hu > 0)
+            if len(idx):
+                ijk = idx.mean(0)[::-1]
+                return np.asarray(mask.origin) + np.asarray(mask.direction) @ (np.asarray(mask.spacing) * ijk)
+    return None
 
 
 def ct_slices_figure(pct: str | Path, interval_cts: Sequence[str | Path], out: str | Path, *, specimen: str = "",

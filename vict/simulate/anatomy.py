@@ -270,8 +270,9 @@ def _global_parts(an: Anatomy) -> list[Part]:
     def septum(x, y, z, h):
         u = x - an.x_sep(y, z)
         zt = an.z_sb(y) + 0.3
-        bound = union(_plane_box(0, y, z, (0, 0.0, an.z_floor - 1.0), (0, an.y_ch, an.z_ch_roof)),
-                      intersect(_plane_box(0, y, z, (0, 0.0, an.z_ch_roof - 1.0), (0, y_sf_max + 0.5, 99)),
+        # unbounded in x (a zero-width x range would cap the occupancy at 1/2)
+        bound = union(_plane_box(0, y, z, (-99, 0.0, an.z_floor - 1.0), (99, an.y_ch, an.z_ch_roof)),
+                      intersect(_plane_box(0, y, z, (-99, 0.0, an.z_ch_roof - 1.0), (99, y_sf_max + 0.5, 99)),
                                 z - zt))
         occ = slab(u, an.sep_half, h) * ramp(bound, h)
         # the anterior septum is cartilage (soft-tissue density); bone from 10 mm behind the aperture
