@@ -64,6 +64,51 @@ def _cmd_sfm(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_json(obj) -> None:
+    import json
+
+    print(json.dumps(obj, indent=2, default=str))
+
+
+def _cmd_frames(args: argparse.Namespace) -> int:
+    from vict.recon.frames import extract_frames
+
+    _print_json(extract_frames(args.source, args.out, every_n=args.every_n, working_width=args.width,
+                               blur_rel_threshold=args.blur, min_frames=args.min_frames))
+    return 0
+
+
+def _cmd_fuse(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from vict.recon.fuse import fuse_depth
+
+    depth = Path(args.depth)
+    depth = depth / "depth.npz" if depth.is_dir() else depth
+    sfm = Path(args.sfm)
+    cameras = sfm / "cameras.json" if sfm.is_dir() else sfm
+    _print_json(fuse_depth(depth, cameras, args.out, voxel_size=args.voxel_size))
+    return 0
+
+
+def _cmd_register(args: argparse.Namespace) -> int:
+    from vict.register import register_files
+
+    _print_json(register_files(args.fixed, args.moving, args.mesh, args.cameras, args.out, mode=args.mode,
+                               icp=args.icp, pct=args.pct, automatic=args.automatic))
+    return 0
+
+
+def _cmd_update(args: argparse.Namespace) -> int:
+    from vict.update import update_ct_files
+
+    if len(args.mesh) != len(args.cameras):
+        raise VictError(f"give one --cameras per --mesh (got {len(args.mesh)} meshes, {len(args.cameras)} camera files)")
+    _print_json(update_ct_files(args.pct, args.out, meshes=args.mesh, cameras=args.cameras, mode=args.mode,
+                                dilation_mm=args.dilation_mm, closing_mm=args.closing_mm))
+    return 0
+
+
 def _add(sub, name: str, func: Callable[[argparse.Namespace], int], help_: str) -> argparse.ArgumentParser:
     p = sub.add_parser(name, help=help_, description=help_)
     p.set_defaults(func=func)
@@ -94,6 +139,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", metavar="OUT")
     p.add_argument("--intrinsics", metavar="FILE", help="intrinsics.json: fx, fy, cx, cy, width, height, dist")
     p.add_argument("--matching", choices=["sequential", "exhaustive"], default="sequential")
+
+    p = _add(sub, "frames", _cmd_frames, "keep sharp frames of a video (or image folder), mask highlights and border")
+    p.add_argument("source", metavar="VIDEO_OR_DIR")
+    p.add_argument("out", metavar="OUT", help="folder for images/, masks/ and frames.json")
+    p.add_argument("--every-n", type=int, default=1, help="keep every n-th frame (default 1)")
+    p.add_argument("--width", type=int, default=320, help="working width in pixels; never upscaled (default 320)")
+    p.add_argument("--blur", type=float, default=0.35,
+                   help="drop frames sharper than this fraction of the median sharpness only (default 0.35)")
+    p.add_argument("--min-frames", type=int, default=8, help="fewest frames to keep (default 8)")
+
+    p = _add(sub, "fuse", _cmd_fuse, "TSDF fusion of depth maps into recon.stl and cameras.fcsv")
+    p.add_argument("depth", metavar="DEPTH", help="depth.npz or the NeRF stage's folder holding it")
+    p.add_argument("sfm", metavar="SFM", help="cameras.json or the SfM stage's folder holding it")
+    p.add_argument("out", metavar="OUT")
+    p.add_argument("--voxel-size", type=float, default=None, help="TSDF voxel in the cameras' units (default: auto)")
+
+    p = _add(sub, "register", _cmd_register, "register a reconstruction to the pCT by landmarks (similarity by default)")
+    p.add_argument("--fixed", required=True, metavar="CT.fcsv", help="landmarks on the pCT")
+    p.add_argument("--moving", metavar="REC.fcsv", help="the same labels placed on the reconstruction")
+    p.add_argument("--mesh", required=True, metavar="REC.stl")
+    p.add_argument("--cameras", required=True, metavar="CAMERAS.fcsv")
+    p.add_argument("out", metavar="OUT")
+    p.add_argument("--mode", choices=["similarity", "rigid"], default="similarity",
+                   help="similarity (COLMAP has no scale) or rigid for metric reconstructions")
+    p.add_argument("--icp", action="store_true", help="refine by ICP against the pCT surface (needs --pct)")
+    p.add_argument("--automatic", action="store_true", help="landmark-free: global features then ICP (needs --pct)")
+    p.add_argument("--pct", metavar="PCT", help="pCT for --icp / --automatic")
+
+    p = _add(sub, "update", _cmd_update, "set resected tissue to air: the viCT as a derived DICOM series")
+    p.add_argument("pct", metavar="PCT", help="pCT: DICOM folder, .nrrd or .nii.gz (never written)")
+    p.add_argument("out", metavar="OUT", help="folder of the viCT DICOM series")
+    p.add_argument("--mesh", action="append", required=True, metavar="STL",
+                   help="registered reconstruction (mm, LPS); repeat for both sides")
+    p.add_argument("--cameras", action="append", required=True, metavar="FCSV",
+                   help="registered camera centres with `origin`; one per --mesh")
+    p.add_argument("--mode", choices=["paper", "occlusion"], default="paper",
+                   help="paper: rays from one origin to every vertex; occlusion: from every camera to what it sees")
+    p.add_argument("--dilation-mm", type=float, default=0.5)
+    p.add_argument("--closing-mm", type=float, default=1.0)
     return parser
 
 
