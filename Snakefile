@@ -20,6 +20,7 @@ os.environ["PYTHONPATH"] = os.pathsep.join(
 include: "rules/common.smk"
 include: "rules/simulate.smk"
 include: "rules/figures.smk"
+include: "rules/recon.smk"
 
 
 rule all:

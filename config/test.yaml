@@ -7,6 +7,14 @@ ct:
   series_uid: null
 simulate:
   preset: tiny
+frames:
+  every_n: 1
+  working_width: 240
+  blur_rel_threshold: 0.35
+  min_frames: 8
+sfm:
+  matching: sequential
+  min_registered_fraction: 0.5
 figures:
   window: [400, 2000]
   montage_frames: 6

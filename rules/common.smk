@@ -76,4 +76,5 @@ def all_targets():
             f"{RESULTS}/figures/{spec.id}/ct_slices.png",
             f"{RESULTS}/figures/{spec.id}/video_montage.png",
         ]
+    targets += [f"{RESULTS}/recon/{s}/{i}_{side}/sfm" for s, i, side in STUDY.cases()]
     return targets

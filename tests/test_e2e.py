@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 
 import pytest
@@ -29,6 +30,11 @@ def test_outputs_of_every_rule(study):
         with Image.open(work / "results/figures/tiny01" / name) as img:
             assert img.width > 600 and img.height > 150
     assert (work / "results/benchmarks/simulate/tiny01.tsv").read_text().startswith("s\t")
+    recon = work / "results/recon/tiny01/complete_L"
+    frames = json.loads((recon / "frames/frames.json").read_text())
+    assert frames["kept"] >= 30
+    sfm = json.loads((recon / "sfm/sfm_report.json").read_text())
+    assert sfm["registered"] >= 0.8 * sfm["total"]
     assert (work / "results/logs/simulate/tiny01.log").is_file()
 
 

@@ -30,7 +30,7 @@ def test_layout_is_that_of_a_real_specimen(specimen):
         for side in SIDES:
             assert (out / f"video_{interval}_{side}.mp4").stat().st_size > 10_000
             assert (out / "truth" / f"cameras_{interval}_{side}.json").is_file()
-    assert summary["videos"]["complete_L"]["frames"] == 30
+    assert summary["videos"]["complete_L"]["frames"] == 40
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]  # no temporary folder left
 
 
@@ -57,9 +57,9 @@ def test_camera_centres_are_in_air_and_depths_match_poses(specimen):
     out, _ = specimen
     air = read_image(out / "truth/air_complete.nrrd")
     cams = json.loads((out / "truth/cameras_complete_L.json").read_text())
-    assert cams["units"] == "mm" and len(cams["frames"]) == 30
+    assert cams["units"] == "mm" and len(cams["frames"]) == 40
     depth = np.load(out / "truth/depth_complete_L.npz")["depth_mm"]
-    assert depth.shape == (30, 120, 160)
+    assert depth.shape == (40, 180, 240)
     finite = depth[np.isfinite(depth)]
     assert finite.size > 0.9 * depth.size and 0.5 < np.median(finite) < 40
     for frame in cams["frames"]:

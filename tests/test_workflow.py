@@ -28,6 +28,8 @@ def test_default_study_dag_lists_every_specimen(snakemake_bin):
     counts = job_counts(res.stdout)
     assert counts["simulate"] == 4
     assert counts["specimen_figures"] == 4
+    # 4 specimens x 3 intervals x 2 sides, the paper's design
+    assert counts["frames"] == counts["sfm"] == 24
     assert counts["all"] == 1
 
 
@@ -36,6 +38,7 @@ def test_test_config_dag_is_one_tiny_specimen(snakemake_bin):
     assert res.returncode == 0, res.stderr
     counts = job_counts(res.stdout)
     assert counts["simulate"] == 1 and counts["specimen_figures"] == 1
+    assert counts["frames"] == counts["sfm"] == 1
 
 
 def test_a_sheet_row_adds_that_specimens_jobs(snakemake_bin, tmp_path):
@@ -46,6 +49,7 @@ def test_a_sheet_row_adds_that_specimens_jobs(snakemake_bin, tmp_path):
     assert res.returncode == 0, res.stderr
     counts = job_counts(res.stdout)
     assert counts["simulate"] == 5 and counts["specimen_figures"] == 5
+    assert counts["frames"] == counts["sfm"] == 30
     assert "synth05" in res.stdout
 
 
@@ -95,6 +99,7 @@ def test_real_specimen_with_its_files_joins_the_dag(snakemake_bin, tmp_path):
     assert res.returncode == 0, res.stderr
     counts = job_counts(res.stdout)
     assert "simulate" not in counts and counts["specimen_figures"] == 1
+    assert counts["frames"] == counts["sfm"] == 2  # maxillary only, both sides
     # Without the video of one listed side, the run stops before any job and names the file.
     (root / "video_maxillary_R.mp4").unlink()
     res = dry_run(snakemake_bin, "--config", f"specimens={tmp_path / 'sheet.tsv'}")

@@ -51,16 +51,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_sfm(args: argparse.Namespace) -> int:
-    import json
+    from vict.recon.sfm import run_sfm_on_frames
 
-    from vict.recon.sfm import run_sfm
-
-    intrinsics = None
-    if args.intrinsics:
-        with open(args.intrinsics) as fh:
-            intrinsics = json.load(fh)
-    report = run_sfm(args.frames, args.out, intrinsics=intrinsics, matching=args.matching)
-    print(json.dumps(report, indent=2))
+    _print_json(run_sfm_on_frames(args.frames, args.out, intrinsics_path=args.intrinsics, matching=args.matching))
     return 0
 
 
@@ -130,14 +123,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", metavar="OUT", help="folder to create (replaced atomically when complete)")
     p.add_argument("--seed", type=int, default=0, help="seed of anatomy, surgery and video (default 0)")
     p.add_argument("--preset", default="default", choices=["default", "tiny"],
-                   help="size: default (0.5 mm CT, 320x240 video) or tiny (1 mm, 160x120; for tests)")
+                   help="size: default (0.5 mm CT, 320x240 video) or tiny (1 mm, 240x180; for tests)")
     p.add_argument("--id", default=None, help="specimen id written into the DICOM identity (default: OUT's name)")
     p.add_argument("--workers", type=int, default=2, help="processes that render the videos (default 2)")
 
     p = _add(sub, "sfm", _cmd_sfm, "structure from motion (COLMAP) on a folder of frames; writes OUT/cameras.json")
-    p.add_argument("frames", metavar="FRAMES", help="folder of frames (PNG/JPEG)")
+    p.add_argument("frames", metavar="FRAMES", help="the frames stage's folder (its images/), or a folder of PNG/JPEG")
     p.add_argument("out", metavar="OUT")
-    p.add_argument("--intrinsics", metavar="FILE", help="intrinsics.json: fx, fy, cx, cy, width, height, dist")
+    p.add_argument("--intrinsics", metavar="FILE",
+                   help="intrinsics.json of the source video (fx, fy, cx, cy, width, height, dist); scaled to the frames")
     p.add_argument("--matching", choices=["sequential", "exhaustive"], default="sequential")
 
     p = _add(sub, "frames", _cmd_frames, "keep sharp frames of a video (or image folder), mask highlights and border")

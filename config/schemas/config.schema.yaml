@@ -38,6 +38,22 @@ properties:
         type: string
         enum: [default, tiny]
         default: default
+  frames:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      every_n: {type: integer, minimum: 1, default: 1}
+      working_width: {type: integer, minimum: 32, default: 320}
+      blur_rel_threshold: {type: number, minimum: 0, maximum: 1, default: 0.35}
+      min_frames: {type: integer, minimum: 3, default: 8}
+  sfm:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      matching: {type: string, enum: [sequential, exhaustive], default: sequential}
+      min_registered_fraction: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
   figures:
     type: object
     additionalProperties: false

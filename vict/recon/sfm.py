@@ -35,7 +35,7 @@ import numpy as np
 from vict.errors import VictError
 from vict.fsutil import atomic_dir
 
-__all__ = ["run_sfm", "IMAGE_SUFFIXES"]
+__all__ = ["run_sfm", "run_sfm_on_frames", "IMAGE_SUFFIXES"]
 
 log = logging.getLogger(__name__)
 
@@ -249,3 +249,30 @@ def _keypoints_per_image(pycolmap, database: Path) -> dict[str, int]:
         return {im.name: int(db.num_keypoints_for_image(im.image_id)) for im in db.read_all_images()}
     finally:
         db.close()
+
+
+def run_sfm_on_frames(frames_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
+                      intrinsics_path: str | os.PathLike | None = None, **options) -> dict:
+    """:func:`run_sfm` on the output of the frames stage (or any folder of images).
+
+    ``frames_dir/images/`` is used when present. Intrinsics of the source video
+    (``intrinsics.json``) are scaled to the working frames with the scale recorded
+    in ``frames_dir/frames.json``, so COLMAP sees the intrinsics of the images it reads.
+    """
+    from vict.recon.frames import scale_intrinsics
+
+    frames_dir = Path(frames_dir)
+    image_dir = frames_dir / "images" if (frames_dir / "images").is_dir() else frames_dir
+    intrinsics = None
+    if intrinsics_path:
+        try:
+            intrinsics = json.loads(Path(intrinsics_path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise VictError(f"{intrinsics_path}: cannot read intrinsics ({exc}); expected JSON with "
+                            "fx, fy, cx, cy, width, height, dist") from None
+        frames_json = frames_dir / "frames.json"
+        if frames_json.is_file():
+            scale = json.loads(frames_json.read_text()).get("scale", 1.0)
+            if scale != 1.0:
+                intrinsics = scale_intrinsics(intrinsics, scale)
+    return run_sfm(image_dir, out_dir, intrinsics=intrinsics, **options)

@@ -33,7 +33,9 @@ class Preset:
 
 PRESETS: dict[str, Preset] = {
     "default": Preset("default", spacing_mm=0.5, video_width=320, video_height=240, n_frames=80, fps=10.0),
-    "tiny": Preset("tiny", spacing_mm=1.0, video_width=160, video_height=120, n_frames=30, fps=10.0),
+    # 240x180 is the smallest size at which SfM still registers most frames of the 1 mm phantom
+    # (160x120 registered under half: too few SIFT keypoints).
+    "tiny": Preset("tiny", spacing_mm=1.0, video_width=240, video_height=180, n_frames=40, fps=10.0),
 }
 
 

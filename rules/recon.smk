@@ -1,0 +1,63 @@
+# Reconstruction of each interval x side from its video (DESIGN §6): frames, SfM, NeRF, fusion.
+
+RECON = f"{RESULTS}/recon/{{specimen}}/{{interval}}_{{side}}"
+
+
+def video_of(wildcards):
+    """The video (or frames folder) of one interval and side."""
+    spec = SPECIMENS[wildcards.specimen]
+    root = specimen_root(spec.id)
+    frames = f"{root}/frames_{wildcards.interval}_{wildcards.side}"
+    if not spec.synthetic and Path(frames).is_dir():
+        return frames
+    return f"{root}/video_{wildcards.interval}_{wildcards.side}.mp4"
+
+
+def intrinsics_of(wildcards):
+    """intrinsics.json of a specimen when it has one (synthetic specimens always do)."""
+    spec = SPECIMENS[wildcards.specimen]
+    path = f"{specimen_root(spec.id)}/intrinsics.json"
+    return [path] if spec.synthetic or Path(path).is_file() else []
+
+
+rule frames:
+    input:
+        video=video_of,
+    output:
+        directory(f"{RECON}/frames"),
+    params:
+        **config["frames"],
+    log:
+        f"{RESULTS}/logs/frames/{{specimen}}_{{interval}}_{{side}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/frames/{{specimen}}_{{interval}}_{{side}}.tsv"
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=10,
+    conda:
+        "../envs/vict.yaml"
+    script:
+        "../scripts/frames.py"
+
+
+rule sfm:
+    input:
+        frames=f"{RECON}/frames",
+        intrinsics=intrinsics_of,
+    output:
+        directory(f"{RECON}/sfm"),
+    params:
+        **config["sfm"],
+    log:
+        f"{RESULTS}/logs/sfm/{{specimen}}_{{interval}}_{{side}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/sfm/{{specimen}}_{{interval}}_{{side}}.tsv"
+    threads: 2
+    resources:
+        mem_mb=4000,
+        runtime=30,
+    conda:
+        "../envs/vict.yaml"
+    script:
+        "../scripts/sfm.py"
