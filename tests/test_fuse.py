@@ -9,7 +9,8 @@ import pytest
 
 from vict.errors import VictError
 from vict.io import read_fcsv, read_stl
-from vict.recon.fuse import camera_centres, fuse_depth
+from vict.geometry import camera_centres
+from vict.recon.fuse import fuse_depth
 
 W, H = 80, 60
 

@@ -35,19 +35,14 @@ from pathlib import Path
 import numpy as np
 
 from vict.errors import VictError
+from vict.geometry import camera_centres
 from vict.fsutil import atomic_dir
 
-__all__ = ["fuse_depth", "camera_centres", "camera_origin"]
+__all__ = ["fuse_depth", "camera_origin"]
 
 log = logging.getLogger(__name__)
 
 _BLOCK_RESOLUTION = 8  # voxels per block side; 8^3 voxels x 8 bytes = 4 kB a block
-
-
-def camera_centres(cam_from_world: np.ndarray) -> np.ndarray:
-    """Camera centres c = -R^T t (N, 3) of poses ``cam_from_world`` (N, 4, 4)."""
-    T = np.asarray(cam_from_world, dtype=np.float64).reshape(-1, 4, 4)
-    return -np.einsum("nji,nj->ni", T[:, :3, :3], T[:, :3, 3])
 
 
 def camera_origin(centres: np.ndarray) -> int:

@@ -40,9 +40,11 @@ SIDES = ("L", "R")
 
 
 def intrinsics_for(width: int, height: int, fov_deg: float) -> dict:
-    """Pinhole intrinsics (COLMAP/OpenCV convention, principal point at the image centre) for a horizontal FOV."""
-    fx = (width / 2.0) / np.tan(np.radians(fov_deg) / 2.0)
-    return {"fx": float(fx), "fy": float(fx), "cx": width / 2.0, "cy": height / 2.0,
+    """intrinsics.json of the rendered videos (the renderer's pinhole K; COLMAP pixel-centre convention)."""
+    from vict.simulate.endoscopy import intrinsics_matrix
+
+    K = intrinsics_matrix(width, height, fov_deg)
+    return {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
             "width": int(width), "height": int(height), "dist": [0.0, 0.0, 0.0, 0.0], "model": "PINHOLE"}
 
 

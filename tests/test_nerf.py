@@ -1,0 +1,148 @@
+"""NeRF building blocks: hash and SH encodings, volume rendering weights, determinism, errors."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from vict.errors import VictError  # noqa: E402
+from vict.recon import nerf as N  # noqa: E402
+from vict.recon.nerf_stage import preset, run_nerf_stage  # noqa: E402
+
+
+def test_hash_encoding_shape_and_vertex_value():
+    torch.manual_seed(0)
+    enc = N.HashEncoding(levels=4, log2_table_size=10, features=2, base_resolution=4, max_resolution=32)
+    with torch.no_grad():
+        enc.table.uniform_(-1, 1)
+    x = torch.rand(7, 3)
+    assert enc(x).shape == (7, 8)
+    # A point on a vertex of every level's grid (0.5 is one for even resolutions) returns the
+    # vertex's table entry exactly, one per level.
+    res = enc.resolution.long()
+    assert bool((res % 2 == 0).all())
+    p = torch.full((1, 3), 0.5)
+    ijk = (res[:, None] // 2).expand(-1, 3)
+    expected = enc.table[enc.vertex_index(ijk)].reshape(-1)
+    assert torch.allclose(enc(p)[0], expected, atol=1e-6)
+    # Levels 0-1 are dense (5^3, 9^3 <= 1024), the rest hashed: both paths are exercised.
+    assert enc.dense.tolist() == [True, True, False, False]
+
+
+def test_hash_encoding_continuous_and_differentiable():
+    torch.manual_seed(1)
+    enc = N.HashEncoding(levels=3, log2_table_size=8, features=2, base_resolution=4, max_resolution=16)
+    with torch.no_grad():
+        enc.table.uniform_(-1, 1)
+    x = torch.rand(50, 3) * 0.9 + 0.05
+    eps = 1e-5
+    diff = (enc(x + eps) - enc(x)).abs().max()
+    assert diff < 1e-2  # Lipschitz: at most ~ res * |table| * eps per axis
+    out = enc(x).sum()
+    out.backward()
+    g = enc.table.grad
+    assert g is not None and int((g.abs() > 0).any(1).sum()) > 20
+    # Trilinear weights sum to one, so each point spreads unit gradient per level and feature.
+    assert math.isclose(float(g.sum()), 50 * 3 * 2, rel_tol=1e-4)
+
+
+def test_sh_values_and_orthonormality():
+    d = torch.tensor([[0.0, 0.0, 1.0], [0.6, 0.0, 0.8], [0.0, -1.0, 0.0]])
+    y = N.sh_encoding(d, degree=4)
+    assert y.shape == (3, 16)
+    assert torch.allclose(y[:, 0], torch.full((3,), 0.28209479), atol=1e-7)
+    c1 = math.sqrt(3.0 / (4.0 * math.pi))
+    assert torch.allclose(y[:, 1:4], c1 * torch.stack([-d[:, 1], d[:, 2], -d[:, 0]], 1), atol=1e-6)
+    assert N.sh_encoding(d, degree=2).shape == (3, 4)
+    # Orthonormality by quadrature on a Fibonacci sphere: (4 pi / M) sum Y_i Y_j = I.
+    m = 20000
+    k = torch.arange(m, dtype=torch.float64) + 0.5
+    z = 1 - 2 * k / m
+    phi = math.pi * (1 + 5 ** 0.5) * k
+    r = torch.sqrt(1 - z * z)
+    pts = torch.stack([r * torch.cos(phi), r * torch.sin(phi), z], 1)
+    Y = N.sh_encoding(pts, degree=4)
+    gram = (4 * math.pi / m) * Y.T @ Y
+    assert torch.allclose(gram, torch.eye(16, dtype=torch.float64), atol=2e-3)
+
+
+def test_volume_weights_hand_computed():
+    sigma = torch.tensor([[1.0, 2.0, 0.5]])
+    delta = torch.tensor([[0.5, 0.25, 1.0]])
+    w, trans = N.volume_weights(sigma, delta)
+    # tau = 0.5, 0.5, 0.5: T = 1, e^-0.5, e^-1; w = T (1 - e^-0.5).
+    a = 1 - math.exp(-0.5)
+    assert torch.allclose(trans, torch.tensor([[1.0, math.exp(-0.5), math.exp(-1.0)]]), atol=1e-6)
+    assert torch.allclose(w, torch.tensor([[a, math.exp(-0.5) * a, math.exp(-1.0) * a]]), atol=1e-6)
+    assert math.isclose(float(w.sum()), 1 - math.exp(-1.5), rel_tol=1e-6)
+
+
+def _toy_rays(n=2000, seed=0):
+    """Rays from a sphere of cameras towards the cube centre, coloured by direction."""
+    g = np.random.default_rng(seed)
+    d = g.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o = 0.5 - 0.45 * d
+    rgb = 0.5 + 0.4 * np.sign(o - 0.5)
+    t = lambda a: torch.as_tensor(np.asarray(a, np.float32))  # noqa: E731
+    return N.RayBatch(origins=t(o), dirs=t(d), near=t(np.full(n, 0.01)), far=t(np.full(n, 0.9)),
+                      z_per_t=t(np.ones(n)), rgb=t(rgb), mask=torch.ones(n, dtype=torch.bool))
+
+
+def _train_tiny(rays, lr=1e-2, iterations=30):
+    torch.manual_seed(3)
+    field = N.NerfField(levels=4, log2_table_size=10, max_resolution=32, hidden=8)
+    occ = N.OccupancyGrid(resolution=16)
+    res = N.train_field(field, rays, iterations=iterations, batch_rays=128, n_samples=16, lr=lr, lambda_d=0.0,
+                        occupancy=occ, generator=torch.Generator().manual_seed(3), occ_every=8, occ_warmup=8,
+                        log_every=10)
+    return field, res
+
+
+def test_training_is_deterministic_and_learns():
+    rays = _toy_rays()
+    f1, r1 = _train_tiny(rays)
+    f2, r2 = _train_tiny(rays)
+    assert r1.loss == r2.loss
+    for a, b in zip(f1.parameters(), f2.parameters(), strict=True):
+        assert torch.equal(a, b)
+    assert r1.loss[-1] < r1.loss[0]
+
+
+def test_nan_loss_raises_clear_error():
+    rays = _toy_rays(500)
+    rays.rgb[:] = float("nan")
+    with pytest.raises(VictError, match=r"diverged at iteration 0 \(loss nan\); lower the learning rate"):
+        _train_tiny(rays, iterations=3)
+
+
+def test_render_rays_depth_of_a_wall():
+    """A field that is an opaque slab x > 0.6 renders the slab's colour at depth 0.6 - o_x."""
+
+    class Slab(torch.nn.Module):
+        def forward(self, x, d):
+            sigma = torch.where(x[:, 0] > 0.6, 1e3, 0.0)
+            return sigma, torch.full((x.shape[0], 3), 0.25)
+
+    o = torch.tensor([[0.1, 0.5, 0.5]]).repeat(4, 1)
+    d = torch.tensor([[1.0, 0.0, 0.0]]).repeat(4, 1)
+    out = N.render_rays(Slab(), o, d, torch.full((4,), 0.01), torch.full((4,), 0.9), n_samples=512)
+    assert torch.allclose(out.opacity, torch.ones(4), atol=1e-3)
+    assert torch.allclose(out.rgb, torch.full((4, 3), 0.25), atol=1e-3)
+    assert torch.allclose(out.depth, torch.full((4,), 0.5), atol=3e-3)
+    assert torch.allclose(out.depth_median, torch.full((4,), 0.5), atol=3e-3)
+
+
+def test_stage_refuses_few_frames(tmp_path):
+    (tmp_path / "sfm").mkdir()
+    cams = {"width": 8, "height": 6, "K": np.eye(3).tolist(), "units": "colmap",
+            "frames": [{"name": f"f{i}", "cam_from_world": np.eye(4).tolist()} for i in range(3)]}
+    (tmp_path / "sfm" / "cameras.json").write_text(json.dumps(cams))
+    with pytest.raises(VictError, match="only 3 registered frames"):
+        run_nerf_stage(tmp_path / "frames", tmp_path / "sfm", tmp_path / "out", config=preset("tiny"))
+    assert not (tmp_path / "out").exists()

@@ -1,0 +1,626 @@
+"""A small instant-NGP style NeRF in plain PyTorch: encodings, field, volume renderer, trainer.
+
+F(x, d) -> (sigma, c). Position goes through a multi-resolution hash encoding (Müller et al.,
+"Instant Neural Graphics Primitives", SIGGRAPH 2022), the view direction through real spherical
+harmonics; a density MLP maps the position code to log-density and geometry features, a colour
+MLP maps those features and the direction code to RGB. Rendering is the discrete volume
+rendering of Mildenhall et al. (NeRF, ECCV 2020):
+
+    C = sum_k T_k (1 - exp(-sigma_k delta_k)) c_k,   T_k = exp(-sum_{j<k} sigma_j delta_j).
+
+Sampling (coarse to fine) uses an occupancy grid: a coarse boolean grid over the unit cube,
+refreshed from the field during training, defines a piecewise-constant density of samples
+along each ray; ``n_samples`` points are drawn from it by stratified inverse-CDF sampling, so a
+fixed number of field evaluations lands in occupied space (empty space is skipped) and every
+tensor keeps a fixed shape (friendly to ``torch.compile``). Each sample's interval length is
+the occupied length it stands for, ``delta_k = 1 / (K p(t_k))``, i.e. uniform steps through
+occupied space, as ray marching with empty-space skipping takes them. Occupied cells are
+treated as semi-opaque when building that density (transmittance 1/e per 3 cells), so samples
+gather at the first occupied stretch of a ray instead of in never-seen space behind a wall.
+
+Geometry: the scene lives in the unit cube [0, 1]^3 (see :class:`SceneBox`); rays are
+``o + t d`` with unit ``d`` in cube units; ``t`` converts to a camera z-depth with the
+per-ray factor ``z_per_t`` = cos of the angle between the ray and the optical axis.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+
+from vict.errors import VictError
+
+if TYPE_CHECKING:
+    import torch
+
+__all__ = ["HashEncoding", "FrequencyEncoding", "sh_encoding", "NerfField", "OccupancyGrid", "SceneBox",
+           "RenderOutput", "render_rays", "volume_weights", "RayBatch", "TrainResult", "train_field",
+           "render_image", "resolve_device", "psnr"]
+
+log = logging.getLogger(__name__)
+
+# The spatial hash of instant-NGP: XOR of coordinates times large primes (the first is 1 so
+# that neighbouring x share cache lines).
+_PRIMES = (1, 2654435761, 805459861)
+_OCC_DEPTH_CELLS = 3.0
+_PRIMES32 = tuple(p - (1 << 32) if p >= 1 << 31 else p for p in _PRIMES)
+
+# Real spherical-harmonics constants (orthonormal on the sphere, Condon-Shortley phase).
+_C0 = 0.28209479177387814
+_C1 = 0.4886025119029199
+_C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792, 0.5462742152960396)
+_C3 = (-0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.3731763325901154, -0.4570457994644658,
+       1.445305721320277, -0.5900435899266435)
+
+
+def resolve_device(device: str) -> "torch.device":
+    """``"auto"`` -> CUDA when available, else CPU; ``"cpu"`` / ``"cuda"`` as given."""
+    import torch
+
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device not in ("cpu", "cuda"):
+        raise ValueError(f"device must be 'auto', 'cpu' or 'cuda', got {device!r}")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise VictError("NeRF device 'cuda' requested but torch sees no CUDA device; use device='auto' or 'cpu'")
+    return torch.device(device)
+
+
+def _module_base():
+    import torch
+
+    return torch.nn.Module
+
+
+class HashEncoding(_module_base()):
+    """Multi-resolution hash encoding of points in the unit cube.
+
+    Level l has resolution ``N_l = floor(N_min * b^l)`` with ``b = exp((ln N_max - ln N_min) / (L - 1))``.
+    A point's feature at level l is the trilinear interpolation of the table entries of the 8
+    vertices of its cell; a vertex (i, j, k) indexes the table densely, ``i + j (N_l+1) + k (N_l+1)^2``,
+    when the level's grid fits the table, else by the spatial hash
+    ``(i * 1) XOR (j * 2654435761) XOR (k * 805459861) mod T``. Features of all levels are concatenated.
+
+    Parameters
+    ----------
+    levels
+        Number of levels L.
+    log2_table_size
+        T = 2^log2_table_size entries per level.
+    features
+        F features per entry; the output has L * F channels.
+    base_resolution, max_resolution
+        N_min and N_max.
+    """
+
+    def __init__(self, *, levels: int = 16, log2_table_size: int = 15, features: int = 2,
+                 base_resolution: int = 16, max_resolution: int = 512) -> None:
+        import torch
+
+        super().__init__()
+        if levels < 1 or features < 1 or log2_table_size < 4:
+            raise ValueError("need levels >= 1, features >= 1, log2_table_size >= 4")
+        self.levels, self.features = levels, features
+        self.table_size = 1 << log2_table_size
+        growth = math.exp((math.log(max_resolution) - math.log(base_resolution)) / max(levels - 1, 1))
+        res = [int(math.floor(base_resolution * growth ** lv)) for lv in range(levels)]
+        self.register_buffer("resolution", torch.tensor(res, dtype=torch.float32), persistent=False)
+        dense = [(r + 1) ** 3 <= self.table_size for r in res]
+        self.register_buffer("dense", torch.tensor(dense), persistent=False)
+        self.register_buffer("stride", torch.tensor([r + 1 for r in res], dtype=torch.int64), persistent=False)
+        self.register_buffer("offset", torch.arange(levels, dtype=torch.int64) * self.table_size, persistent=False)
+        # Small uniform init as instant-NGP: the field starts near zero and smooth.
+        self.table = torch.nn.Parameter(torch.empty(levels * self.table_size, features).uniform_(-1e-4, 1e-4))
+
+    @property
+    def out_dim(self) -> int:
+        return self.levels * self.features
+
+    def vertex_index(self, ijk: "torch.Tensor") -> "torch.Tensor":
+        """Row of the flat table for integer vertices ``ijk`` [..., L, 3] (one vertex per level)."""
+        import torch
+
+        stride = self.stride.view(-1, 1)
+        dense_idx = ijk[..., 0] + ijk[..., 1] * stride[:, 0] + ijk[..., 2] * stride[:, 0] ** 2
+        hashed = (ijk[..., 0] * _PRIMES[0]) ^ (ijk[..., 1] * _PRIMES[1]) ^ (ijk[..., 2] * _PRIMES[2])
+        idx = torch.where(self.dense, dense_idx, hashed) & (self.table_size - 1)
+        return idx + self.offset
+
+    def forward(self, x: "torch.Tensor") -> "torch.Tensor":
+        """Encode points ``x`` [B, 3] in [0, 1]^3 (clamped) -> [B, L * F]."""
+        import torch
+
+        x = x.clamp(0.0, 1.0)
+        b = x.shape[0]
+        pos = x[:, None, :] * self.resolution[None, :, None]  # [B, L, 3]
+        cell = torch.floor(pos)
+        frac = pos - cell
+        # Per axis, the two vertex coordinates of the cell [B, L, 3, 2]; the 8 corners are their
+        # combinations, so the hash (XOR) and the dense index (sum) are built by broadcasting
+        # three [B, L, 2] factors instead of hashing 8 x 3 coordinates (4x less work).
+        # int32 arithmetic wraps modulo 2^32, which leaves the low bits that index the table
+        # exact, and halves the memory traffic that bounds this step on a CPU.
+        lo = cell.to(torch.int32)
+        v = torch.stack([lo, lo + 1], -1)
+        stride = self.stride.view(1, -1, 1).to(torch.int32)
+        hx, hy, hz = v[:, :, 0] * _PRIMES32[0], v[:, :, 1] * _PRIMES32[1], v[:, :, 2] * _PRIMES32[2]
+        hashed = hx[..., :, None, None] ^ hy[..., None, :, None] ^ hz[..., None, None, :]
+        dx, dy, dz = v[:, :, 0], v[:, :, 1] * stride, v[:, :, 2] * stride * stride
+        dense_idx = dx[..., :, None, None] + dy[..., None, :, None] + dz[..., None, None, :]
+        idx = torch.where(self.dense.view(1, -1, 1, 1, 1), dense_idx, hashed) & (self.table_size - 1)
+        idx = (idx.long() + self.offset.view(1, -1, 1, 1, 1)).reshape(-1)
+        wts = torch.stack([1.0 - frac, frac], -1)  # [B, L, 3, 2]
+        w = (wts[:, :, 0, :, None, None] * wts[:, :, 1, None, :, None] * wts[:, :, 2, None, None, :])
+        # index_select's backward is index_add_ with int64 indices (int32 is much slower on CPU).
+        feats = torch.index_select(self.table, 0, idx).view(b, self.levels, 8, self.features)
+        return (feats * w.reshape(b, self.levels, 8, 1)).sum(2).reshape(b, -1)
+
+
+class FrequencyEncoding(_module_base()):
+    """NeRF's positional encoding [x, sin(2^k pi x), cos(2^k pi x)], k < octaves (the no-hash baseline)."""
+
+    def __init__(self, *, octaves: int = 10) -> None:
+        import torch
+
+        super().__init__()
+        self.register_buffer("freqs", (2.0 ** torch.arange(octaves, dtype=torch.float32)) * math.pi,
+                             persistent=False)
+
+    @property
+    def out_dim(self) -> int:
+        return 3 + 6 * len(self.freqs)
+
+    def forward(self, x: "torch.Tensor") -> "torch.Tensor":
+        import torch
+
+        arg = (x[:, :, None] * self.freqs).reshape(x.shape[0], -1)
+        return torch.cat([x, torch.sin(arg), torch.cos(arg)], -1)
+
+
+def sh_encoding(dirs: "torch.Tensor", degree: int = 4) -> "torch.Tensor":
+    """Real spherical harmonics of unit directions, bands l < ``degree`` -> [..., degree^2].
+
+    Ordering per band m = -l..l; constants are the orthonormal real SH with the Condon-Shortley
+    phase (as in instant-NGP and Plenoxels): Y_0^0 = 0.28209479,
+    (Y_1^-1, Y_1^0, Y_1^1) = sqrt(3 / (4 pi)) (-y, z, -x), and so on up to l = 3.
+
+    Parameters
+    ----------
+    dirs
+        [..., 3] unit vectors.
+    degree
+        1 to 4 bands.
+    """
+    import torch
+
+    if not 1 <= degree <= 4:
+        raise ValueError(f"degree must be 1..4, got {degree}")
+    x, y, z = dirs[..., 0], dirs[..., 1], dirs[..., 2]
+    out = [torch.full_like(x, _C0)]
+    if degree > 1:
+        out += [-_C1 * y, _C1 * z, -_C1 * x]
+    if degree > 2:
+        xx, yy, zz = x * x, y * y, z * z
+        out += [_C2[0] * x * y, _C2[1] * y * z, _C2[2] * (2.0 * zz - xx - yy), _C2[3] * x * z,
+                _C2[4] * (xx - yy)]
+    if degree > 3:
+        out += [_C3[0] * y * (3.0 * xx - yy), _C3[1] * x * y * z, _C3[2] * y * (4.0 * zz - xx - yy),
+                _C3[3] * z * (2.0 * zz - 3.0 * xx - 3.0 * yy), _C3[4] * x * (4.0 * zz - xx - yy),
+                _C3[5] * z * (xx - yy), _C3[6] * x * (xx - 3.0 * yy)]
+    return torch.stack(out, -1)
+
+
+def _mlp(n_in: int, hidden: int, n_out: int, layers: int):
+    import torch
+
+    mods, d = [], n_in
+    for _ in range(layers):
+        mods += [torch.nn.Linear(d, hidden), torch.nn.ReLU()]
+        d = hidden
+    mods.append(torch.nn.Linear(d, n_out))
+    return torch.nn.Sequential(*mods)
+
+
+class NerfField(_module_base()):
+    """F(x, d) -> (sigma, rgb): position encoding -> density MLP -> (log sigma, geometry features);
+    features + SH(d) -> colour MLP -> sigmoid RGB. Density is a truncated exponential
+    ``exp(clamp(s, max=11))`` (instant-NGP's activation; the clamp keeps it finite).
+
+    Parameters
+    ----------
+    encoding
+        ``"hash"`` (:class:`HashEncoding`) or ``"frequency"`` (:class:`FrequencyEncoding`, the baseline).
+    levels, log2_table_size, features, max_resolution
+        Hash-grid settings.
+    octaves
+        Frequency-encoding octaves.
+    hidden, layers
+        Width and number of hidden layers of both MLPs.
+    geo_features
+        Geometry features passed from the density to the colour MLP.
+    sh_degree
+        Bands of the direction encoding.
+    """
+
+    def __init__(self, *, encoding: Literal["hash", "frequency"] = "hash", levels: int = 16,
+                 log2_table_size: int = 15, features: int = 2, max_resolution: int = 512, octaves: int = 10,
+                 hidden: int = 24, layers: int = 1, geo_features: int = 15, sh_degree: int = 4) -> None:
+        super().__init__()
+        if encoding == "hash":
+            self.encoder = HashEncoding(levels=levels, log2_table_size=log2_table_size, features=features,
+                                        max_resolution=max_resolution)
+        elif encoding == "frequency":
+            self.encoder = FrequencyEncoding(octaves=octaves)
+        else:
+            raise ValueError(f"encoding must be 'hash' or 'frequency', got {encoding!r}")
+        self.sh_degree = sh_degree
+        self.density_mlp = _mlp(self.encoder.out_dim, hidden, 1 + geo_features, layers)
+        self.color_mlp = _mlp(geo_features + sh_degree ** 2, hidden, 3, layers + 1)
+
+    def density(self, x: "torch.Tensor") -> "torch.Tensor":
+        """sigma [B] at points ``x`` [B, 3] in the unit cube."""
+        import torch
+
+        return torch.exp(self.density_mlp(self.encoder(x))[:, 0].clamp(max=11.0))
+
+    def forward(self, x: "torch.Tensor", d: "torch.Tensor") -> tuple["torch.Tensor", "torch.Tensor"]:
+        """sigma [B] and rgb [B, 3] at points ``x`` [B, 3] seen along unit directions ``d`` [B, 3]."""
+        import torch
+
+        h = self.density_mlp(self.encoder(x))
+        sigma = torch.exp(h[:, 0].clamp(max=11.0))
+        rgb = torch.sigmoid(self.color_mlp(torch.cat([h[:, 1:], sh_encoding(d, self.sh_degree)], -1)))
+        return sigma, rgb
+
+
+@dataclass
+class SceneBox:
+    """Similarity from world (SfM units) to the unit cube: ``x_unit = (x_world - lo) * scale``."""
+
+    lo: np.ndarray
+    """(3,) world corner mapped to the origin."""
+    scale: float
+    """Unit-cube units per world unit."""
+
+    @classmethod
+    def from_points(cls, pts_world: np.ndarray, *, margin: float = 0.05) -> "SceneBox":
+        """The cube that holds ``pts_world`` (N, 3), centred, with a relative margin."""
+        lo, hi = pts_world.min(0), pts_world.max(0)
+        side = float((hi - lo).max()) * (1.0 + 2.0 * margin)
+        if side <= 0:
+            raise VictError("cannot bound the scene: all camera centres and points coincide; check cameras.json")
+        centre = 0.5 * (lo + hi)
+        return cls(lo=centre - 0.5 * side, scale=1.0 / side)
+
+
+class OccupancyGrid:
+    """Coarse boolean grid over the unit cube marking where the field has density.
+
+    Updated every few iterations, instant-NGP style: a decayed running max of the density at
+    jittered cell centres (a quarter of the cells per update, all of them during warm-up);
+    a cell is occupied where it exceeds ``threshold`` (or the mean, if lower, so the grid
+    never empties).
+    """
+
+    def __init__(self, *, resolution: int = 64, device=None) -> None:
+        import torch
+
+        self.resolution = resolution
+        self.density = torch.zeros((resolution,) * 3, device=device)
+        self.occupied = torch.ones((resolution,) * 3, dtype=torch.bool, device=device)
+
+    @property
+    def occupied_fraction(self) -> float:
+        return float(self.occupied.float().mean())
+
+    def update(self, density_fn, *, generator: "torch.Generator", threshold: float, decay: float = 0.95,
+               all_cells: bool = False, chunk: int = 65536) -> None:
+        import torch
+
+        n = self.resolution
+        dev = self.density.device
+        flat = self.density.view(-1)
+        if all_cells:
+            cells = torch.arange(n ** 3, device=dev)
+        else:
+            cells = torch.randperm(n ** 3, generator=generator, device="cpu")[: n ** 3 // 4].to(dev)
+        ijk = torch.stack([cells // (n * n), (cells // n) % n, cells % n], -1).float()
+        x = (ijk + torch.rand(ijk.shape, generator=generator, device="cpu").to(dev)) / n
+        with torch.no_grad():
+            sig = torch.cat([density_fn(x[i:i + chunk]) for i in range(0, len(x), chunk)])
+        flat.mul_(decay)
+        flat[cells] = torch.maximum(flat[cells], sig)
+        thr = min(threshold, float(flat.mean()))
+        self.occupied = self.density > thr
+
+    def lookup(self, x: "torch.Tensor") -> "torch.Tensor":
+        """Occupied flag of points ``x`` [..., 3] in the unit cube (False outside)."""
+        n = self.resolution
+        ijk = (x * n).long()
+        inside = ((ijk >= 0) & (ijk < n)).all(-1)
+        ijk = ijk.clamp(0, n - 1)
+        return self.occupied[ijk[..., 0], ijk[..., 1], ijk[..., 2]] & inside
+
+
+@dataclass
+class RenderOutput:
+    """What :func:`render_rays` returns, per ray unless noted."""
+
+    rgb: "torch.Tensor"
+    """[R, 3] composited colour (background black)."""
+    depth: "torch.Tensor"
+    """[R] expected distance along the ray, sum_k w_k t_k / sum_k w_k (cube units)."""
+    depth_median: "torch.Tensor"
+    """[R] distance where the accumulated weight reaches half the opacity."""
+    weights: "torch.Tensor"
+    """[R, K] w_k = T_k (1 - exp(-sigma_k delta_k))."""
+    t: "torch.Tensor"
+    """[R, K] sample distances."""
+    opacity: "torch.Tensor"
+    """[R] sum_k w_k."""
+
+
+def volume_weights(sigma: "torch.Tensor", delta: "torch.Tensor") -> tuple["torch.Tensor", "torch.Tensor"]:
+    """Weights ``w_k = T_k (1 - exp(-sigma_k delta_k))`` and transmittance ``T_k = exp(-sum_{j<k} sigma_j delta_j)``.
+
+    ``sigma`` and ``delta`` are [R, K], samples ordered along each ray.
+    """
+    import torch
+
+    tau = sigma * delta
+    trans = torch.exp(-torch.cumsum(torch.cat([torch.zeros_like(tau[:, :1]), tau[:, :-1]], 1), 1))
+    return trans * (1.0 - torch.exp(-tau)), trans
+
+
+def _sample_along(origins, dirs, near, far, n_samples, occupancy, generator, perturb, n_candidates):
+    """Stratified inverse-CDF samples t [R, K] and their interval lengths delta [R, K]."""
+    import torch
+
+    r = origins.shape[0]
+    if perturb:
+        jitter = torch.rand(r, n_samples, generator=generator).to(origins.device)
+    else:
+        jitter = torch.full((r, n_samples), 0.5, device=origins.device)
+    return _sample_with_jitter(origins, dirs, near, far, n_samples, occupancy, jitter, n_candidates)
+
+
+def render_rays(field: "NerfField", origins: "torch.Tensor", dirs: "torch.Tensor", near: "torch.Tensor",
+                far: "torch.Tensor", *, n_samples: int = 48, occupancy: OccupancyGrid | None = None,
+                generator: "torch.Generator | None" = None, perturb: bool = False,
+                n_candidates: int = 128) -> RenderOutput:
+    """Volume-render rays ``o + t d`` (cube units, unit ``d``) between ``near`` and ``far`` [R].
+
+    Returns colour, expected and weight-median depth along the ray, weights, samples and opacity.
+    ``perturb`` jitters the strata (training); off, sampling is deterministic.
+    """
+    import torch
+
+    t, delta = _sample_along(origins, dirs, near, far, n_samples, occupancy, generator, perturb, n_candidates)
+    r, k = t.shape
+    pts = (origins[:, None, :] + dirs[:, None, :] * t[..., None]).reshape(-1, 3)
+    sigma, rgb = field(pts, dirs[:, None, :].expand(r, k, 3).reshape(-1, 3))
+    weights, _ = volume_weights(sigma.view(r, k), delta)
+    opacity = weights.sum(1)
+    rgb_out = (weights[..., None] * rgb.view(r, k, 3)).sum(1)
+    depth = (weights * t).sum(1) / opacity.clamp(min=1e-6)
+    cum = torch.cumsum(weights, 1)
+    med_idx = torch.searchsorted(cum.detach(), (0.5 * opacity.detach())[:, None].contiguous()).clamp(max=k - 1)
+    depth_median = torch.gather(t, 1, med_idx)[:, 0]
+    return RenderOutput(rgb=rgb_out, depth=depth, depth_median=depth_median, weights=weights, t=t,
+                        opacity=opacity)
+
+
+@dataclass
+class RayBatch:
+    """Every pixel ray of a set of views, flattened (cube units)."""
+
+    origins: "torch.Tensor"
+    """[R, 3]."""
+    dirs: "torch.Tensor"
+    """[R, 3] unit."""
+    near: "torch.Tensor"
+    """[R]."""
+    far: "torch.Tensor"
+    """[R]."""
+    z_per_t: "torch.Tensor"
+    """[R] camera z-depth per unit of t in world units: cos(angle to the optical axis) / scale."""
+    rgb: "torch.Tensor | None" = None
+    """[R, 3] target colours in [0, 1]."""
+    mask: "torch.Tensor | None" = None
+    """[R] bool, pixels that count in the colour loss."""
+    depth: "torch.Tensor | None" = None
+    """[R] target z-depth (world units), NaN where none."""
+
+
+def pixel_rays(K: np.ndarray, cam_from_world: np.ndarray, box: SceneBox, width: int, height: int, *,
+               near: float) -> dict[str, np.ndarray]:
+    """Rays of every pixel of one view (pixel centres at u + 0.5), in cube units, row-major [H * W].
+
+    ``near`` is in world units. ``far`` is where the ray leaves the unit cube.
+    """
+    u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    rays_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1).reshape(-1, 3)
+    norm = np.linalg.norm(rays_cam, axis=1)
+    rot = cam_from_world[:3, :3]
+    centre_w = -rot.T @ cam_from_world[:3, 3]
+    dirs = (rays_cam / norm[:, None]) @ rot  # world = R^T cam, as row vectors
+    origin = (centre_w - box.lo) * box.scale
+    # Slab test against [0, 1]^3 for the exit distance.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / np.where(np.abs(dirs) < 1e-12, 1e-12, dirs)
+        t0, t1 = (0.0 - origin) * inv, (1.0 - origin) * inv
+    near_c = near * box.scale
+    far = np.maximum(np.maximum(t0, t1).min(1), near_c + 1e-3)
+    return {"origins": np.broadcast_to(origin, dirs.shape).astype(np.float32), "dirs": dirs.astype(np.float32),
+            "near": np.full(len(dirs), near_c, np.float32), "far": far.astype(np.float32),
+            "z_per_t": (1.0 / norm / box.scale).astype(np.float32)}
+
+
+def psnr(pred: np.ndarray, target: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """Peak signal-to-noise ratio (dB) of images in [0, 1], over ``mask`` pixels if given."""
+    err = (np.asarray(pred, np.float64) - np.asarray(target, np.float64)) ** 2
+    if mask is not None:
+        err = err[np.asarray(mask, bool)]
+    mse = float(err.mean())
+    return float("inf") if mse == 0 else -10.0 * math.log10(mse)
+
+
+@dataclass
+class TrainResult:
+    """Log of one :func:`train_field` call."""
+
+    iterations: int
+    seconds: float
+    loss: list[float] = field(default_factory=list)
+    """Loss every ``log_every`` iterations."""
+    train_psnr: float = float("nan")
+    """PSNR of the colour term over the last ``log_every`` iterations."""
+    optimizer: object = None
+    """The Adam optimiser, to continue training in the next round."""
+
+
+def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_rays: int, n_samples: int,
+                lr: float, lambda_d: float, occupancy: OccupancyGrid | None, generator: "torch.Generator",
+                optimizer=None, start_iteration: int = 0, occ_every: int = 16, occ_warmup: int = 256,
+                log_every: int = 100, time_limit_s: float | None = None, step_fn=None,
+                callback=None) -> TrainResult:
+    """Optimise ``field_`` on ``rays`` with L = MSE(rgb) + lambda_d * L1(relative z-depth).
+
+    The depth term is the mean of |z - z*| / z* over rays with a finite target z* (stereo depth),
+    a relative error so that its weight does not depend on the SfM's arbitrary unit. Adam with
+    instant-NGP's betas (0.9, 0.99) and eps 1e-15; ``optimizer`` continues a previous one (rounds).
+
+    Raises
+    ------
+    VictError
+        When the loss becomes NaN (training diverged).
+    """
+    import torch
+
+    dev = rays.origins.device
+    params = list(field_.parameters())
+    if optimizer is None:
+        optimizer = torch.optim.Adam(params, lr=lr, betas=(0.9, 0.99), eps=1e-15)
+    n_rays = rays.origins.shape[0]
+    has_depth = rays.depth is not None and lambda_d > 0
+    step = step_fn or _make_step(field_, n_samples)
+    result = TrainResult(iterations=0, seconds=0.0)
+    start = time.perf_counter()
+    mse_acc, n_acc = 0.0, 0
+    grid_step = math.sqrt(3.0) / n_samples
+    for it in range(start_iteration, start_iteration + iterations):
+        if occupancy is not None and it % occ_every == 0:
+            occupancy.update(field_.density, generator=generator, threshold=0.01 / grid_step,
+                             all_cells=it < occ_warmup)
+        idx = torch.randint(0, n_rays, (batch_rays,), generator=generator).to(dev)
+        jitter = torch.rand(batch_rays, n_samples, generator=generator).to(dev)
+        target_d = rays.depth[idx] if has_depth else None
+        loss, mse = step(rays.origins[idx], rays.dirs[idx], rays.near[idx], rays.far[idx], rays.z_per_t[idx],
+                         rays.rgb[idx], rays.mask[idx], target_d, jitter, occupancy,
+                         lambda_d if has_depth else 0.0)
+        lv = float(loss.detach())
+        if not math.isfinite(lv):
+            raise VictError(f"NeRF training diverged at iteration {it} (loss {lv}); lower the learning rate "
+                            f"(NerfConfig.lr, now {lr:g}) or lambda_d ({lambda_d:g}), or check the input frames")
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        mse_acc += float(mse)
+        n_acc += 1
+        if (it + 1) % log_every == 0:
+            result.loss.append(lv)
+            result.train_psnr = -10.0 * math.log10(max(mse_acc / n_acc, 1e-12))
+            log.info("iteration %d: loss %.5f, train PSNR %.2f dB, occupied %.3f", it + 1, lv, result.train_psnr,
+                     occupancy.occupied_fraction if occupancy is not None else 1.0)
+            mse_acc, n_acc = 0.0, 0
+        result.iterations += 1
+        if callback is not None:
+            callback(it + 1, time.perf_counter() - start)
+        if time_limit_s is not None and time.perf_counter() - start > time_limit_s:
+            break
+    if n_acc:
+        result.train_psnr = -10.0 * math.log10(max(mse_acc / n_acc, 1e-12))
+    result.seconds = time.perf_counter() - start
+    result.optimizer = optimizer
+    return result
+
+
+def _make_step(field_: "NerfField", n_samples: int):
+    """The differentiable part of one iteration: render a batch and return (loss, colour MSE)."""
+    import torch
+
+    def step(origins, dirs, near, far, z_per_t, rgb, mask, target_d, jitter, occupancy, lambda_d):
+        t, delta = _sample_with_jitter(origins, dirs, near, far, n_samples, occupancy, jitter)
+        r, k = t.shape
+        pts = (origins[:, None, :] + dirs[:, None, :] * t[..., None]).reshape(-1, 3)
+        sigma, col = field_(pts, dirs[:, None, :].expand(r, k, 3).reshape(-1, 3))
+        weights, _ = volume_weights(sigma.view(r, k), delta)
+        pred = (weights[..., None] * col.view(r, k, 3)).sum(1)
+        m = mask.to(pred.dtype)
+        mse = (((pred - rgb) ** 2).mean(1) * m).sum() / m.sum().clamp(min=1.0)
+        loss = mse
+        if target_d is not None and lambda_d > 0:
+            z = (weights * t).sum(1) / weights.sum(1).clamp(min=1e-6) * z_per_t
+            ok = torch.isfinite(target_d)
+            safe = torch.where(ok, target_d, torch.ones_like(target_d))
+            rel = torch.where(ok, (z - safe).abs() / safe, torch.zeros_like(z))
+            loss = loss + lambda_d * rel.sum() / ok.sum().clamp(min=1)
+        return loss, mse.detach()
+
+    return step
+
+
+def _sample_with_jitter(origins, dirs, near, far, n_samples, occupancy, jitter, n_candidates: int = 128):
+    """:func:`_sample_along` with the strata jitter given (so the caller owns the random stream)."""
+    import torch
+
+    r = origins.shape[0]
+    edges = torch.linspace(0.0, 1.0, n_candidates + 1, device=origins.device)
+    span = (far - near)[:, None]
+    t_edges = near[:, None] + span * edges
+    if occupancy is None:
+        pdf = torch.ones(r, n_candidates, device=origins.device)
+    else:
+        mid = 0.5 * (t_edges[:, 1:] + t_edges[:, :-1])
+        occ = occupancy.lookup(origins[:, None, :] + dirs[:, None, :] * mid[..., None]).float()
+        # Treat occupied space as semi-opaque (transmittance 1/e per `_OCC_DEPTH_CELLS` cells), so
+        # samples gather at the first occupied stretch rather than in unseen space behind a wall.
+        occ_len = torch.cumsum(occ, 1) * (span / n_candidates) - occ * (span / n_candidates)
+        pdf = occ * torch.exp(-occ_len * occupancy.resolution / _OCC_DEPTH_CELLS) + 1e-3
+    pdf = pdf / pdf.sum(1, keepdim=True)
+    cdf = torch.cat([torch.zeros_like(pdf[:, :1]), torch.cumsum(pdf, 1)], 1)
+    cdf[:, -1] = 1.0
+    u = ((torch.arange(n_samples, device=origins.device) + jitter) / n_samples).contiguous()
+    bin_idx = torch.searchsorted(cdf, u, right=True).clamp(1, n_candidates) - 1
+    c0 = torch.gather(cdf, 1, bin_idx)
+    p = torch.gather(pdf, 1, bin_idx)
+    bin_w = span / n_candidates
+    t = torch.gather(t_edges, 1, bin_idx) + ((u - c0) / p).clamp(0.0, 1.0) * bin_w
+    return t, bin_w / (n_samples * p)
+
+
+def render_image(field_: "NerfField", rays: dict, *, n_samples: int, occupancy: OccupancyGrid | None,
+                 chunk: int = 8192) -> dict[str, np.ndarray]:
+    """Render flattened rays (a :func:`pixel_rays` dict of arrays) -> rgb [R, 3], z-depth and
+    weight-median z-depth [R] in world units, opacity [R]."""
+    import torch
+
+    dev = next(field_.parameters()).device
+    out = {"rgb": [], "depth": [], "depth_median": [], "opacity": []}
+    tens = {k: torch.as_tensor(np.ascontiguousarray(v)).to(dev) for k, v in rays.items()}
+    with torch.no_grad():
+        for i in range(0, tens["dirs"].shape[0], chunk):
+            sl = slice(i, i + chunk)
+            ro = render_rays(field_, tens["origins"][sl], tens["dirs"][sl], tens["near"][sl], tens["far"][sl],
+                             n_samples=n_samples, occupancy=occupancy)
+            zt = tens["z_per_t"][sl]
+            out["rgb"].append(ro.rgb.cpu())
+            out["depth"].append((ro.depth * zt).cpu())
+            out["depth_median"].append((ro.depth_median * zt).cpu())
+            out["opacity"].append(ro.opacity.cpu())
+    return {k: torch.cat(v).numpy() for k, v in out.items()}

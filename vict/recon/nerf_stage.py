@@ -1,0 +1,335 @@
+"""The NeRF stage: NeRF training and virtual-stereo depth in rounds (DESIGN §6 "NeRF", "Virtual stereo").
+
+Round 0 trains the field on colour only. After every round the field renders every registered
+view (colour, depth); the held-out views give PSNR. Unless the depth maps changed by less than
+``tol`` (median relative change against the previous round) or the round limit is reached,
+each training view gets a virtual-stereo depth map (:mod:`vict.recon.stereo`) at a baseline that
+grows by ``baseline_growth`` per round, and the next round trains with the depth term on.
+The stage's depth maps are the field's (dense) depth after the last round; ``depth_nerf`` keeps
+round 0's and ``depth_stereo`` the last stereo maps, so the refinement can be judged.
+
+Inputs: FRAMES/images/<name>.png (RGB), optional FRAMES/masks/<name>.png (255 = valid), and
+SFM/cameras.json ({"width","height","K","units","frames":[{"name","cam_from_world"}]}; an
+optional "points" list of (x, y, z) SfM points bounds the scene, else the camera path does).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from vict.errors import VictError
+from vict.fsutil import atomic_dir
+
+__all__ = ["NerfConfig", "preset", "run_nerf_stage", "load_views"]
+
+log = logging.getLogger(__name__)
+
+_MIN_FRAMES = 8
+
+
+@dataclass(frozen=True)
+class NerfConfig:
+    """Settings of the NeRF stage."""
+
+    iterations: int = 1200
+    """Training iterations of round 0 (colour only)."""
+    iterations_refine: int = 400
+    """Training iterations of each depth-supervised round (continuing the same field)."""
+    batch_rays: int = 1024
+    """Rays per iteration."""
+    levels: int = 16
+    """Hash-grid levels L."""
+    log2_table_size: int = 15
+    """log2 of the hash-table size T per level."""
+    features: int = 2
+    """Features per hash-table entry F."""
+    max_resolution: int = 512
+    """Finest hash-grid resolution over the unit cube."""
+    hidden: int = 24
+    """Width of the density and colour MLPs."""
+    encoding: Literal["hash", "frequency"] = "hash"
+    """Position encoding: the hash grid, or NeRF's frequency encoding (baseline, slower to learn)."""
+    samples: int = 48
+    """Field evaluations per ray (placed in occupied space by the occupancy grid)."""
+    occupancy_resolution: int = 64
+    """Cells per axis of the occupancy grid."""
+    lr: float = 1e-2
+    """Adam learning rate."""
+    lambda_d: float = 0.1
+    """Weight of the depth term (mean relative L1 z-depth error against the stereo depth)."""
+    baseline_fraction: float = 0.08
+    """Stereo baseline of the first stereo round as a fraction of the median scene depth."""
+    baseline_growth: float = 1.5
+    """Factor applied to the baseline at each further round."""
+    angles: int = 12
+    """Coarse in-plane angles of the ZNCC baseline-direction search."""
+    search_width: int = 40
+    """Width (px) of the low-resolution renders of the angle search."""
+    depth_estimator: Literal["expected", "median"] = "expected"
+    """Depth of a ray: expected distance under the weights, or where they reach half the opacity."""
+    tol: float = 0.01
+    """Stop when the median relative depth change between rounds is below this."""
+    max_rounds: int = 3
+    """Most rounds, the colour-only round 0 included."""
+    holdout_every: int = 8
+    """Every k-th registered frame is held out of training to measure PSNR."""
+    near_fraction: float = 0.002
+    """Near plane as a fraction of the scene cube's side."""
+    seed: int = 0
+    """Seeds the initialisation, ray batches and sample jitter."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """auto = CUDA when torch sees it, else CPU."""
+    compile: bool = False
+    """torch.compile the field. Off by default: on 2 shared CPU cores it was not faster (see the bench)
+    and its first step costs about a minute."""
+
+
+def preset(name: Literal["tiny", "default"]) -> NerfConfig:
+    """``tiny``: a few hundred iterations on a small table (tests); ``default``: :class:`NerfConfig`."""
+    if name == "default":
+        return NerfConfig()
+    if name == "tiny":
+        return NerfConfig(iterations=200, iterations_refine=60, batch_rays=256, levels=8, log2_table_size=12,
+                          max_resolution=128, hidden=16, samples=24, occupancy_resolution=32, max_rounds=2,
+                          holdout_every=4, device="cpu")
+    raise ValueError(f"unknown NeRF preset {name!r}; use 'tiny' or 'default'")
+
+
+def load_views(frames_dir: str | Path, sfm_dir: str | Path) -> dict:
+    """Read cameras.json and the registered frames' images and masks.
+
+    Returns a dict with ``names`` (list), ``images`` float32 [N, H, W, 3] in [0, 1], ``masks`` bool
+    [N, H, W], ``K`` (3, 3), ``cam_from_world`` [N, 4, 4], ``points`` (M, 3) or None.
+    """
+    import cv2
+
+    frames_dir, sfm_dir = Path(frames_dir), Path(sfm_dir)
+    cam_path = sfm_dir / "cameras.json"
+    try:
+        cams = json.loads(cam_path.read_text())
+        w, h, K = int(cams["width"]), int(cams["height"]), np.asarray(cams["K"], np.float64)
+        frames = cams["frames"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise VictError(f"{cam_path}: cannot read cameras ({exc}); run `vict sfm` to write it") from exc
+    if len(frames) < _MIN_FRAMES:
+        raise VictError(f"{cam_path}: only {len(frames)} registered frames, the NeRF stage needs at least "
+                        f"{_MIN_FRAMES}; extract more frames or improve matching in the SfM stage")
+    names, images, masks, poses = [], [], [], []
+    for fr in frames:
+        name = str(fr["name"])
+        stem = Path(name).stem
+        img_path = frames_dir / "images" / f"{stem}.png"
+        img = cv2.imread(str(img_path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise VictError(f"{img_path}: missing or unreadable image of registered frame {name!r}; "
+                            f"rerun `vict frames`")
+        if img.shape[:2] != (h, w):
+            raise VictError(f"{img_path}: image is {img.shape[1]}x{img.shape[0]}, cameras.json says {w}x{h}")
+        mask_path = frames_dir / "masks" / f"{stem}.png"
+        mask = cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE) if mask_path.exists() else None
+        names.append(name)
+        images.append(img[:, :, ::-1].astype(np.float32) / 255.0)
+        masks.append(np.ones((h, w), bool) if mask is None else mask > 127)
+        poses.append(np.asarray(fr["cam_from_world"], np.float64))
+    pts = cams.get("points")
+    return {"names": names, "images": np.stack(images), "masks": np.stack(masks), "K": K,
+            "cam_from_world": np.stack(poses), "points": None if pts is None else np.asarray(pts, float)}
+
+
+def _scene_box(poses: np.ndarray, points: np.ndarray | None):
+    from vict.recon.nerf import SceneBox
+
+    centres = -np.einsum("nji,nj->ni", poses[:, :3, :3], poses[:, :3, 3])
+    if points is not None and len(points) >= 10:
+        lo, hi = np.percentile(points, 1, axis=0), np.percentile(points, 99, axis=0)
+        return SceneBox.from_points(np.concatenate([centres, lo[None], hi[None]]))
+    # No points: assume the scene lies within one path extent of the cameras.
+    ext = float((centres.max(0) - centres.min(0)).max())
+    return SceneBox.from_points(np.concatenate([centres - ext, centres + ext]))
+
+
+def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | Path, *,
+                   config: NerfConfig | None = None, truth_depth: np.ndarray | None = None) -> dict:
+    """Train the NeRF with virtual-stereo depth rounds and write OUT/depth.npz, qc.json, qc.png.
+
+    Parameters
+    ----------
+    frames_dir, sfm_dir, out_dir
+        The frames and SfM folders, and the output folder (written atomically).
+    config
+        Stage settings; :class:`NerfConfig` defaults when None.
+    truth_depth
+        Optional float [N, H, W] true z-depth of the registered frames in SfM units (synthetic
+        specimens): each round then reports median relative depth errors.
+
+    Returns
+    -------
+    dict
+        The qc report (also in qc.json).
+
+    Raises
+    ------
+    VictError
+        Too few registered frames, unreadable inputs, or diverged training.
+    """
+    import torch
+
+    from vict.recon import nerf as N
+    from vict.recon.stereo import best_baseline_angle, stereo_depth_rotated, virtual_camera
+
+    cfg = config or NerfConfig()
+    t_start = time.perf_counter()
+    views = load_views(frames_dir, sfm_dir)
+    names, images, masks, K, poses = (views[k] for k in ("names", "images", "masks", "K", "cam_from_world"))
+    n, h, w = images.shape[:3]
+    if truth_depth is not None and np.shape(truth_depth) != (n, h, w):
+        raise ValueError(f"truth_depth must be [N, H, W] = {(n, h, w)}, got {np.shape(truth_depth)}")
+    device = N.resolve_device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    box = _scene_box(poses, views["points"])
+    near = cfg.near_fraction / box.scale
+    held = np.array([(i % cfg.holdout_every) == cfg.holdout_every - 1 for i in range(n)]) \
+        if cfg.holdout_every > 1 else np.zeros(n, bool)
+    train = np.flatnonzero(~held)
+    log.info("NeRF stage: %d frames (%d held out), %dx%d, device %s, scene cube side %.4g units",
+             n, int(held.sum()), w, h, device, 1.0 / box.scale)
+
+    rays_np = [N.pixel_rays(K, poses[i], box, w, h, near=near) for i in train]
+
+    def tensor(key):
+        return torch.as_tensor(np.concatenate([r[key] for r in rays_np])).to(device)
+
+    batch = N.RayBatch(origins=tensor("origins"), dirs=tensor("dirs"), near=tensor("near"), far=tensor("far"),
+                       z_per_t=tensor("z_per_t"),
+                       rgb=torch.as_tensor(images[train].reshape(-1, 3)).to(device),
+                       mask=torch.as_tensor(masks[train].reshape(-1)).to(device))
+    field = N.NerfField(encoding=cfg.encoding, levels=cfg.levels, log2_table_size=cfg.log2_table_size,
+                        features=cfg.features, max_resolution=cfg.max_resolution, hidden=cfg.hidden).to(device)
+    model = torch.compile(field) if cfg.compile else field
+    occ = N.OccupancyGrid(resolution=cfg.occupancy_resolution, device=device)
+    # Low-resolution camera of the angle search.
+    s = cfg.search_width / w
+    sw, sh = cfg.search_width, max(int(round(h * s)), 8)
+    K_small = np.diag([s, s, 1.0]) @ K
+
+    def render(K_, pose, ww, hh):
+        out = N.render_image(model, N.pixel_rays(K_, pose, box, ww, hh, near=near), n_samples=cfg.samples,
+                             occupancy=occ)
+        z = out["depth" if cfg.depth_estimator == "expected" else "depth_median"].reshape(hh, ww)
+        if not np.all(np.isfinite(out["rgb"])):
+            raise VictError("NeRF rendering produced NaN values; training diverged: lower NerfConfig.lr")
+        return out["rgb"].reshape(hh, ww, 3), z, out["opacity"].reshape(hh, ww)
+
+    rounds, optimizer, it0 = [], None, 0
+    prev_depth, depth_nerf, stereo = None, None, None
+    depth = np.zeros((n, h, w), np.float32)
+    opacity = np.zeros((n, h, w), np.float32)
+    for rnd in range(cfg.max_rounds):
+        t_round = time.perf_counter()
+        if stereo is not None:
+            batch.depth = torch.as_tensor(stereo[train].reshape(-1)).to(device)
+        iters = cfg.iterations if rnd == 0 else cfg.iterations_refine
+        res = N.train_field(model, batch, iterations=iters, batch_rays=cfg.batch_rays, n_samples=cfg.samples,
+                            lr=cfg.lr, lambda_d=cfg.lambda_d if stereo is not None else 0.0, occupancy=occ,
+                            generator=gen, optimizer=optimizer, start_iteration=it0,
+                            occ_warmup=min(256, cfg.iterations // 4))
+        optimizer, it0 = res.optimizer, it0 + res.iterations
+        t_train = time.perf_counter() - t_round
+        rgb_all = np.zeros_like(images)
+        for i in range(n):
+            rgb_all[i], depth[i], opacity[i] = render(K, poses[i], w, h)
+        if not np.all(np.isfinite(depth)):
+            raise VictError(f"NeRF depth is NaN after round {rnd}; training diverged: lower NerfConfig.lr")
+        psnr_held = [N.psnr(rgb_all[i], images[i], masks[i]) for i in np.flatnonzero(held)]
+        entry = {"round": rnd, "iterations": res.iterations, "train_seconds": round(t_train, 2),
+                 "train_psnr_db": round(res.train_psnr, 3),
+                 "heldout_psnr_db": round(float(np.mean(psnr_held)), 3) if psnr_held else None,
+                 "depth_supervised": stereo is not None}
+        if stereo is not None:
+            entry["baseline"] = float(baseline)
+        change = None
+        if prev_depth is not None:
+            change = float(np.median(np.abs(depth - prev_depth) / np.maximum(prev_depth, 1e-12)))
+            entry["median_rel_depth_change"] = round(change, 5)
+        if truth_depth is not None:
+            entry["median_rel_depth_error_nerf"] = _rel_err(depth, truth_depth)
+            if stereo is not None:
+                entry["median_rel_depth_error_stereo"] = _rel_err(stereo, truth_depth)
+                entry["stereo_valid_fraction"] = round(float(np.isfinite(stereo[train]).mean()), 4)
+        if rnd == 0:
+            depth_nerf = depth.copy()
+        prev_depth = depth.copy()
+        done = rnd + 1 >= cfg.max_rounds or (change is not None and change < cfg.tol)
+        if not done:
+            t_st = time.perf_counter()
+            med = float(np.median(depth[train][masks[train]]))
+            baseline = cfg.baseline_fraction * med * cfg.baseline_growth ** rnd
+            stereo = np.full((n, h, w), np.nan, np.float32)
+            # Search disparities up to 1.5x that of the nearest surfaces (2nd percentile depth).
+            d_max = 1.5 * K[0, 0] * baseline / max(float(np.percentile(depth[train][masks[train]], 2)), 1e-12)
+            n_disp = int(min(max(16 * math.ceil(d_max / 16), 16), 256))
+            angles = np.arange(cfg.angles) * (2.0 * math.pi / cfg.angles)
+            thetas = []
+            import cv2
+
+            for i in train:
+                small = cv2.resize(images[i], (sw, sh), interpolation=cv2.INTER_AREA)
+                theta = best_baseline_angle(
+                    lambda a, i=i: render(K_small, virtual_camera(poses[i], baseline, a), sw, sh)[0], small, angles)
+                novel = render(K, virtual_camera(poses[i], baseline, theta), w, h)[0]
+                stereo[i] = stereo_depth_rotated(images[i], novel, K, baseline, theta, mask=masks[i],
+                                                 num_disparities=n_disp)
+                thetas.append(theta)
+            entry["stereo_seconds"] = round(time.perf_counter() - t_st, 2)
+            entry["next_baseline"] = float(baseline)
+            entry["stereo_angles_deg"] = [round(math.degrees(a), 1) for a in thetas]
+        entry["seconds"] = round(time.perf_counter() - t_round, 2)
+        log.info("round %d: %s", rnd, {k: v for k, v in entry.items() if k != "stereo_angles_deg"})
+        rounds.append(entry)
+        if done:
+            break
+
+    valid = np.isfinite(depth) & (opacity > 0.5) & masks
+    report = {"frames": n, "held_out": int(held.sum()), "width": w, "height": h, "device": str(device),
+              "rounds": rounds, "seconds": round(time.perf_counter() - t_start, 2),
+              "scene_cube_side": float(1.0 / box.scale), "settings": asdict(cfg)}
+    with atomic_dir(out_dir) as tmp:
+        np.savez_compressed(tmp / "depth.npz", names=np.array(names), depth=np.where(valid, depth, np.nan),
+                            depth_nerf=depth_nerf, valid=valid,
+                            depth_stereo=stereo if stereo is not None else np.full_like(depth, np.nan))
+        (tmp / "qc.json").write_text(json.dumps(report, indent=2))
+        _plot_qc(rounds, tmp / "qc.png")
+    return report
+
+
+def _rel_err(depth: np.ndarray, truth: np.ndarray) -> float | None:
+    ok = np.isfinite(depth) & np.isfinite(truth) & (truth > 0)
+    return round(float(np.median(np.abs(depth[ok] - truth[ok]) / truth[ok])), 5) if ok.any() else None
+
+
+def _plot_qc(rounds: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    r = [e["round"] for e in rounds]
+    fig, ax = plt.subplots(1, 2, figsize=(6, 2.4))
+    ax[0].plot(r, [e["heldout_psnr_db"] or np.nan for e in rounds], "o-", label="held-out")
+    ax[0].plot(r, [e["train_psnr_db"] for e in rounds], "s--", label="training")
+    ax[0].set(xlabel="round", ylabel="PSNR (dB)")
+    ax[0].legend(fontsize=7)
+    ax[1].plot(r, [e.get("median_rel_depth_change", np.nan) for e in rounds], "o-")
+    ax[1].set(xlabel="round", ylabel="median rel. depth change")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
