@@ -43,6 +43,33 @@ sfm:
   # Fewest registered frames, as a fraction of the kept frames, before the stage fails.
   min_registered_fraction: 0.5
 
+# NeRF stage: hash-grid NeRF with virtual-stereo depth supervision (vict.recon.nerf_stage.NerfConfig).
+# Keys left null take the preset's value.
+nerf:
+  # default (the study) or tiny (a short run for tests).
+  preset: default
+  # auto = CUDA when torch sees a GPU, else the CPU; or cpu / cuda.
+  device: auto
+  # Seed of initialisation, ray batches and sample jitter (same seed, same result on the CPU).
+  seed: 0
+  # Training iterations of the colour-only round 0, and of each depth-supervised round.
+  iterations: null
+  iterations_refine: null
+  # Most rounds (round 0 included), and the median relative depth change that stops them earlier.
+  max_rounds: null
+  tol: null
+  # Weight of the stereo depth term in L = L_img + lambda_d L_depth.
+  lambda_d: null
+  # Stereo baseline of the first stereo round, as a fraction of the median scene depth.
+  baseline_fraction: null
+
+# Fusion of the final depth maps (TSDF, Open3D VoxelBlockGrid).
+fuse:
+  # TSDF voxel in the reconstruction's units; null = 1/150 of the scene's extent.
+  voxel_size: null
+  # Connected components of the mesh to keep (largest first).
+  keep_components: 1
+
 # Figures of each specimen's data (results/figures/<specimen>/).
 figures:
   # HU window of CT slices in the figures: [level, width]; bone window suits sinus CT.

@@ -15,6 +15,13 @@ frames:
 sfm:
   matching: sequential
   min_registered_fraction: 0.5
+nerf:
+  preset: tiny
+  device: cpu
+  seed: 0
+fuse:
+  voxel_size: null
+  keep_components: 1
 figures:
   window: [400, 2000]
   montage_frames: 6

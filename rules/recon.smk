@@ -61,3 +61,48 @@ rule sfm:
         "../envs/vict.yaml"
     script:
         "../scripts/sfm.py"
+
+
+rule nerf:
+    input:
+        frames=f"{RECON}/frames",
+        sfm=f"{RECON}/sfm",
+    output:
+        directory(f"{RECON}/nerf"),
+    params:
+        nerf=config["nerf"],
+    log:
+        f"{RESULTS}/logs/nerf/{{specimen}}_{{interval}}_{{side}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/nerf/{{specimen}}_{{interval}}_{{side}}.tsv"
+    threads: 2
+    resources:
+        mem_mb=6000,
+        runtime=30,
+        gpu=1 if config["nerf"]["device"] == "cuda" else 0,
+    conda:
+        "../envs/vict.yaml"
+    script:
+        "../scripts/nerf.py"
+
+
+rule fuse:
+    input:
+        nerf=f"{RECON}/nerf",
+        sfm=f"{RECON}/sfm",
+    output:
+        directory(f"{RECON}/fuse"),
+    params:
+        **config["fuse"],
+    log:
+        f"{RESULTS}/logs/fuse/{{specimen}}_{{interval}}_{{side}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/fuse/{{specimen}}_{{interval}}_{{side}}.tsv"
+    threads: 2
+    resources:
+        mem_mb=4000,
+        runtime=10,
+    conda:
+        "../envs/vict.yaml"
+    script:
+        "../scripts/fuse.py"

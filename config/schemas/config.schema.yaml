@@ -54,6 +54,27 @@ properties:
     properties:
       matching: {type: string, enum: [sequential, exhaustive], default: sequential}
       min_registered_fraction: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
+  nerf:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      preset: {type: string, enum: [default, tiny], default: default}
+      device: {type: string, enum: [auto, cpu, cuda], default: auto}
+      seed: {type: integer, minimum: 0, default: 0}
+      iterations: {type: [integer, "null"], minimum: 1, default: null}
+      iterations_refine: {type: [integer, "null"], minimum: 0, default: null}
+      max_rounds: {type: [integer, "null"], minimum: 1, default: null}
+      tol: {type: [number, "null"], exclusiveMinimum: 0, default: null}
+      lambda_d: {type: [number, "null"], minimum: 0, default: null}
+      baseline_fraction: {type: [number, "null"], exclusiveMinimum: 0, default: null}
+  fuse:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      voxel_size: {type: [number, "null"], exclusiveMinimum: 0, default: null}
+      keep_components: {type: integer, minimum: 1, default: 1}
   figures:
     type: object
     additionalProperties: false
