@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import subprocess
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -12,8 +13,11 @@ from conftest import REPO
 
 
 def dry_run(snakemake_bin, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([snakemake_bin, "-n", "--nolock", "--cores", "1", *args], cwd=REPO,
-                          capture_output=True, text=True, timeout=120)
+    """A dry run in an empty working directory, so results/ of the checkout don't change the DAG."""
+    with tempfile.TemporaryDirectory() as work:
+        return subprocess.run([snakemake_bin, "-s", str(REPO / "Snakefile"), "-d", work, "-n", "--nolock",
+                               "--cores", "1", "--configfile", str(REPO / "config/config.yaml"), *args],
+                              cwd=REPO, capture_output=True, text=True, timeout=120)
 
 
 def job_counts(stdout: str) -> dict[str, int]:
@@ -34,7 +38,7 @@ def test_default_study_dag_lists_every_specimen(snakemake_bin):
 
 
 def test_test_config_dag_is_one_tiny_specimen(snakemake_bin):
-    res = dry_run(snakemake_bin, "--configfile", "config/test.yaml")
+    res = dry_run(snakemake_bin, "--configfile", str(REPO / "config/test.yaml"))
     assert res.returncode == 0, res.stderr
     counts = job_counts(res.stdout)
     assert counts["simulate"] == 1 and counts["specimen_figures"] == 1

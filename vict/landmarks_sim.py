@@ -1,0 +1,220 @@
+"""Simulated landmark clicking on a synthetic reconstruction (the person at 3D Slicer, played by a rule).
+
+On a real specimen someone opens ``recon.stl`` in Slicer and places the named
+landmarks of ``landmarks_ct.fcsv`` where they see them. On a synthetic
+specimen the truth says where each landmark is in the pCT, and the
+reconstruction's frame is tied to the pCT through the cameras: the true
+camera centres (``truth/cameras_<interval>_<side>.json``, pCT LPS mm) and the
+estimated ones (``cameras.fcsv`` of the fuse stage, COLMAP units, label =
+frame name) are the same physical points. So
+
+    T_rec_from_ct = umeyama(true_centres -> estimated_centres)   (similarity: p_rec = s R p_ct + t)
+
+maps each landmark into the reconstruction, where it gets isotropic Gaussian
+placement noise of ``noise_mm`` (scaled by ``s`` into reconstruction units)
+and is snapped onto the reconstructed surface, as a click lands on the
+surface under the mouse. Only landmarks of the side, still present at the
+interval (anatomy.json ``stages``) and reconstructed (the surface passes
+within ``max_snap_mm`` of the mapped point) are placed; the others are
+reported with the reason.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vict.errors import VictError
+from vict.geometry import camera_centres, similarity_align
+from vict.io import Markups, read_fcsv, read_stl, write_fcsv
+
+__all__ = ["closest_surface_points", "place_landmarks"]
+
+log = logging.getLogger(__name__)
+
+#: Name of the camera-origin point in cameras.fcsv (not a camera).
+_ORIGIN = "origin"
+
+
+def closest_surface_points(mesh: Any, points: np.ndarray, *, candidates: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """Closest points (N, 3) on a triangle mesh to ``points`` (N, 3), and their distances (N,).
+
+    Searches the triangles around the ``candidates`` nearest vertices of each point (exact unless a
+    triangle far larger than its neighbours is closer than all of them), so no spatial-index
+    package (rtree) is needed.
+    """
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(points, float).reshape(-1, 3)
+    vertices = np.asarray(mesh.vertices, float)
+    faces = np.asarray(mesh.faces, np.int64)
+    k = min(int(candidates), len(vertices))
+    _, nearest = cKDTree(vertices).query(points, k=k)
+    nearest = np.asarray(nearest).reshape(len(points), k)
+    vertex_faces = np.asarray(mesh.vertex_faces)
+    out = np.empty_like(points)
+    dist = np.empty(len(points))
+    for i, p in enumerate(points):
+        cand = np.unique(vertex_faces[nearest[i]])
+        cand = cand[cand >= 0]
+        if len(cand) == 0:  # only isolated vertices around: fall back to the nearest vertex
+            out[i] = vertices[nearest[i, 0]]
+        else:
+            q = trimesh.triangles.closest_point(vertices[faces[cand]], np.repeat(p[None], len(cand), axis=0))
+            out[i] = q[np.argmin(np.linalg.norm(q - p, axis=1))]
+        dist[i] = np.linalg.norm(out[i] - p)
+    return out, dist
+
+
+def _true_centres(path: Path) -> dict[str, np.ndarray]:
+    try:
+        cams = json.loads(path.read_text())
+        names = [f["name"] for f in cams["frames"]]
+        poses = np.array([f["cam_from_world"] for f in cams["frames"]], float)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise VictError(f"{path}: not a cameras.json with frames[name, cam_from_world] ({exc}); pass the "
+                        "specimen's truth/cameras_<interval>_<side>.json") from exc
+    if cams.get("units", "mm") != "mm":
+        raise VictError(f"{path}: true cameras must be in mm (units {cams.get('units')!r}); pass the truth file")
+    return dict(zip(names, camera_centres(poses)))
+
+
+def _landmark_table(anatomy_json: Path) -> dict[str, dict]:
+    try:
+        items = json.loads(anatomy_json.read_text())["landmarks"]
+        return {lm["label"]: lm for lm in items}
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise VictError(f"{anatomy_json}: no landmarks list with label/side/stages ({exc}); pass the "
+                        "specimen's truth/anatomy.json") from exc
+
+
+def place_landmarks(
+    landmarks_ct_fcsv: str | os.PathLike,
+    anatomy_json: str | os.PathLike,
+    truth_cameras_json: str | os.PathLike,
+    rec_cameras_fcsv: str | os.PathLike,
+    recon_stl: str | os.PathLike,
+    out_fcsv: str | os.PathLike,
+    *,
+    interval: str,
+    side: str,
+    noise_mm: float = 0.5,
+    seed: int = 0,
+    max_snap_mm: float = 3.0,
+    min_landmarks: int = 3,
+) -> dict[str, Any]:
+    """Place the side's surviving, reconstructed CT landmarks on the reconstruction; write ``out_fcsv``.
+
+    Parameters
+    ----------
+    landmarks_ct_fcsv
+        The pCT landmarks (LPS mm); their labels are kept.
+    anatomy_json
+        ``truth/anatomy.json``: each landmark's ``side`` and the ``stages`` it survives.
+    truth_cameras_json
+        ``truth/cameras_<interval>_<side>.json``: true poses in pCT mm, frames named ``frame_XXXXX``.
+    rec_cameras_fcsv
+        The fuse stage's ``cameras.fcsv`` (reconstruction units; the point ``origin`` is ignored).
+    recon_stl
+        The reconstructed surface, in the same units and frame.
+    out_fcsv
+        Output markups (Slicer 5), in reconstruction coordinates.
+    interval, side
+        Which landmarks apply.
+    noise_mm
+        Standard deviation of the placement noise per axis, mm (isotropic Gaussian).
+    seed
+        Seed of the noise.
+    max_snap_mm
+        A landmark counts as reconstructed when the surface passes within this distance (mm) of its
+        mapped position; the noisy click is snapped onto the surface.
+    min_landmarks
+        Fewest placed landmarks accepted (a similarity needs 3).
+
+    Returns
+    -------
+    dict
+        ``placed`` (labels), ``dropped`` ({label: reason}), ``scale`` (reconstruction units per mm),
+        ``T_rec_from_ct`` (4x4), ``camera_pairs``, ``camera_residual_mm`` (RMS and max of the centre
+        alignment, mm), ``snap_mm`` (per placed label: mapped truth to the surface), ``error_mm``
+        (per placed label: placed point to mapped truth), ``noise_mm``, ``seed``.
+
+    Raises
+    ------
+    VictError
+        Fewer than 3 camera pairs, or fewer than ``min_landmarks`` landmarks placed.
+    """
+    ct_fcsv, rec_fcsv = Path(landmarks_ct_fcsv), Path(rec_cameras_fcsv)
+    if noise_mm < 0 or max_snap_mm <= 0:
+        raise ValueError(f"noise_mm must be >= 0 and max_snap_mm > 0, got {noise_mm} and {max_snap_mm}")
+    ct_marks = read_fcsv(ct_fcsv)
+    table = _landmark_table(Path(anatomy_json))
+    true_c = _true_centres(Path(truth_cameras_json))
+    rec_marks = read_fcsv(rec_fcsv)
+    pairs = [lab for lab in rec_marks.labels if lab != _ORIGIN and lab in true_c]
+    if len(pairs) < 3:
+        raise VictError(f"{rec_fcsv}: only {len(pairs)} camera labels also in {truth_cameras_json}; need >= 3 "
+                        "to tie the reconstruction to the pCT. Pass the cameras of the same interval and side")
+    src = np.array([true_c[lab] for lab in pairs])
+    dst = np.array([rec_marks.point(lab) for lab in pairs])
+    scale, R, t, residuals = similarity_align(src, dst)
+    T = np.eye(4)
+    T[:3, :3] = scale * R
+    T[:3, 3] = t
+
+    dropped: dict[str, str] = {}
+    chosen: list[str] = []
+    for lab in ct_marks.labels:
+        info = table.get(lab)
+        if info is None:
+            dropped[lab] = "not in anatomy.json"
+        elif info.get("side") != side:
+            continue  # the other side's landmarks are not this reconstruction's business
+        elif interval not in info.get("stages", []):
+            dropped[lab] = f"resected by {interval}"
+        else:
+            chosen.append(lab)
+    mesh = read_stl(recon_stl)
+    placed: list[str] = []
+    points: list[np.ndarray] = []
+    snap: dict[str, float] = {}
+    error: dict[str, float] = {}
+    if chosen:
+        p_ct = np.array([ct_marks.point(lab) for lab in chosen])
+        p_rec = p_ct @ T[:3, :3].T + T[:3, 3]
+        _, d_truth = closest_surface_points(mesh, p_rec)
+        rng = np.random.default_rng(seed)
+        clicks = p_rec + rng.normal(scale=noise_mm * scale, size=p_rec.shape)
+        on_surface, _ = closest_surface_points(mesh, clicks)
+        for i, lab in enumerate(chosen):
+            d_mm = d_truth[i] / scale
+            if d_mm > max_snap_mm:
+                dropped[lab] = f"not reconstructed (surface {d_mm:.1f} mm away > {max_snap_mm} mm)"
+                continue
+            placed.append(lab)
+            points.append(on_surface[i])
+            snap[lab] = float(d_mm)
+            error[lab] = float(np.linalg.norm(on_surface[i] - p_rec[i]) / scale)
+    if len(placed) < min_landmarks:
+        raise VictError(f"{recon_stl}: only {len(placed)} of the {len(chosen)} surviving {side} landmarks of "
+                        f"{ct_fcsv} lie on the reconstruction (need {min_landmarks}; dropped: "
+                        f"{'; '.join(f'{k}: {v}' for k, v in dropped.items()) or 'none'}). Check the "
+                        "reconstruction's coverage or raise max_snap_mm")
+    write_fcsv(Markups(labels=placed, points_lps=np.array(points),
+                       descriptions=[f"simulated click, noise {noise_mm} mm" for _ in placed]), out_fcsv)
+    res_mm = residuals / scale
+    report = {
+        "interval": interval, "side": side, "placed": placed, "dropped": dropped, "scale": float(scale),
+        "T_rec_from_ct": T.tolist(), "camera_pairs": len(pairs),
+        "camera_residual_mm": {"rms": float(np.sqrt(np.mean(res_mm ** 2))), "max": float(res_mm.max())},
+        "snap_mm": snap, "error_mm": error, "noise_mm": noise_mm, "seed": seed,
+    }
+    log.info("placed %d landmarks on %s (%s %s), dropped %d; camera alignment %.2f mm RMS", len(placed),
+             recon_stl, interval, side, len(dropped), report["camera_residual_mm"]["rms"])
+    return report
