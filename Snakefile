@@ -21,6 +21,7 @@ include: "rules/common.smk"
 include: "rules/simulate.smk"
 include: "rules/figures.smk"
 include: "rules/recon.smk"
+include: "rules/update.smk"
 
 
 rule all:

@@ -31,9 +31,10 @@ SPACING_XYZ = (0.45, 0.45, 0.8)
 
 def reference_update_volume(hu, *, origin_xyz, spacing_xyz, direction, meshes_vertices_lps, origins_lps,
                             tau_hu=-300.0, air_hu=-1000.0, step_fraction=0.5, dilation_mm=0.5, closing_mm=1.0,
-                            fill_holes=True):
+                            fill_holes=True, surface_offset_mm=None):
     """The paper's rule, written plainly on the whole volume: the baseline and the tests' reference.
 
+    Rays end ``surface_offset_mm`` short of each vertex (None: half the smallest spacing).
     Samples ``o + t d_m`` at ``t = k l_m / (n_m - 1)``, ``n_m = max(ceil(l_m / step) + 1, 2)``, in LPS,
     maps them to voxels by solving ``x = o_CT + D diag(s) i`` and rounding half up, then dilation,
     closing and hole filling on the full grid for each side; ``M_rec`` is the sides' union.
@@ -48,12 +49,15 @@ def reference_update_volume(hu, *, origin_xyz, spacing_xyz, direction, meshes_ve
     spacing = np.asarray(spacing_xyz, float)
     A = np.asarray(direction, float) @ np.diag(spacing)
     step = step_fraction * spacing.min()
+    offset = 0.5 * spacing.min() if surface_offset_mm is None else surface_offset_mm
     shape_xyz = np.array(hu.shape[::-1])
     m_rec = np.zeros(hu.shape, bool)
     for vertices, o in zip(meshes_vertices_lps, origins_lps):
         o = np.asarray(o, float).reshape(3)
         d = np.asarray(vertices, float) - o
         lengths = np.linalg.norm(d, axis=1)
+        shorten = np.maximum(lengths - offset, 0) / np.maximum(lengths, 1e-12)
+        d, lengths = d * shorten[:, None], lengths * shorten
         n = np.maximum(np.ceil(lengths / step).astype(np.int64) + 1, 2)
         ray = np.repeat(np.arange(len(n)), n)
         k = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)

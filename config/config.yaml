@@ -70,6 +70,40 @@ fuse:
   # Connected components of the mesh to keep (largest first).
   keep_components: 1
 
+# Landmarks on synthetic reconstructions (rule place_landmarks plays the person clicking them in Slicer).
+place_landmarks:
+  # Placement noise, mm (isotropic Gaussian), before snapping to the reconstructed surface.
+  noise_mm: 0.5
+
+# Registration of each reconstruction to the pCT.
+register:
+  # similarity (COLMAP has no scale) or rigid (metric reconstructions).
+  mode: similarity
+  # Refine the landmark registration by ICP against the pCT's surface.
+  icp: false
+
+# The viCT update (DESIGN §6): M_viCT = M_pCT AND NOT M_rec.
+update:
+  # paper: rays from one camera origin to every mesh vertex; occlusion: from every camera to what it sees.
+  mode: paper
+  # sequential: each interval updates the previous interval's viCT; from_pct: every interval updates the pCT.
+  chain: sequential
+  # Tissue threshold tau of M_pCT = [I_pCT > tau], HU.
+  tau_hu: -300
+  # Ray sampling step as a fraction of the smallest voxel spacing (finer than a voxel).
+  step_fraction: 0.5
+  # Morphology of M_rec, mm: dilation radius, closing radius, and whether holes are filled.
+  dilation_mm: 0.5
+  closing_mm: 1.0
+  fill_holes: true
+
+# Evaluation against the interval CT, per side.
+evaluate:
+  # Cavity threshold: a voxel is cavity when HU <= tau.
+  tau_hu: -300
+  # ROI = the side's M_rec dilated by this margin, mm.
+  roi_margin_mm: 3.0
+
 # Figures of each specimen's data (results/figures/<specimen>/).
 figures:
   # HU window of CT slices in the figures: [level, width]; bone window suits sinus CT.

@@ -22,6 +22,22 @@ nerf:
 fuse:
   voxel_size: null
   keep_components: 1
+place_landmarks:
+  noise_mm: 0.5
+register:
+  mode: similarity
+  icp: false
+update:
+  mode: paper
+  chain: sequential
+  tau_hu: -300
+  step_fraction: 0.5
+  dilation_mm: 0.5
+  closing_mm: 1.0
+  fill_holes: true
+evaluate:
+  tau_hu: -300
+  roi_margin_mm: 3.0
 figures:
   window: [400, 2000]
   montage_frames: 6

@@ -74,7 +74,8 @@ def test_sphere_cavity_matches_analytic_and_leaves_other_voxels(dtype):
     hu, origin, pts, centre, cam_origin = _sphere_case(direction, dtype)
     radius = 9.0
     res = update_volume(hu, origin_xyz=origin, spacing_xyz=SPACING, direction=direction,
-                        meshes_vertices_lps=[_sphere_vertices(centre, radius)], origins_lps=[cam_origin])
+                        meshes_vertices_lps=[_sphere_vertices(centre, radius)], origins_lps=[cam_origin],
+                        surface_offset_mm=0.0)  # the paper's rays, t in [0, l_m]
     # Analytic M_rec: the voxels whose cell meets the ball (rays filling the ball hit exactly those).
     q = np.abs((centre - pts) @ np.linalg.inv(direction @ np.diag(SPACING)).T)
     cell_meets_ball = np.linalg.norm(np.maximum(q - 0.5, 0) * np.array(SPACING), axis=-1) < radius
@@ -104,6 +105,24 @@ def test_sphere_cavity_matches_analytic_and_leaves_other_voxels(dtype):
     assert res.stats["n_rays"] == 2562
 
 
+def test_rays_stopping_short_of_the_surface_do_not_erode_walls():
+    # A flat tissue wall seen from a camera: with the default offset (half a voxel) no voxel whose
+    # centre lies in the wall is carved; the paper's rays to the surface carve half a voxel of it.
+    spacing = (0.5, 0.5, 0.5)
+    hu = np.full((20, 40, 40), -1000, np.int16)
+    hu[:, :, 25:] = 40  # tissue for voxel centres x >= 12.5 mm
+    wall_x = 12.3  # the true surface, between voxel centres x = 12.0 (air) and 12.5 (tissue)
+    yy, zz = np.meshgrid(np.linspace(4, 16, 60), np.linspace(2, 8, 30))
+    verts = np.column_stack([np.full(yy.size, wall_x), yy.ravel(), zz.ravel()])
+    kw = dict(origin_xyz=(0, 0, 0), spacing_xyz=spacing, direction=np.eye(3), meshes_vertices_lps=[verts],
+              origins_lps=[np.array([3.0, 10.0, 5.0])], dilation_mm=0.0, closing_mm=0.0, fill_holes=False)
+    paper = update_volume(hu, **kw, surface_offset_mm=0.0)
+    default = update_volume(hu, **kw)
+    assert paper.stats["removed_voxels"] > 300
+    assert default.stats["removed_voxels"] == 0
+    assert default.m_rec[:, :, 24].sum() > 300  # the air next to the wall is still carved
+
+
 @pytest.mark.parametrize("case", ["inside", "crosses_border", "two_sides"])
 def test_roi_result_identical_to_whole_volume_reference(case):
     direction = _rotation([0.3, -1.0, 0.8], 40.0)
@@ -120,7 +139,7 @@ def test_roi_result_identical_to_whole_volume_reference(case):
               origins_lps=origins, dilation_mm=0.7, closing_mm=1.6)
     res = update_volume(hu, **kw)
     ref_hu, ref_mrec = reference_update_volume(hu, **kw)
-    assert np.count_nonzero(ref_mrec) > 1000
+    assert np.count_nonzero(ref_mrec) > 800
     np.testing.assert_array_equal(res.m_rec, ref_mrec)
     np.testing.assert_array_equal(res.hu, ref_hu)
 
@@ -142,6 +161,9 @@ def test_both_sides_combined_is_the_union():
     assert both.stats["n_rays"] == r_l.stats["n_rays"] + r_r.stats["n_rays"]
     assert not (r_l.m_rec & r_r.m_rec).any()
     assert len(both.stats["side_bboxes"]) == 2
+    # each side's own M_rec (its evaluation ROI) is that side's result alone
+    np.testing.assert_array_equal(both.side_m_rec(0), r_l.m_rec)
+    np.testing.assert_array_equal(both.side_m_rec(1), r_r.m_rec)
 
 
 def test_flipped_and_permuted_direction_gives_the_same_physical_result():

@@ -72,6 +72,9 @@ class UpdateResult:
     stats
         ``n_rays``, ``n_samples``, ``removed_voxels``, ``removed_ml``, ``timings`` (s), ``side_bboxes``
         and, in occlusion mode, ``n_cameras_used`` and ``n_visible_pairs``.
+    side_masks
+        Per input mesh (side): ``(box, mask)``, that side's ``M_rec`` inside its box (a tuple of
+        slices of the full grid); :meth:`side_m_rec` expands one to the full grid.
     """
 
     hu: np.ndarray
@@ -79,6 +82,14 @@ class UpdateResult:
     removed: np.ndarray
     roi_bbox: tuple[int, int, int, int, int, int]
     stats: dict[str, Any] = field(default_factory=dict)
+    side_masks: list[tuple[tuple[slice, ...], np.ndarray]] = field(default_factory=list)
+
+    def side_m_rec(self, k: int) -> np.ndarray:
+        """``M_rec`` of side ``k`` alone on the full grid (each side is evaluated in its own ROI)."""
+        box, mask = self.side_masks[k]
+        full = np.zeros(self.m_rec.shape, bool)
+        full[box] = mask
+        return full
 
 
 def structuring_element(radius_mm: float, spacing_zyx: Sequence[float]) -> np.ndarray:
@@ -161,7 +172,13 @@ def _carve(starts_idx: np.ndarray, ends_idx: np.ndarray, n_samples: np.ndarray, 
 
 def _visible_pairs(vertices_lps: np.ndarray, faces: np.ndarray, centres_lps: np.ndarray, *, tol_mm: float,
                    max_cameras: int, max_rays: int) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
-    """Camera-vertex pairs (j, m) with ``v_m`` visible from ``c_j``: first hit within ``tol`` of ``l``.
+    """Camera-vertex pairs (j, m) with ``v_m`` visible from ``c_j``: first hit within ``tol`` of ``l``,
+    and ``v_m``'s surface facing ``c_j``.
+
+    The facing test matters on open meshes: a fused reconstruction holds only the surfaces the
+    scope saw, so a thin plate seen from one side has no back face to stop a ray from a camera
+    behind it; without the test those rays carved the turbinates and septa they crossed. Normals
+    are oriented so that most ray-visible pairs face their camera (fusion winds them into air).
 
     At most ``max_cameras`` cameras, evenly spread over the list (the trajectory order). When
     cameras x vertices exceeds ``max_rays``, camera ``j`` tests only every ``stride``-th vertex starting at
@@ -192,12 +209,27 @@ def _visible_pairs(vertices_lps: np.ndarray, faces: np.ndarray, centres_lps: np.
     t_hit = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
     # No hit at all (a ray slipping through a shared edge in float32) cannot be an occlusion.
     visible = ~(t_hit < lengths - tol_mm)
+    facing = np.einsum("ij,ij->i", _vertex_normals(vertices_lps, faces)[vert_idx], -offsets)
+    if np.median(facing[visible]) < 0:
+        facing = -facing  # the mesh is wound with normals into tissue
+    visible &= facing > 0
     if len(centres) < k_all or stride > 1:
         log.info("occlusion mode: %d of %d cameras, each testing every %d-th of %d vertices", len(centres),
                  k_all, stride, n_v)
     info = {"n_cameras_used": int(len(centres)), "vertex_stride": stride,
             "n_visibility_rays": int(len(rays)), "n_visible_pairs": int(visible.sum())}
     return centres[cam_idx[visible]], vert_idx[visible], info
+
+
+def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals (N, 3) from the faces' winding (unnormalised is enough for signs)."""
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    face_n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    normals = np.zeros_like(v)
+    for corner in range(3):
+        np.add.at(normals, f[:, corner], face_n)
+    return normals
 
 
 def _check_points(name: str, points: Any, k: int) -> np.ndarray:
@@ -226,6 +258,7 @@ def update_volume(
     dilation_mm: float = 0.5,
     closing_mm: float = 1.0,
     fill_holes: bool = True,
+    surface_offset_mm: float | None = None,
     visibility_tol_mm: float = 0.5,
     occlusion_max_cameras: int = 16,
     occlusion_max_rays: int = 200_000,
@@ -260,6 +293,12 @@ def update_volume(
         Radii (mm) of the dilation and closing structuring elements; 0 skips the operation.
     fill_holes
         Fill cavities of ``M_rec`` that do not reach the region's border (face connectivity).
+    surface_offset_mm
+        Rays stop this far short of the surface, ``t in [0, max(l_m - offset, 0)]``. Sampling up to
+        ``l_m`` carves the voxel the surface point lies in, which is half tissue on average: on a
+        truth surface that eroded every visible wall by about half a voxel (13 mL on a synthetic
+        nasal cavity whose resection was 1.5 mL). None = half the smallest voxel size; 0 = the
+        paper's ``t in [0, l_m]``.
     visibility_tol_mm
         Occlusion mode: ``v_m`` is visible from ``c_j`` when the first hit is at ``t >= l_m - tol``.
     occlusion_max_cameras
@@ -311,6 +350,7 @@ def update_volume(
 
     index_from_offset = np.linalg.inv(D @ np.diag(spacing))
     step_mm = step_fraction * float(spacing.min())
+    offset_mm = 0.5 * float(spacing.min()) if surface_offset_mm is None else float(surface_offset_mm)
     spacing_zyx = spacing[::-1]
     se_dil = structuring_element(dilation_mm, spacing_zyx)
     se_close = structuring_element(closing_mm, spacing_zyx)
@@ -319,6 +359,7 @@ def update_volume(
 
     out = hu.copy()
     m_rec = np.zeros(hu.shape, bool)
+    side_masks: list[tuple[tuple[slice, ...], np.ndarray]] = []
     removed = np.zeros(hu.shape, bool)
     timings = {"visibility_s": 0.0, "rays_s": 0.0, "morphology_s": 0.0, "apply_s": 0.0}
     n_rays = n_samples = 0
@@ -343,6 +384,10 @@ def update_volume(
             log.warning("side %d: no ray to carve (no visible vertex)", k)
             continue
         lengths = np.linalg.norm(ends_lps - starts_lps, axis=1)
+        if offset_mm > 0:
+            keep = np.maximum(lengths - offset_mm, 0.0) / np.maximum(lengths, 1e-12)
+            ends_lps = starts_lps + (ends_lps - starts_lps) * keep[:, None]
+            lengths = lengths * keep
         a_idx = _index_from_lps(starts_lps, origin, index_from_offset)
         b_idx = _index_from_lps(ends_lps, origin, index_from_offset)
         counts = _samples_per_ray(lengths, step_mm)
@@ -374,6 +419,7 @@ def update_volume(
 
         box = tuple(slice(int(box_lo[a]), int(box_hi[a]) + 1) for a in (2, 1, 0))
         m_rec[box] |= rec
+        side_masks.append((box, rec))
         gone = rec & (hu[box] > tau_hu)
         removed[box] |= gone
         out[box][gone] = air
@@ -394,7 +440,7 @@ def update_volume(
              "side_bboxes": side_bboxes, "mode": mode, **extra}
     log.info("viCT update (%s): %d rays, %d samples, %d voxels (%.2f mL) set to air in %.2f s", mode, n_rays,
              n_samples, n_removed, stats["removed_ml"], timings["total_s"])
-    return UpdateResult(hu=out, m_rec=m_rec, removed=removed, roi_bbox=roi_bbox, stats=stats)
+    return UpdateResult(hu=out, m_rec=m_rec, removed=removed, roi_bbox=roi_bbox, stats=stats, side_masks=side_masks)
 
 
 def _cameras(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -425,6 +471,7 @@ def update_ct_files(
     mode: Mode = "paper",
     mrec_path: str | os.PathLike | None = None,
     removed_path: str | os.PathLike | None = None,
+    side_mrec_paths: list[str | os.PathLike] | None = None,
     description: str = "vict viCT",
     **rule_options: Any,
 ) -> dict[str, Any]:
@@ -446,6 +493,8 @@ def update_ct_files(
     mrec_path, removed_path
         ``M_rec`` and the removed voxels as .nrrd (uint8 0/1, the pCT's geometry); default
         ``<out_dir>_mrec.nrrd`` and ``<out_dir>_removed.nrrd`` beside the series folder.
+    side_mrec_paths
+        Optional: one path per mesh for that side's own ``M_rec`` (.nrrd), the ROI of its evaluation.
     description
         SeriesDescription of the viCT.
     **rule_options
@@ -467,7 +516,11 @@ def update_ct_files(
                         "camera files)")
     mrec = Path(mrec_path) if mrec_path is not None else out.with_name(f"{out.name}_mrec.nrrd")
     gone = Path(removed_path) if removed_path is not None else out.with_name(f"{out.name}_removed.nrrd")
-    for target, what in ((out, "viCT series"), (mrec, "M_rec mask"), (gone, "removed mask")):
+    if side_mrec_paths is not None and len(side_mrec_paths) != len(meshes):
+        raise VictError(f"update: give one side M_rec path per mesh (got {len(side_mrec_paths)} for "
+                        f"{len(meshes)} meshes)")
+    for target, what in ((out, "viCT series"), (mrec, "M_rec mask"), (gone, "removed mask"),
+                         *((Path(p), "side M_rec mask") for p in side_mrec_paths or [])):
         _refuse_overwrite(pct, target, what)
 
     ct = read_ct(pct)
@@ -493,6 +546,8 @@ def update_ct_files(
     t_dicom = time.perf_counter()
     write_ct_nrrd(result.m_rec, mrec, like=ct)
     write_ct_nrrd(result.removed, gone, like=ct)
+    for k, path in enumerate(side_mrec_paths or []):
+        write_ct_nrrd(result.side_m_rec(k), path, like=ct)
     t3 = time.perf_counter()
 
     timings = {"read_s": t1 - t0, "read_ct_s": t_ct - t0, "compute_s": t2 - t1, "write_s": t3 - t2,

@@ -75,6 +75,38 @@ properties:
     properties:
       voxel_size: {type: [number, "null"], exclusiveMinimum: 0, default: null}
       keep_components: {type: integer, minimum: 1, default: 1}
+  place_landmarks:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      noise_mm: {type: number, minimum: 0, default: 0.5}
+  register:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      mode: {type: string, enum: [similarity, rigid], default: similarity}
+      icp: {type: boolean, default: false}
+  update:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      mode: {type: string, enum: [paper, occlusion], default: paper}
+      chain: {type: string, enum: [sequential, from_pct], default: sequential}
+      tau_hu: {type: number, default: -300}
+      step_fraction: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
+      dilation_mm: {type: number, minimum: 0, default: 0.5}
+      closing_mm: {type: number, minimum: 0, default: 1.0}
+      fill_holes: {type: boolean, default: true}
+  evaluate:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      tau_hu: {type: number, default: -300}
+      roi_margin_mm: {type: number, minimum: 0, default: 3.0}
   figures:
     type: object
     additionalProperties: false

@@ -1,0 +1,133 @@
+# Registration to the pCT, the viCT update, and evaluation against the interval CT (DESIGN §6-§7).
+
+
+def _recon(wc, what):
+    return f"{RESULTS}/recon/{wc.specimen}/{wc.interval}_{wc.side}/{what}"
+
+
+rule place_landmarks:
+    input:
+        landmarks_ct=f"{RESULTS}/specimens/{{synthetic}}/landmarks_ct.fcsv",
+        truth=f"{RESULTS}/specimens/{{synthetic}}/truth",
+        fuse=f"{RESULTS}/recon/{{synthetic}}/{{interval}}_{{side}}/fuse",
+    output:
+        fcsv=f"{RESULTS}/recon/{{synthetic}}/{{interval}}_{{side}}/landmarks_rec.fcsv",
+        report=f"{RESULTS}/recon/{{synthetic}}/{{interval}}_{{side}}/landmarks_rec.json",
+    params:
+        noise_mm=config["place_landmarks"]["noise_mm"],
+        seed=lambda wc: SPECIMENS[wc.synthetic].seed,
+    log:
+        f"{RESULTS}/logs/place_landmarks/{{synthetic}}_{{interval}}_{{side}}.log",
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=5,
+    conda:
+        "../envs/vict.yaml"
+    script:
+        "../scripts/place_landmarks.py"
+
+
+def landmarks_rec(wc):
+    """Landmarks on the reconstruction: placed by the simulator's stand-in, or the specimen's own file."""
+    if SPECIMENS[wc.specimen].synthetic:
+        return _recon(wc, "landmarks_rec.fcsv")
+    own = f"{specimen_root(wc.specimen)}/landmarks_rec_{wc.interval}_{wc.side}.fcsv"
+    return [own] if Path(own).is_file() else []
+
+
+rule register:
+    input:
+        landmarks_ct=lambda wc: f"{specimen_root(wc.specimen)}/landmarks_ct.fcsv",
+        landmarks_rec=landmarks_rec,
+        fuse=lambda wc: _recon(wc, "fuse"),
+        pct=pct,
+    output:
+        directory(f"{RESULTS}/register/{{specimen}}/{{interval}}_{{side}}"),
+    params:
+        **config["register"],
+    log:
+        f"{RESULTS}/logs/register/{{specimen}}_{{interval}}_{{side}}.log",
+    threads: 1
+    resources:
+        mem_mb=3000,
+        runtime=10,
+    conda:
+        "../envs/vict.yaml"
+    script:
+        "../scripts/register.py"
+
+
+def update_source(wc):
+    """The volume an interval updates: the previous interval's viCT (sequential) or the pCT."""
+    spec = SPECIMENS[wc.specimen]
+    k = spec.intervals.index(wc.interval)
+    if config["update"]["chain"] == "sequential" and k > 0:
+        return f"{RESULTS}/update/{wc.specimen}/{spec.intervals[k - 1]}/vict"
+    return pct(wc)
+
+
+rule update:
+    input:
+        source=update_source,
+        registered=lambda wc: [
+            f"{RESULTS}/register/{wc.specimen}/{wc.interval}_{side}"
+            for side in SPECIMENS[wc.specimen].sides
+        ],
+    output:
+        vict=directory(f"{RESULTS}/update/{{specimen}}/{{interval}}/vict"),
+        mrec=f"{RESULTS}/update/{{specimen}}/{{interval}}/mrec.nrrd",
+        removed=f"{RESULTS}/update/{{specimen}}/{{interval}}/removed.nrrd",
+        side_mrec=directory(f"{RESULTS}/update/{{specimen}}/{{interval}}/mrec_sides"),
+        report=f"{RESULTS}/update/{{specimen}}/{{interval}}/update.json",
+    params:
+        sides=lambda wc: list(SPECIMENS[wc.specimen].sides),
+        options={k: v for k, v in config["update"].items() if k != "chain"},
+    log:
+        f"{RESULTS}/logs/update/{{specimen}}_{{interval}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/update/{{specimen}}_{{interval}}.tsv"
+    threads: 1
+    resources:
+        mem_mb=4000,
+        runtime=10,
+    conda:
+        "../envs/vict.yaml"
+    script:
+        "../scripts/update.py"
+
+
+def rescan_truth(wc):
+    spec = SPECIMENS[wc.specimen]
+    return [f"{RESULTS}/specimens/{spec.id}/truth"] if spec.synthetic else []
+
+
+def interval_ct(wc):
+    spec = SPECIMENS[wc.specimen]
+    root = specimen_root(spec.id)
+    return f"{root}/ct_{wc.interval}" if spec.synthetic else _existing_ct(root, f"ct_{wc.interval}")
+
+
+rule evaluate:
+    input:
+        vict=f"{RESULTS}/update/{{specimen}}/{{interval}}/vict",
+        side_mrec=f"{RESULTS}/update/{{specimen}}/{{interval}}/mrec_sides",
+        gt=interval_ct,
+        pct=pct,
+        truth=rescan_truth,
+    output:
+        f"{RESULTS}/metrics/{{specimen}}/{{interval}}_{{side}}.json",
+    params:
+        **config["evaluate"],
+    log:
+        f"{RESULTS}/logs/evaluate/{{specimen}}_{{interval}}_{{side}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/evaluate/{{specimen}}_{{interval}}_{{side}}.tsv"
+    threads: 2
+    resources:
+        mem_mb=4000,
+        runtime=10,
+    conda:
+        "../envs/vict.yaml"
+    script:
+        "../scripts/evaluate.py"

@@ -1,0 +1,21 @@
+"""Rule update: the viCT of one interval from both sides' registered reconstructions."""
+import json
+from pathlib import Path
+
+from vict.workflow import log_to
+
+log_to(snakemake.log[0])  # noqa: F821 - injected by Snakemake
+
+from vict.update import update_ct_files  # noqa: E402
+
+inp, out, p, wc = snakemake.input, snakemake.output, snakemake.params, snakemake.wildcards  # noqa: F821
+Path(out.side_mrec).mkdir(parents=True, exist_ok=True)
+report = update_ct_files(
+    inp.source, out.vict,
+    meshes=[Path(r) / "registered.stl" for r in inp.registered],
+    cameras=[Path(r) / "registered_cameras.fcsv" for r in inp.registered],
+    mrec_path=out.mrec, removed_path=out.removed,
+    side_mrec_paths=[Path(out.side_mrec) / f"mrec_{side}.nrrd" for side in p.sides],
+    description=f"vict viCT after {wc.interval}", **p.options,
+)
+Path(out.report).write_text(json.dumps(report, indent=2, default=str))
