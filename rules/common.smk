@@ -58,14 +58,67 @@ def interval_cts(wildcards):
 def videos(wildcards):
     """Every video (or frames folder) of a specimen's intervals and sides."""
     spec = SPECIMENS[wildcards.specimen]
+    return [_video_path(spec, interval, side) for interval in spec.intervals for side in spec.sides]
+
+
+def _video_path(spec, interval, side):
+    """A real specimen's frames folder when it has one, else its video."""
+    frames = f"{specimen_root(spec.id)}/frames_{interval}_{side}"
+    if not spec.synthetic and Path(frames).is_dir():
+        return frames
+    return f"{specimen_root(spec.id)}/video_{interval}_{side}.mp4"
+
+
+# Reconstruction (rules/recon.smk)
+
+RECON = f"{RESULTS}/recon/{{specimen}}/{{interval}}_{{side}}"
+
+
+def video_of(wildcards):
+    """The video (or frames folder) of one interval and side."""
+    return _video_path(SPECIMENS[wildcards.specimen], wildcards.interval, wildcards.side)
+
+
+def intrinsics_of(wildcards):
+    """intrinsics.json of a specimen when it has one (synthetic specimens always do)."""
+    spec = SPECIMENS[wildcards.specimen]
+    path = f"{specimen_root(spec.id)}/intrinsics.json"
+    return [path] if spec.synthetic or Path(path).is_file() else []
+
+
+# Registration, update and evaluation (rules/update.smk)
+
+
+def _recon(wc, what):
+    return f"{RESULTS}/recon/{wc.specimen}/{wc.interval}_{wc.side}/{what}"
+
+
+def landmarks_rec(wc):
+    """Landmarks on the reconstruction: placed by the simulator's stand-in, or the specimen's own file."""
+    if SPECIMENS[wc.specimen].synthetic:
+        return _recon(wc, "landmarks_rec.fcsv")
+    own = f"{specimen_root(wc.specimen)}/landmarks_rec_{wc.interval}_{wc.side}.fcsv"
+    return [own] if Path(own).is_file() else []
+
+
+def update_source(wc):
+    """The volume an interval updates: the previous interval's viCT (sequential) or the pCT."""
+    spec = SPECIMENS[wc.specimen]
+    k = spec.intervals.index(wc.interval)
+    if config["update"]["chain"] == "sequential" and k > 0:
+        return f"{RESULTS}/update/{wc.specimen}/{spec.intervals[k - 1]}/vict"
+    return pct(wc)
+
+
+def rescan_truth(wc):
+    spec = SPECIMENS[wc.specimen]
+    return [f"{RESULTS}/specimens/{spec.id}/truth"] if spec.synthetic else []
+
+
+def interval_ct(wc):
+    spec = SPECIMENS[wc.specimen]
     root = specimen_root(spec.id)
-    out = []
-    for interval in spec.intervals:
-        for side in spec.sides:
-            video = f"{root}/video_{interval}_{side}.mp4"
-            frames = f"{root}/frames_{interval}_{side}"
-            out.append(frames if not spec.synthetic and Path(frames).is_dir() else video)
-    return out
+    return f"{root}/ct_{wc.interval}" if spec.synthetic else _existing_ct(root, f"ct_{wc.interval}")
 
 
 def all_targets():

@@ -1,25 +1,5 @@
 # Reconstruction of each interval x side from its video (DESIGN §6): frames, SfM, NeRF, fusion.
 
-RECON = f"{RESULTS}/recon/{{specimen}}/{{interval}}_{{side}}"
-
-
-def video_of(wildcards):
-    """The video (or frames folder) of one interval and side."""
-    spec = SPECIMENS[wildcards.specimen]
-    root = specimen_root(spec.id)
-    frames = f"{root}/frames_{wildcards.interval}_{wildcards.side}"
-    if not spec.synthetic and Path(frames).is_dir():
-        return frames
-    return f"{root}/video_{wildcards.interval}_{wildcards.side}.mp4"
-
-
-def intrinsics_of(wildcards):
-    """intrinsics.json of a specimen when it has one (synthetic specimens always do)."""
-    spec = SPECIMENS[wildcards.specimen]
-    path = f"{specimen_root(spec.id)}/intrinsics.json"
-    return [path] if spec.synthetic or Path(path).is_file() else []
-
-
 rule frames:
     input:
         video=video_of,

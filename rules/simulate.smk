@@ -1,14 +1,6 @@
 # Synthetic specimens: `vict simulate` writes the layout of a real specimen (DESIGN §4).
 
 
-def _simulate_preset(wildcards):
-    return SPECIMENS[wildcards.synthetic].preset
-
-
-def _simulate_seed(wildcards):
-    return SPECIMENS[wildcards.synthetic].seed
-
-
 rule simulate:
     output:
         pct=directory(f"{RESULTS}/specimens/{{synthetic}}/pct"),
@@ -23,8 +15,8 @@ rule simulate:
         truth=directory(f"{RESULTS}/specimens/{{synthetic}}/truth"),
         summary=f"{RESULTS}/specimens/{{synthetic}}/simulate.json",
     params:
-        seed=_simulate_seed,
-        preset=_simulate_preset,
+        seed=lambda wc: SPECIMENS[wc.synthetic].seed,
+        preset=lambda wc: SPECIMENS[wc.synthetic].preset,
     log:
         f"{RESULTS}/logs/simulate/{{synthetic}}.log",
     benchmark:

@@ -1,10 +1,6 @@
 # Registration to the pCT, the viCT update, and evaluation against the interval CT (DESIGN §6-§7).
 
 
-def _recon(wc, what):
-    return f"{RESULTS}/recon/{wc.specimen}/{wc.interval}_{wc.side}/{what}"
-
-
 rule place_landmarks:
     input:
         landmarks_ct=f"{RESULTS}/specimens/{{synthetic}}/landmarks_ct.fcsv",
@@ -28,14 +24,6 @@ rule place_landmarks:
         "../scripts/place_landmarks.py"
 
 
-def landmarks_rec(wc):
-    """Landmarks on the reconstruction: placed by the simulator's stand-in, or the specimen's own file."""
-    if SPECIMENS[wc.specimen].synthetic:
-        return _recon(wc, "landmarks_rec.fcsv")
-    own = f"{specimen_root(wc.specimen)}/landmarks_rec_{wc.interval}_{wc.side}.fcsv"
-    return [own] if Path(own).is_file() else []
-
-
 rule register:
     input:
         landmarks_ct=lambda wc: f"{specimen_root(wc.specimen)}/landmarks_ct.fcsv",
@@ -56,15 +44,6 @@ rule register:
         "../envs/vict.yaml"
     script:
         "../scripts/register.py"
-
-
-def update_source(wc):
-    """The volume an interval updates: the previous interval's viCT (sequential) or the pCT."""
-    spec = SPECIMENS[wc.specimen]
-    k = spec.intervals.index(wc.interval)
-    if config["update"]["chain"] == "sequential" and k > 0:
-        return f"{RESULTS}/update/{wc.specimen}/{spec.intervals[k - 1]}/vict"
-    return pct(wc)
 
 
 rule update:
@@ -95,17 +74,6 @@ rule update:
         "../envs/vict.yaml"
     script:
         "../scripts/update.py"
-
-
-def rescan_truth(wc):
-    spec = SPECIMENS[wc.specimen]
-    return [f"{RESULTS}/specimens/{spec.id}/truth"] if spec.synthetic else []
-
-
-def interval_ct(wc):
-    spec = SPECIMENS[wc.specimen]
-    root = specimen_root(spec.id)
-    return f"{root}/ct_{wc.interval}" if spec.synthetic else _existing_ct(root, f"ct_{wc.interval}")
 
 
 rule evaluate:
