@@ -76,6 +76,22 @@ def reference_update_volume(hu, *, origin_xyz, spacing_xyz, direction, meshes_ve
     return out, m_rec
 
 
+def camera_poses(centres: np.ndarray, target: np.ndarray, *, size: tuple[int, int] = (320, 240),
+                 focal: float = 160.0) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """``(cam_from_world, K, width, height)``: OpenCV pinhole cameras at ``centres`` looking at ``target``
+    (a 90 x 74 degree field of view at the default size)."""
+    width, height = size
+    poses = np.tile(np.eye(4), (len(centres), 1, 1))
+    for pose, c in zip(poses, centres):
+        z = (target - c) / np.linalg.norm(target - c)
+        x = np.cross([0.0, 0.0, 1.0], z)
+        x /= np.linalg.norm(x)
+        R = np.vstack([x, np.cross(z, x), z])
+        pose[:3, :3], pose[:3, 3] = R, -R @ c
+    K = np.array([[focal, 0.0, width / 2], [0.0, focal, height / 2], [0.0, 0.0, 1.0]])
+    return poses, K, width, height
+
+
 def synthetic_case(seed: int = 0):
     """pCT (int16, [z, y, x]), geometry, and a cavity mesh with its origin and camera path (LPS mm)."""
     from skimage import measure
@@ -195,17 +211,17 @@ def main() -> None:
 
     occ = []
     occ_stats = None
+    poses = camera_poses(cameras, cameras[-1] + 10 * (cameras[-1] - cameras[0]))  # looking along the path
     for _ in range(max(1, min(3, args.repeats))):
         with timer() as t:
             occ_res = update_volume(hu, **geometry, meshes_vertices_lps=[vertices], mode="occlusion",
-                                    meshes_faces=[faces], camera_centres_lps=[cameras])
+                                    meshes_faces=[faces], camera_poses=[poses])
         occ.append(t())
         occ_stats = occ_res.stats
     rows.append(row("update compute (occlusion mode)", round(statistics.median(occ), 3), "s",
                     note=f"median of {len(occ)}; {occ_stats['n_cameras_used']} of {len(cameras)} cameras, "
-                         f"{occ_stats['n_visibility_rays']} visibility rays (vertex stride "
-                         f"{occ_stats['vertex_stride']}), {occ_stats['n_visible_pairs']} visible, "
-                         f"visibility {occ_stats['timings']['visibility_s']:.3f} s, "
+                         f"{occ_stats['n_pixel_rays']} pixel rays, {occ_stats['n_free_rays']} carved, "
+                         f"ray casting {occ_stats['timings']['raycast_s']:.3f} s, "
                          f"{occ_stats['removed_ml']:.2f} mL removed"))
     del occ_res
 

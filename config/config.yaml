@@ -67,8 +67,10 @@ nerf:
 fuse:
   # TSDF voxel in the reconstruction's units; null = 1/150 of the scene's extent.
   voxel_size: null
-  # Connected components of the mesh to keep (largest first).
-  keep_components: 1
+  # Connected components of the mesh to keep, largest first; null keeps every component above 5% of the
+  # largest's faces. Keeping only the largest dropped a third of a truth surface's faces, and the update's
+  # rays then ran through the holes.
+  keep_components: null
 
 # Landmarks on synthetic reconstructions (rule place_landmarks plays the person clicking them in Slicer).
 place_landmarks:
@@ -96,6 +98,9 @@ update:
   dilation_mm: 0.5
   closing_mm: 1.0
   fill_holes: true
+  # Occlusion mode: cameras used per side (evenly spread) and the grid of pixel rays cast from each.
+  occlusion_max_cameras: 32
+  occlusion_pixels: [64, 48]
 
 # Evaluation against the interval CT, per side.
 evaluate:

@@ -21,7 +21,7 @@ nerf:
   seed: 0
 fuse:
   voxel_size: null
-  keep_components: 1
+  keep_components: null
 place_landmarks:
   noise_mm: 0.5
 register:
@@ -35,6 +35,8 @@ update:
   dilation_mm: 0.5
   closing_mm: 1.0
   fill_holes: true
+  occlusion_max_cameras: 32
+  occlusion_pixels: [64, 48]
 evaluate:
   tau_hu: -300
   roi_margin_mm: 3.0

@@ -29,6 +29,7 @@ rule register:
         landmarks_ct=lambda wc: f"{specimen_root(wc.specimen)}/landmarks_ct.fcsv",
         landmarks_rec=landmarks_rec,
         fuse=lambda wc: _recon(wc, "fuse"),
+        sfm=lambda wc: _recon(wc, "sfm"),
         pct=pct,
     output:
         directory(f"{RESULTS}/register/{{specimen}}/{{interval}}_{{side}}"),

@@ -11,4 +11,5 @@ inp, p = snakemake.input, snakemake.params  # noqa: F821
 moving = inp.landmarks_rec[0] if inp.landmarks_rec else None  # none: the landmark-free automatic mode
 fuse = Path(inp.fuse)
 register_files(inp.landmarks_ct, moving, fuse / "recon.stl", fuse / "cameras.fcsv", snakemake.output[0],  # noqa: F821
-               mode=p.mode, icp=p.icp, pct=inp.pct, automatic=moving is None)
+               mode=p.mode, icp=p.icp, pct=inp.pct, automatic=moving is None,
+               cameras_json=Path(inp.sfm) / "cameras.json")

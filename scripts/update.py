@@ -13,9 +13,11 @@ Path(out.side_mrec).mkdir(parents=True, exist_ok=True)
 report = update_ct_files(
     inp.source, out.vict,
     meshes=[Path(r) / "registered.stl" for r in inp.registered],
+    # paper mode reads the fcsv's `origin`; occlusion mode the registered_cameras.json beside it
     cameras=[Path(r) / "registered_cameras.fcsv" for r in inp.registered],
     mrec_path=out.mrec, removed_path=out.removed,
     side_mrec_paths=[Path(out.side_mrec) / f"mrec_{side}.nrrd" for side in p.sides],
-    description=f"vict viCT after {wc.interval}", **p.options,
+    description=f"vict viCT after {wc.interval}",
+    **{**p.options, "occlusion_pixels": tuple(p.options["occlusion_pixels"])},
 )
 Path(out.report).write_text(json.dumps(report, indent=2, default=str))

@@ -12,7 +12,8 @@ from scipy.spatial.transform import Rotation
 from vict.errors import VictError
 from vict.io import CT, Markups, read_fcsv, read_stl, write_fcsv, write_stl
 from vict.register import (apply_transform, ct_surface, estimate_transform, pair_landmarks, refine_icp,
-                           register_automatic, register_files, registration_report, write_itk_transform)
+                           register_automatic, register_files, registration_report, write_itk_transform,
+                           cameras_to_ct)
 
 LABELS = ["nasion", "ANS", "L-MO", "R-MO", "L-EB", "R-EB", "sella", "PNS"]
 
@@ -195,6 +196,68 @@ def test_register_files_end_to_end(tmp_path):
     with pytest.raises(VictError, match="needs both"):
         register_files(tmp_path / "landmarks_ct.fcsv", None, tmp_path / "recon.stl", tmp_path / "cameras.fcsv",
                        out)
+
+
+def _project(K: np.ndarray, cam_from_world: np.ndarray, point: np.ndarray) -> np.ndarray:
+    x = cam_from_world[:3, :3] @ point + cam_from_world[:3, 3]
+    uvw = K @ x
+    return uvw[:2] / uvw[2]
+
+
+def test_registered_cameras_json_poses_in_ct_mm(tmp_path):
+    T_true = similarity(12.3, [10.0, 80.0, -20.0], [-30.0, 12.0, 55.0])
+    write_inputs(tmp_path, T_true)
+    K = [[300.0, 0.0, 160.0], [0.0, 310.0, 120.0], [0.0, 0.0, 1.0]]
+    rng = np.random.default_rng(3)
+    poses = []
+    for k in range(3):
+        pose = np.eye(4)
+        pose[:3, :3] = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+        pose[:3, 3] = rng.normal(size=3)
+        poses.append(pose)
+    cameras = {"width": 320, "height": 240, "K": K, "units": "colmap",
+               "frames": [{"name": f"frame_{k:04d}", "index": k, "cam_from_world": p.tolist()}
+                          for k, p in enumerate(poses)]}
+    sfm = tmp_path / "sfm"
+    sfm.mkdir()
+    (sfm / "cameras.json").write_text(json.dumps(cameras))
+    out = tmp_path / "reg"
+    # No cameras.json beside cameras.fcsv: no registered_cameras.json, the rest as before.
+    register_files(tmp_path / "landmarks_ct.fcsv", tmp_path / "landmarks_rec_maxillary_L.fcsv",
+                   tmp_path / "recon.stl", tmp_path / "cameras.fcsv", out)
+    assert (out / "registered_cameras.fcsv").is_file() and not (out / "registered_cameras.json").exists()
+    with pytest.raises(VictError, match="not found"):
+        register_files(tmp_path / "landmarks_ct.fcsv", tmp_path / "landmarks_rec_maxillary_L.fcsv",
+                       tmp_path / "recon.stl", tmp_path / "cameras.fcsv", out, cameras_json=tmp_path / "no.json")
+    register_files(tmp_path / "landmarks_ct.fcsv", tmp_path / "landmarks_rec_maxillary_L.fcsv",
+                   tmp_path / "recon.stl", tmp_path / "cameras.fcsv", out, cameras_json=sfm / "cameras.json")
+    T = np.array(json.loads((out / "rec_to_ct.json").read_text())["matrix"])
+    mapped = json.loads((out / "registered_cameras.json").read_text())
+    assert mapped["units"] == "mm" and mapped["K"] == K and mapped["width"] == 320
+    assert [f["name"] for f in mapped["frames"]] == ["frame_0000", "frame_0001", "frame_0002"]
+    assert mapped["frames"][2]["index"] == 2
+    scale = np.cbrt(np.linalg.det(T[:3, :3]))
+    points_rec = rng.normal(size=(5, 3)) * 2.0
+    for pose, frame in zip(poses, mapped["frames"]):
+        pose_ct = np.array(frame["cam_from_world"])
+        np.testing.assert_allclose(pose_ct[:3, :3] @ pose_ct[:3, :3].T, np.eye(3), atol=1e-9)
+        np.testing.assert_allclose(pose_ct[3], [0, 0, 0, 1])
+        # The camera centre maps like any scene point.
+        centre_rec = -pose[:3, :3].T @ pose[:3, 3]
+        centre_ct = -pose_ct[:3, :3].T @ pose_ct[:3, 3]
+        np.testing.assert_allclose(centre_ct, apply_transform(T, centre_rec)[0], atol=1e-9)
+        for p in points_rec:
+            p_ct = apply_transform(T, p)[0]
+            np.testing.assert_allclose(_project(np.array(K), pose_ct, p_ct), _project(np.array(K), pose, p),
+                                       atol=1e-8)
+            # Camera coordinates are metric: depth scales by s.
+            depth_ct = (pose_ct[:3, :3] @ p_ct + pose_ct[:3, 3])[2]
+            assert depth_ct == pytest.approx(scale * (pose[:3, :3] @ p + pose[:3, 3])[2], rel=1e-9)
+    # A pure scale of 2 keeps the rotation and doubles the translation.
+    pose = np.eye(4)
+    pose[:3, 3] = [1.0, -2.0, 0.5]
+    doubled = cameras_to_ct({"frames": [{"name": "a", "cam_from_world": pose.tolist()}]}, np.diag([2, 2, 2, 1.0]))
+    np.testing.assert_allclose(np.array(doubled["frames"][0]["cam_from_world"])[:3, 3], [2.0, -4.0, 1.0])
 
 
 def ball_ct(direction: np.ndarray) -> tuple[CT, np.ndarray]:

@@ -189,50 +189,117 @@ def test_flipped_and_permuted_direction_gives_the_same_physical_result():
     np.testing.assert_array_equal(r2.hu, to2(r1.hu))
 
 
-def _l_cavity():
-    """An L-shaped cavity in a tissue slab, its marching-cubes mesh, a paper origin and a camera path."""
+def _look_at(centres, forwards):
+    """cam_from_world (K, 4, 4) of OpenCV cameras at ``centres`` looking along ``forwards``."""
+    poses = []
+    for c, f in zip(np.atleast_2d(centres), np.atleast_2d(forwards)):
+        z = np.asarray(f, float) / np.linalg.norm(f)
+        helper = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        x = np.cross(helper, z)
+        x /= np.linalg.norm(x)
+        R = np.vstack([x, np.cross(z, x), z])
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = R, -R @ np.asarray(c, float)
+        poses.append(pose)
+    return np.array(poses)
+
+
+def _box_sdf(p, lo, hi):
+    q = np.abs(p - (np.asarray(lo) + hi) / 2) - (np.asarray(hi) - lo) / 2
+    return np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(-1), 0)
+
+
+def _mesh_of(sdf, lo, hi, h=0.4):
     from skimage import measure
 
+    axes = [lo[a] + h * np.arange(int((hi[a] - lo[a]) / h) + 1) for a in range(3)]
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), -1)
+    verts, faces, _, _ = measure.marching_cubes(sdf(g), level=0.0, spacing=(h, h, h))
+    return verts + np.asarray(lo), faces
+
+
+#: A pinhole camera with a 116 degree field of view, 64 x 64 pixels.
+WIDE = (np.array([[20.0, 0.0, 32.0], [0.0, 20.0, 32.0], [0.0, 0.0, 1.0]]), 64, 64)
+
+
+def _l_cavity():
+    """An L-shaped cavity in a tissue slab, its marching-cubes mesh, a paper origin and camera poses."""
     spacing, shape = (0.6, 0.55, 0.8), (20, 64, 64)
     origin = np.zeros(3)
     arm_a = (np.array([4.0, 4.0, 4.0]), np.array([34.0, 12.0, 12.0]))
     arm_b = (np.array([26.0, 4.0, 4.0]), np.array([34.0, 31.0, 12.0]))
 
     def sdf(p):
-        out = []
-        for lo, hi in (arm_a, arm_b):
-            q = np.abs(p - (lo + hi) / 2) - (hi - lo) / 2
-            out.append(np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(-1), 0))
-        return np.minimum(*out)
+        return np.minimum(_box_sdf(p, *arm_a), _box_sdf(p, *arm_b))
 
-    h = 0.4
-    g0 = np.array([2.0, 2.0, 2.0])
-    axes = [g0[a] + h * np.arange(int((36.0 - g0[a]) / h) + 1) for a in range(3)]
-    gx, gy, gz = np.meshgrid(*axes, indexing="ij")
-    verts, faces, _, _ = measure.marching_cubes(sdf(np.stack([gx, gy, gz], -1)), level=0.0, spacing=(h, h, h))
-    verts = verts + g0
+    verts, faces = _mesh_of(sdf, np.full(3, 2.0), np.full(3, 36.0))
     pts = _centres_lps(shape, origin, spacing, np.eye(3))
     cavity = sdf(pts) <= 0
     hidden = (sdf(pts) > 2.0) & (pts[..., 0] < 24.0) & (pts[..., 1] > 14.0) & (np.abs(pts[..., 2] - 8) < 4)
-    cams = np.vstack([np.column_stack([np.linspace(6, 30, 9), np.full(9, 8.0), np.full(9, 8.0)]),
-                      np.column_stack([np.full(9, 30.0), np.linspace(10, 28, 9), np.full(9, 8.0)])])
+    path_a = np.column_stack([np.linspace(6, 30, 9), np.full(9, 8.0), np.full(9, 8.0)])
+    path_b = np.column_stack([np.full(9, 30.0), np.linspace(10, 28, 9), np.full(9, 8.0)])
+    # Each camera looks both ways along its arm, as a scope going in and coming back.
+    centres = np.vstack([path_a, path_a, path_b, path_b])
+    forwards = np.repeat([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]], 9, axis=0)
     hu = np.full(shape, 50, np.int16)
-    return hu, origin, spacing, verts, faces, cavity, hidden, np.array([6.1, 8.05, 7.9]), cams
+    return hu, origin, spacing, verts, faces, cavity, hidden, np.array([6.1, 8.05, 7.9]), \
+        (_look_at(centres, forwards), *WIDE)
 
 
 def test_occlusion_mode_keeps_tissue_hidden_behind_a_surface():
     hu, origin, spacing, verts, faces, cavity, hidden, cam_origin, cams = _l_cavity()
     kw = dict(origin_xyz=origin, spacing_xyz=spacing, direction=np.eye(3), meshes_vertices_lps=[verts])
     paper = update_volume(hu, **kw, origins_lps=[cam_origin])
-    occ = update_volume(hu, **kw, mode="occlusion", meshes_faces=[faces], camera_centres_lps=[cams])
+    occ = update_volume(hu, **kw, mode="occlusion", meshes_faces=[faces], camera_poses=[cams],
+                        occlusion_max_cameras=36, occlusion_pixels=(32, 32))
     assert hidden.sum() > 2000
     # Rays from the end of one arm to the far end of the other cut through the L's inner corner.
     assert np.count_nonzero(paper.removed & hidden) > 500
     assert np.count_nonzero(occ.removed & hidden) == 0
     assert _dsc(occ.m_rec, cavity) > 0.9
-    assert occ.stats["n_cameras_used"] == 16
-    assert 0 < occ.stats["n_visible_pairs"] < occ.stats["n_visibility_rays"]
+    assert occ.stats["n_cameras_used"] == 36 and occ.stats["n_pixel_rays"] == 36 * 32 * 32
+    assert occ.stats["n_back_face_hits"] == 0  # a closed mesh seen from inside
+    assert 0.8 * occ.stats["n_pixel_rays"] < occ.stats["n_free_rays"] <= occ.stats["n_hits"]
     np.testing.assert_array_equal(occ.hu, np.where(occ.removed, np.int16(-1000), hu))
+    fewer = update_volume(hu, **kw, mode="occlusion", meshes_faces=[faces], camera_poses=[cams],
+                          occlusion_max_cameras=9, occlusion_pixels=(16, 8))
+    assert fewer.stats["n_cameras_used"] == 9 and fewer.stats["n_pixel_rays"] == 9 * 16 * 8
+
+
+def _open_box_case():
+    """A box cavity (x 4..40 mm) whose mesh lacks two pieces of tissue inside it: a plate at x 8..10
+    behind every camera, and a plug behind a baffle (x 30..32, y < 9) that the cameras see from the front.
+    """
+    spacing, shape = (0.8, 0.8, 0.8), (23, 23, 56)
+    box, baffle = (np.array([4.0, 4.0, 4.0]), np.array([40.0, 14.0, 14.0])), \
+        (np.array([30.0, 3.0, 3.0]), np.array([32.0, 9.0, 15.0]))
+
+    def sdf(p):  # the reconstructed cavity: the box minus the baffle (plate and plug were never seen)
+        return np.maximum(_box_sdf(p, *box), -_box_sdf(p, *baffle))
+
+    verts, faces = _mesh_of(sdf, np.full(3, 2.0), np.array([42.0, 16.0, 16.0]))
+    pts = _centres_lps(shape, np.zeros(3), spacing, np.eye(3))
+    plate = (sdf(pts) < -0.5) & (pts[..., 0] > 8.0) & (pts[..., 0] < 10.0)
+    plug = (sdf(pts) < -0.5) & (pts[..., 0] > 32.4) & (pts[..., 0] < 33.6) & (pts[..., 1] < 6.5)
+    seen = (sdf(pts) < -0.5) & (pts[..., 0] > 20.0) & (pts[..., 0] < 29.0)
+    xs = np.linspace(14.0, 26.0, 7)
+    centres = np.vstack([np.column_stack([xs, np.full(7, y), np.full(7, 9.0)]) for y in (7.0, 11.0)])
+    K = np.array([[32.0, 0.0, 32.0], [0.0, 32.0, 32.0], [0.0, 0.0, 1.0]])  # 90 degrees
+    cams = (_look_at(centres, np.tile([1.0, 0.0, 0.0], (len(centres), 1))), K, 64, 64)
+    return np.full(shape, 50, np.int16), spacing, verts, faces, plate, plug, seen, cams
+
+
+def test_occlusion_mode_does_not_carve_unseen_tissue_missing_from_an_open_mesh():
+    hu, spacing, verts, faces, plate, plug, seen, cams = _open_box_case()
+    kw = dict(origin_xyz=np.zeros(3), spacing_xyz=spacing, direction=np.eye(3), meshes_vertices_lps=[verts])
+    assert plate.sum() > 100 and plug.sum() > 20
+    paper = update_volume(hu, **kw, origins_lps=[np.array([20.0, 9.0, 9.0])])
+    occ = update_volume(hu, **kw, mode="occlusion", meshes_faces=[faces], camera_poses=[cams],
+                        occlusion_pixels=(32, 32))
+    # Rays to every vertex cross what the mesh lacks; the cameras' own rays never reach it.
+    assert paper.removed[plate].mean() > 0.9 and paper.removed[plug].mean() > 0.5
+    assert not occ.removed[plate].any() and not occ.removed[plug].any()
+    assert occ.removed[seen].mean() > 0.95
 
 
 def test_structuring_element_is_anisotropic():
@@ -326,3 +393,38 @@ def test_update_ct_files_refuses_bad_inputs(tmp_path):
         with pytest.raises(VictError, match="pCT is never written"):
             update_ct_files(pct, target, meshes=[tmp_path / "m.stl"], cameras=[tmp_path / "c.fcsv"])
     assert _tree_hash(pct) == before
+
+
+def test_update_ct_files_occlusion_reads_registered_cameras_json(tmp_path):
+    import json
+
+    import trimesh
+
+    from vict.io import CT, Markups, read_image, write_ct_nrrd, write_fcsv, write_stl
+
+    hu, spacing, verts, faces, plate, plug, seen, (poses, K, width, height) = _open_box_case()
+    pct = write_ct_nrrd(CT(hu=hu, spacing=spacing, origin=(0.0, 0.0, 0.0)), tmp_path / "pct.nrrd")
+    write_stl(trimesh.Trimesh(vertices=verts, faces=faces, process=False), tmp_path / "registered.stl")
+    fcsv = tmp_path / "registered_cameras.fcsv"
+    write_fcsv(Markups(labels=["origin"], points_lps=[[20.0, 9.0, 9.0]]), fcsv)
+    opts = dict(meshes=[tmp_path / "registered.stl"], mode="occlusion", occlusion_pixels=(32, 32))
+    with pytest.raises(VictError, match="registered_cameras.json"):
+        update_ct_files(pct, tmp_path / "a", cameras=[fcsv], **opts)
+    cams = {"width": width, "height": height, "K": K.tolist(), "units": "mm",
+            "frames": [{"name": f"f{k}", "cam_from_world": p.tolist()} for k, p in enumerate(poses)]}
+    (tmp_path / "registered_cameras.json").write_text(json.dumps(cams))
+    by_fcsv = update_ct_files(pct, tmp_path / "a", cameras=[fcsv], **opts)
+    by_json = update_ct_files(pct, tmp_path / "b", cameras=[tmp_path / "registered_cameras.json"], **opts)
+    expected = update_volume(hu, origin_xyz=(0, 0, 0), spacing_xyz=spacing, direction=np.eye(3),
+                             meshes_vertices_lps=[verts], mode="occlusion", meshes_faces=[faces],
+                             camera_poses=[(poses, K, width, height)], occlusion_pixels=(32, 32))
+    assert by_fcsv["removed_voxels"] == by_json["removed_voxels"] == expected.stats["removed_voxels"] > 1000
+    np.testing.assert_array_equal(read_image(by_json["removed"]).hu.astype(bool), expected.removed)
+    # Paper mode still reads the fcsv's origin, given either file.
+    paper = update_ct_files(pct, tmp_path / "c", meshes=opts["meshes"],
+                            cameras=[tmp_path / "registered_cameras.json"])
+    assert read_image(paper["removed"]).hu.astype(bool)[plate].all()
+    cams["units"] = "colmap"
+    (tmp_path / "registered_cameras.json").write_text(json.dumps(cams))
+    with pytest.raises(VictError, match="units 'colmap'"):
+        update_ct_files(pct, tmp_path / "d", cameras=[fcsv], **opts)

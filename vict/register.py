@@ -28,6 +28,12 @@ Files that :func:`register_files` writes, and which way each maps:
 ``registered.stl``, ``registered_cameras.fcsv``
     The mesh and the camera points (every camera centre and ``origin``) already
     mapped into the pCT frame (LPS mm).
+``registered_cameras.json``
+    The reconstruction's cameras.json (DESIGN §5) with every pose mapped into
+    the pCT frame, ``"units": "mm"``: for ``rec_to_ct`` ``x_ct = s R x_rec + t``
+    and a pose ``x_cam = R_c x_rec + t_c`` (rec units), the metric camera is
+    ``x_cam_mm = R_c R^T (x_ct - t) + s t_c``, so ``cam_from_world`` becomes
+    ``[[R_c R^T, s t_c - R_c R^T t], [0, 1]]`` (written only when the cameras.json is found).
 
 Landmarks are paired by label: exact match after stripping surrounding
 whitespace, case-sensitive (``"Ostium"`` and ``"ostium"`` are different
@@ -50,7 +56,7 @@ from vict.geometry import umeyama
 from vict.io import Markups, read_ct, read_fcsv, read_stl, write_fcsv, write_stl
 
 __all__ = ["pair_landmarks", "estimate_transform", "registration_report", "refine_icp", "ct_surface",
-           "register_automatic", "register_files", "write_itk_transform", "apply_transform"]
+           "register_automatic", "register_files", "cameras_to_ct", "write_itk_transform", "apply_transform"]
 
 log = logging.getLogger(__name__)
 
@@ -478,6 +484,44 @@ def write_itk_transform(rec_to_ct: np.ndarray, path: str | os.PathLike) -> Path:
     return p
 
 
+def cameras_to_ct(cameras: dict[str, Any], rec_to_ct: np.ndarray) -> dict[str, Any]:
+    """A cameras.json (DESIGN §5) with every ``cam_from_world`` mapped into the pCT frame, in mm.
+
+    The camera keeps its rotation relative to the scene and its intrinsics: with ``rec_to_ct``
+    ``= [[s R, t], [0, 1]]``, ``cam_from_world_ct = [[R_c R^T, s t_c - R_c R^T t], [0, 1]]``, i.e. the
+    camera frame scaled by ``s`` so that camera coordinates are in mm (pixels are unchanged).
+    Other keys of the file and of each frame are kept.
+    """
+    T = np.asarray(rec_to_ct, dtype=float)
+    scale = _transform_scale(T)
+    R = T[:3, :3] / scale
+    t = T[:3, 3]
+    out = dict(cameras)
+    frames = []
+    for frame in cameras.get("frames", []):
+        pose = np.asarray(frame["cam_from_world"], dtype=float)
+        rot = pose[:3, :3] @ R.T
+        mapped = np.eye(4)
+        mapped[:3, :3] = rot
+        mapped[:3, 3] = scale * pose[:3, 3] - rot @ t
+        frames.append({**frame, "cam_from_world": mapped.tolist()})
+    out["frames"] = frames
+    out["units"] = "mm"
+    return out
+
+
+def _read_cameras_json(path: Path) -> dict[str, Any]:
+    try:
+        cameras = json.loads(path.read_text(encoding="utf-8"))
+        for frame in cameras["frames"]:
+            if np.asarray(frame["cam_from_world"], dtype=float).shape != (4, 4):
+                raise ValueError("a cam_from_world is not 4x4")
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise VictError(f"{path}: not a cameras.json with frames[name, cam_from_world 4x4] ({exc}); pass the "
+                        "SfM stage's cameras.json") from exc
+    return cameras
+
+
 def _load_ct(pct: Any) -> Any:
     return read_ct(pct) if isinstance(pct, (str, os.PathLike)) else pct
 
@@ -486,12 +530,13 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
                    mesh_stl: str | os.PathLike, cameras_fcsv: str | os.PathLike, out_dir: str | os.PathLike, *,
                    mode: Mode = "similarity", icp: bool = False, pct: Any = None, automatic: bool = False,
                    icp_max_distance_mm: float = 2.0, voxel_mm: float = 2.0,
-                   margin_mm: float = 20.0) -> dict[str, Any]:
+                   margin_mm: float = 20.0, cameras_json: str | os.PathLike | None = None) -> dict[str, Any]:
     """Register a reconstruction to the pCT and write the registered files into ``out_dir``.
 
     Writes (atomically, the whole folder at once) ``registered.stl``,
-    ``registered_cameras.fcsv``, ``rec_to_ct.json``, ``rec_to_ct.tfm`` and
-    ``register_report.json``; the module docstring says which way each maps.
+    ``registered_cameras.fcsv``, ``registered_cameras.json`` (when the cameras.json is found),
+    ``rec_to_ct.json``, ``rec_to_ct.tfm`` and ``register_report.json``; the module docstring says
+    which way each maps.
 
     Parameters
     ----------
@@ -515,6 +560,10 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
     icp_max_distance_mm, voxel_mm, margin_mm
         ICP correspondence distance, automatic mode's feature scale, and the
         margin of the pCT box meshed around the landmarks.
+    cameras_json
+        The reconstruction's cameras.json (rec units, the SfM stage's), mapped into
+        ``registered_cameras.json`` for the update's occlusion mode. None: ``cameras.json`` beside
+        ``cameras_fcsv``, and no ``registered_cameras.json`` when there is none.
 
     Returns
     -------
@@ -538,8 +587,18 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
     cameras = read_fcsv(cameras_fcsv)
     if "origin" not in [lab.strip() for lab in cameras.labels]:
         log.warning("%s: no point labelled 'origin'; the update's paper mode needs it", cameras_fcsv)
+    poses_path = Path(cameras_json) if cameras_json is not None else Path(cameras_fcsv).with_name("cameras.json")
+    poses = None
+    if poses_path.is_file():
+        poses = _read_cameras_json(poses_path)
+    elif cameras_json is not None:
+        raise VictError(f"{poses_path}: cameras.json not found; pass the SfM stage's cameras.json")
+    else:
+        log.info("no %s: registered_cameras.json (camera poses for the occlusion-aware update) not written",
+                 poses_path)
 
     inputs = {"fixed": fixed_fcsv, "moving": moving_fcsv, "mesh": mesh_stl, "cameras": cameras_fcsv,
+              "cameras_json": poses_path if poses is not None else None,
               "pct": pct if isinstance(pct, (str, os.PathLike)) else None}
     report: dict[str, Any] = {"mode": mode,
                               "inputs": {k: None if v is None else str(v) for k, v in inputs.items()}}
@@ -588,6 +647,9 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
     with atomic_dir(out_dir) as tmp:
         write_stl(registered, tmp / "registered.stl")
         write_fcsv(cams, tmp / "registered_cameras.fcsv")
+        if poses is not None:
+            (tmp / "registered_cameras.json").write_text(
+                json.dumps(cameras_to_ct(poses, rec_to_ct), indent=1) + "\n", encoding="utf-8")
         write_itk_transform(rec_to_ct, tmp / "rec_to_ct.tfm")
         (tmp / "rec_to_ct.json").write_text(json.dumps(transform_json, indent=2) + "\n", encoding="utf-8")
         (tmp / "register_report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n",

@@ -10,9 +10,15 @@ In the pCT's native grid, with the geometry of DESIGN §5
    form the carve mask.
 
    - ``mode="paper"``: one start per side, the camera origin ``o_c``, and a ray to every vertex.
-   - ``mode="occlusion"``: every camera centre ``c_j`` is a start, with a ray ``c_j -> v_m`` only where
-     ``v_m`` is visible from ``c_j``: the first mesh hit along the ray lies within ``visibility_tol_mm``
-     of ``l_m``. Tissue behind a surface, seen from elsewhere, is then not carved.
+   - ``mode="occlusion"``: the free space each camera observed (DESIGN §6, "every camera centre and its
+     depth map"). For each of up to ``occlusion_max_cameras`` cameras ``j`` (centre ``c_j``, pose
+     ``cam_from_world``, intrinsics ``K``), a grid of pixel rays ``d = R_j^T K^-1 [u + 1/2, v + 1/2, 1]^T``
+     (normalised) is cast against the mesh; a ray whose first hit is a front face gives the segment
+     ``c_j -> c_j + t_hit d``, the depth the camera measured along that pixel. The segments are then
+     sampled exactly like the paper's rays. Tissue outside every camera's field of view, or behind the
+     first surface a camera saw, is never on a segment, even where the open reconstruction has no faces
+     there (a fused mesh holds only what the scope saw). Rays with no hit, or whose first hit is a back
+     face (the ray left the reconstructed cavity through a hole), carve nothing.
 
 3. ``M_rec = fill_holes(closing(dilation(carve, B_d), B_c))`` with ellipsoidal structuring elements of
    radius ``dilation_mm`` / ``closing_mm`` expressed per axis in voxels (anisotropic spacing), face
@@ -32,6 +38,7 @@ writes the derived DICOM series and the masks.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import time
@@ -71,7 +78,8 @@ class UpdateResult:
         voxels outside it are untouched. All zeros when no ray sample falls in the volume.
     stats
         ``n_rays``, ``n_samples``, ``removed_voxels``, ``removed_ml``, ``timings`` (s), ``side_bboxes``
-        and, in occlusion mode, ``n_cameras_used`` and ``n_visible_pairs``.
+        and, in occlusion mode, ``n_cameras_used``, ``n_pixel_rays``, ``n_hits`` and ``n_back_face_hits``
+        (summed over sides).
     side_masks
         Per input mesh (side): ``(box, mask)``, that side's ``M_rec`` inside its box (a tuple of
         slices of the full grid); :meth:`side_m_rec` expands one to the full grid.
@@ -170,66 +178,89 @@ def _carve(starts_idx: np.ndarray, ends_idx: np.ndarray, n_samples: np.ndarray, 
     return carve
 
 
-def _visible_pairs(vertices_lps: np.ndarray, faces: np.ndarray, centres_lps: np.ndarray, *, tol_mm: float,
-                   max_cameras: int, max_rays: int) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
-    """Camera-vertex pairs (j, m) with ``v_m`` visible from ``c_j``: first hit within ``tol`` of ``l``,
-    and ``v_m``'s surface facing ``c_j``.
+CameraPoses = tuple[np.ndarray, np.ndarray, int, int]
+"""One side's cameras: ``cam_from_world`` (K, 4, 4) in the CT frame (mm), intrinsics 3x3, width, height."""
 
-    The facing test matters on open meshes: a fused reconstruction holds only the surfaces the
-    scope saw, so a thin plate seen from one side has no back face to stop a ray from a camera
-    behind it; without the test those rays carved the turbinates and septa they crossed. Normals
-    are oriented so that most ray-visible pairs face their camera (fusion winds them into air).
 
-    At most ``max_cameras`` cameras, evenly spread over the list (the trajectory order). When
-    cameras x vertices exceeds ``max_rays``, camera ``j`` tests only every ``stride``-th vertex starting at
-    ``j mod stride``, so the cameras together still cover every vertex.
+def _pick_cameras(n_all: int, n_max: int) -> np.ndarray:
+    """At most ``n_max`` indices evenly spread over ``0..n_all-1`` (the trajectory order)."""
+    return np.unique(np.round(np.linspace(0, n_all - 1, min(n_all, n_max))).astype(int))
+
+
+def _pixel_grid(width: int, height: int, n_u: int, n_v: int) -> np.ndarray:
+    """(n_v * n_u, 3) homogeneous pixel centres ``(u + 1/2, v + 1/2, 1)`` spread evenly over the image."""
+    u = np.floor((np.arange(n_u) + 0.5) * width / n_u) + 0.5
+    v = np.floor((np.arange(n_v) + 0.5) * height / n_v) + 0.5
+    uu, vv = np.meshgrid(u, v)
+    return np.column_stack([uu.ravel(), vv.ravel(), np.ones(uu.size)])
+
+
+def _depth_segments(vertices_lps: np.ndarray, faces: np.ndarray, cameras: CameraPoses, *, max_cameras: int,
+                    pixels: tuple[int, int], depth_filter: int) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """Observed free space: (starts, ends) of the pixel rays of the chosen cameras up to their first hit.
+
+    Front and back faces are told apart by the majority of first hits: cameras inside the cavity see
+    the walls from the air side, whichever way fusion wound the faces. A first hit on a back face means
+    the ray left the reconstruction through a hole and reached a surface from the tissue side; like a ray
+    with no hit it has no depth. Each camera's depth map (z along the optical axis, on the ray grid) is
+    then replaced by its minimum over ``depth_filter`` x ``depth_filter`` neighbours: a ray slipping
+    through a hole in the fused mesh (a dropped component, a thin plate lost in the TSDF) reaches a
+    surface far behind its neighbours' and would carve the tissue in between; the minimum stops it at
+    the neighbours' depth. At true occluding edges that gives up a little free space, which other
+    cameras see.
     """
     import open3d as o3d
 
-    k_all = len(centres_lps)
-    pick = np.unique(np.round(np.linspace(0, k_all - 1, min(k_all, max_cameras))).astype(int))
-    centres = centres_lps[pick]
-    n_v = len(vertices_lps)
-    stride = max(1, int(np.ceil(len(centres) * n_v / max_rays)))
-    cams, verts = [], []
-    for j in range(len(centres)):
-        m = np.arange(j % stride, n_v, stride)
-        cams.append(np.full(len(m), j))
-        verts.append(m)
-    cam_idx, vert_idx = np.concatenate(cams), np.concatenate(verts)
+    poses, K, width, height = cameras
+    pick = _pick_cameras(len(poses), max_cameras)
+    n_u, n_v = pixels
+    rays_cam = _pixel_grid(int(width), int(height), n_u, n_v) @ np.linalg.inv(K).T  # z = 1 in the camera
+    norm = np.linalg.norm(rays_cam, axis=1)
+    centres = np.einsum("kji,kj->ki", poses[pick, :3, :3], -poses[pick, :3, 3])  # -R^T t
+    dirs = np.einsum("pj,kji->kpi", rays_cam / norm[:, None], poses[pick, :3, :3])  # R^T d, unit
+    starts_lps = np.repeat(centres, len(rays_cam), axis=0)
+    dirs_lps = dirs.reshape(-1, 3)
 
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(vertices_lps, np.float32)),
                         o3d.core.Tensor(np.ascontiguousarray(faces, np.uint32)))
-    offsets = vertices_lps[vert_idx] - centres[cam_idx]
-    lengths = np.linalg.norm(offsets, axis=1)
-    keep = lengths > tol_mm  # a vertex at the camera centre gives no ray
-    cam_idx, vert_idx, offsets, lengths = cam_idx[keep], vert_idx[keep], offsets[keep], lengths[keep]
-    rays = np.concatenate([centres[cam_idx], offsets / lengths[:, None]], axis=1).astype(np.float32)
-    t_hit = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
-    # No hit at all (a ray slipping through a shared edge in float32) cannot be an occlusion.
-    visible = ~(t_hit < lengths - tol_mm)
-    facing = np.einsum("ij,ij->i", _vertex_normals(vertices_lps, faces)[vert_idx], -offsets)
-    if np.median(facing[visible]) < 0:
-        facing = -facing  # the mesh is wound with normals into tissue
-    visible &= facing > 0
-    if len(centres) < k_all or stride > 1:
-        log.info("occlusion mode: %d of %d cameras, each testing every %d-th of %d vertices", len(centres),
-                 k_all, stride, n_v)
-    info = {"n_cameras_used": int(len(centres)), "vertex_stride": stride,
-            "n_visibility_rays": int(len(rays)), "n_visible_pairs": int(visible.sum())}
-    return centres[cam_idx[visible]], vert_idx[visible], info
+    hits = scene.cast_rays(o3d.core.Tensor(np.concatenate([starts_lps, dirs_lps], 1).astype(np.float32)))
+    t_hit = hits["t_hit"].numpy().astype(float)
+    hit = np.isfinite(t_hit)
+    facing = np.einsum("ij,ij->i", hits["primitive_normals"].numpy().astype(float), dirs_lps)
+    front = facing < 0
+    if np.count_nonzero(front & hit) < np.count_nonzero(~front & hit):
+        front = ~front  # the mesh is wound with normals into tissue
+    # No depth counts as depth 0 in the filter: a ray beside a hole or a miss is dropped too.
+    z = np.where(hit & front, t_hit, 0.0).reshape(len(pick), n_v, n_u) / norm.reshape(n_v, n_u)
+    if depth_filter > 1:
+        z = ndimage.minimum_filter(z, size=(1, depth_filter, depth_filter), mode="nearest")
+    t_free = (z * norm.reshape(n_v, n_u)).ravel()
+    keep = t_free > 0
+    ends_lps = starts_lps[keep] + dirs_lps[keep] * t_free[keep, None]
+    info = {"n_cameras_used": int(len(pick)), "n_pixel_rays": int(len(t_hit)), "n_hits": int(hit.sum()),
+            "n_back_face_hits": int(np.count_nonzero(hit & ~front)),
+            "n_shortened_rays": int(np.count_nonzero(t_free[keep] < t_hit[keep] - 1e-6)),
+            "n_free_rays": int(keep.sum())}
+    if len(pick) < len(poses):
+        log.info("occlusion mode: %d of %d cameras, %dx%d pixel rays each", len(pick), len(poses), n_u, n_v)
+    return np.ascontiguousarray(starts_lps[keep]), ends_lps, info
 
 
-def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals (N, 3) from the faces' winding (unnormalised is enough for signs)."""
-    v = np.asarray(vertices, float)
-    f = np.asarray(faces, np.int64)
-    face_n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    normals = np.zeros_like(v)
-    for corner in range(3):
-        np.add.at(normals, f[:, corner], face_n)
-    return normals
+def _check_cameras(cameras: Any, k: int) -> CameraPoses:
+    try:
+        poses, K, width, height = cameras
+    except (TypeError, ValueError):
+        raise ValueError(f"update_volume: camera_poses[{k}] must be (cam_from_world [K, 4, 4], K 3x3, width, "
+                         "height)") from None
+    poses = np.asarray(poses, float).reshape(-1, 4, 4)
+    K = np.asarray(K, float)
+    if len(poses) == 0 or K.shape != (3, 3) or int(width) < 1 or int(height) < 1:
+        raise ValueError(f"update_volume: camera_poses[{k}] needs >= 1 pose, a 3x3 K and a positive image "
+                         f"size, got {len(poses)} poses, K {K.shape}, {width}x{height}")
+    if not (np.all(np.isfinite(poses)) and np.all(np.isfinite(K))):
+        raise ValueError(f"update_volume: camera_poses[{k}] holds NaN or infinite values")
+    return poses, K, int(width), int(height)
 
 
 def _check_points(name: str, points: Any, k: int) -> np.ndarray:
@@ -251,7 +282,7 @@ def update_volume(
     origins_lps: list[np.ndarray] | None = None,
     mode: Mode = "paper",
     meshes_faces: list[np.ndarray] | None = None,
-    camera_centres_lps: list[np.ndarray] | None = None,
+    camera_poses: list[CameraPoses] | None = None,
     tau_hu: float = -300.0,
     air_hu: float = -1000.0,
     step_fraction: float = 0.5,
@@ -259,9 +290,9 @@ def update_volume(
     closing_mm: float = 1.0,
     fill_holes: bool = True,
     surface_offset_mm: float | None = None,
-    visibility_tol_mm: float = 0.5,
-    occlusion_max_cameras: int = 16,
-    occlusion_max_rays: int = 200_000,
+    occlusion_max_cameras: int = 32,
+    occlusion_pixels: tuple[int, int] = (64, 48),
+    occlusion_depth_filter: int = 3,
 ) -> UpdateResult:
     """Apply the viCT rule to a CT volume (module docstring for the formulas).
 
@@ -277,12 +308,13 @@ def update_volume(
     origins_lps
         Paper mode: one camera origin ``o_c`` (3,) per side.
     mode
-        ``"paper"`` (rays from ``o_c``) or ``"occlusion"`` (rays from every camera centre to the vertices
-        it sees).
+        ``"paper"`` (rays from ``o_c`` to every vertex) or ``"occlusion"`` (each camera's pixel rays up to
+        the surface they hit).
     meshes_faces
         Occlusion mode: one (F, 3) triangle index array per side.
-    camera_centres_lps
-        Occlusion mode: one (K, 3) array of camera centres (LPS mm) per side.
+    camera_poses
+        Occlusion mode: per side ``(cam_from_world, K, width, height)``: (K, 4, 4) poses mapping LPS mm to
+        the OpenCV camera frame in mm (``registered_cameras.json``), 3x3 intrinsics, image size in pixels.
     tau_hu
         Tissue threshold: ``M_pCT = [I > tau]``.
     air_hu
@@ -299,13 +331,14 @@ def update_volume(
         truth surface that eroded every visible wall by about half a voxel (13 mL on a synthetic
         nasal cavity whose resection was 1.5 mL). None = half the smallest voxel size; 0 = the
         paper's ``t in [0, l_m]``.
-    visibility_tol_mm
-        Occlusion mode: ``v_m`` is visible from ``c_j`` when the first hit is at ``t >= l_m - tol``.
     occlusion_max_cameras
         Occlusion mode: at most this many cameras per side, evenly spread over the given order.
-    occlusion_max_rays
-        Occlusion mode: cap on camera-vertex pairs tested per side; above it each camera tests an
-        interleaved subset of the vertices (every ``stride``-th, offset by the camera's rank).
+    occlusion_pixels
+        Occlusion mode: ``(n_u, n_v)`` pixel rays per camera, spread evenly over the image.
+    occlusion_depth_filter
+        Occlusion mode: each camera's ray depths become their minimum over this many neighbouring rays
+        per image axis (odd; 1 = off), so rays through holes of the open mesh stop at their neighbours'
+        depth.
 
     Returns
     -------
@@ -342,11 +375,15 @@ def update_volume(
                              f"{None if origins_lps is None else len(origins_lps)}")
         starts = [_check_points("origins_lps", np.reshape(o, (1, 3)), k) for k, o in enumerate(origins_lps)]
     else:
-        if meshes_faces is None or camera_centres_lps is None or len(meshes_faces) != n_sides \
-                or len(camera_centres_lps) != n_sides:
-            raise ValueError(f"update_volume: occlusion mode needs meshes_faces and camera_centres_lps, one "
+        if meshes_faces is None or camera_poses is None or len(meshes_faces) != n_sides \
+                or len(camera_poses) != n_sides:
+            raise ValueError(f"update_volume: occlusion mode needs meshes_faces and camera_poses, one "
                              f"per mesh ({n_sides})")
-        starts = [_check_points("camera_centres_lps", c, k) for k, c in enumerate(camera_centres_lps)]
+        cameras = [_check_cameras(c, k) for k, c in enumerate(camera_poses)]
+        n_u, n_v = (int(n) for n in occlusion_pixels)
+        if n_u < 1 or n_v < 1 or occlusion_max_cameras < 1:
+            raise ValueError(f"update_volume: occlusion_pixels {occlusion_pixels} and occlusion_max_cameras "
+                             f"{occlusion_max_cameras} must be positive")
 
     index_from_offset = np.linalg.inv(D @ np.diag(spacing))
     step_mm = step_fraction * float(spacing.min())
@@ -361,7 +398,7 @@ def update_volume(
     m_rec = np.zeros(hu.shape, bool)
     side_masks: list[tuple[tuple[slice, ...], np.ndarray]] = []
     removed = np.zeros(hu.shape, bool)
-    timings = {"visibility_s": 0.0, "rays_s": 0.0, "morphology_s": 0.0, "apply_s": 0.0}
+    timings = {"raycast_s": 0.0, "rays_s": 0.0, "morphology_s": 0.0, "apply_s": 0.0}
     n_rays = n_samples = 0
     side_bboxes: list[tuple[int, ...]] = []
     extra: dict[str, Any] = {}
@@ -372,16 +409,15 @@ def update_volume(
             starts_lps = np.broadcast_to(starts[k][0], ends_lps.shape)
         else:
             faces = np.asarray(meshes_faces[k]).reshape(-1, 3)
-            starts_lps, vert_idx, info = _visible_pairs(
-                vertices[k], faces, starts[k], tol_mm=visibility_tol_mm, max_cameras=occlusion_max_cameras,
-                max_rays=occlusion_max_rays)
-            ends_lps = vertices[k][vert_idx]
+            starts_lps, ends_lps, info = _depth_segments(vertices[k], faces, cameras[k],
+                                                         max_cameras=occlusion_max_cameras, pixels=(n_u, n_v),
+                                                         depth_filter=int(occlusion_depth_filter))
             for key, value in info.items():
                 extra[key] = extra.get(key, 0) + value
         t1 = time.perf_counter()
-        timings["visibility_s"] += t1 - t0
+        timings["raycast_s"] += t1 - t0
         if len(ends_lps) == 0:
-            log.warning("side %d: no ray to carve (no visible vertex)", k)
+            log.warning("side %d: no ray to carve (no pixel ray hit the mesh's front faces)", k)
             continue
         lengths = np.linalg.norm(ends_lps - starts_lps, axis=1)
         if offset_mm > 0:
@@ -443,16 +479,39 @@ def update_volume(
     return UpdateResult(hu=out, m_rec=m_rec, removed=removed, roi_bbox=roi_bbox, stats=stats, side_masks=side_masks)
 
 
-def _cameras(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """The ``origin`` point and the camera centres (every other point) of a cameras.fcsv."""
+def _origin(path: Path) -> np.ndarray:
+    """The point labelled ``origin`` of a cameras.fcsv (the paper's camera origin ``o_c``)."""
     from vict.io import read_fcsv
 
     markups = read_fcsv(path)
     if "origin" not in markups.labels:
         raise VictError(f"{path}: no point labelled 'origin' (the camera origin o_c of the paper's update); "
                         "add it, or use the cameras.fcsv written by `vict fuse` / `vict register`")
-    keep = [k for k, label in enumerate(markups.labels) if label != "origin"]
-    return markups.point("origin"), markups.points_lps[keep]
+    return markups.point("origin")
+
+
+def _camera_poses(path: Path) -> CameraPoses:
+    """``(cam_from_world [K, 4, 4], K, width, height)`` of a cameras.json in the CT frame (mm).
+
+    A cameras.fcsv stands for the ``registered_cameras.json`` that ``vict register`` writes beside it.
+    """
+    if path.suffix.lower() == ".fcsv":
+        path = path.with_name("registered_cameras.json")
+    if not path.is_file():
+        raise VictError(f"{path}: not found; occlusion mode needs the camera poses in the pCT frame that "
+                        "`vict register` writes (give it the SfM cameras.json), or use --mode paper")
+    try:
+        cams = json.loads(path.read_text(encoding="utf-8"))
+        poses = np.array([f["cam_from_world"] for f in cams["frames"]], float).reshape(-1, 4, 4)
+        K, width, height, units = np.asarray(cams["K"], float).reshape(3, 3), cams["width"], cams["height"], \
+            cams.get("units")
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise VictError(f"{path}: not a cameras.json with width, height, K and frames[cam_from_world 4x4] "
+                        f"({exc}); use the registered_cameras.json written by `vict register`") from exc
+    if units != "mm" or len(poses) == 0:
+        raise VictError(f"{path}: units {units!r} and {len(poses)} frames; occlusion mode needs poses in the "
+                        "pCT frame in mm (\"units\": \"mm\"), i.e. registered_cameras.json from `vict register`")
+    return poses, K, int(width), int(height)
 
 
 def _refuse_overwrite(pct: Path, target: Path, what: str) -> None:
@@ -487,7 +546,9 @@ def update_ct_files(
     meshes
         Registered reconstruction STL (LPS mm), one per side.
     cameras
-        The matching cameras.fcsv, one per side: camera centres plus a point labelled ``origin``.
+        One per side. Paper mode: the cameras.fcsv holding a point labelled ``origin`` (a .json path
+        stands for the .fcsv of the same name beside it). Occlusion mode: the registered_cameras.json
+        (poses in the pCT frame, mm); a .fcsv path stands for the registered_cameras.json beside it.
     mode
         ``"paper"`` or ``"occlusion"`` (see :func:`update_volume`).
     mrec_path, removed_path
@@ -512,7 +573,7 @@ def update_ct_files(
     t0 = time.perf_counter()
     pct, out = Path(pct), Path(out_dir)
     if len(meshes) == 0 or len(meshes) != len(cameras):
-        raise VictError(f"update: give one cameras.fcsv per mesh (got {len(meshes)} meshes, {len(cameras)} "
+        raise VictError(f"update: give one cameras file per mesh (got {len(meshes)} meshes, {len(cameras)} "
                         "camera files)")
     mrec = Path(mrec_path) if mrec_path is not None else out.with_name(f"{out.name}_mrec.nrrd")
     gone = Path(removed_path) if removed_path is not None else out.with_name(f"{out.name}_removed.nrrd")
@@ -525,21 +586,22 @@ def update_ct_files(
 
     ct = read_ct(pct)
     t_ct = time.perf_counter()
-    vertices, faces, origins, centres = [], [], [], []
+    vertices, faces, origins, poses = [], [], [], []
     for mesh_path, cam_path in zip(meshes, cameras):
         mesh = read_stl(mesh_path)
         vertices.append(np.asarray(mesh.vertices, float))
         faces.append(np.asarray(mesh.faces, np.int64))
-        o, c = _cameras(Path(cam_path))
-        origins.append(o)
-        if mode == "occlusion" and len(c) == 0:
-            raise VictError(f"{cam_path}: no camera centres besides 'origin'; occlusion mode needs them")
-        centres.append(c)
+        cam_path = Path(cam_path)
+        if mode == "occlusion":
+            poses.append(_camera_poses(cam_path))
+        else:
+            origins.append(_origin(cam_path.with_suffix(".fcsv") if cam_path.suffix.lower() == ".json"
+                                   else cam_path))
     t1 = time.perf_counter()
 
     result = update_volume(ct.hu, origin_xyz=ct.origin, spacing_xyz=ct.spacing, direction=ct.direction,
-                           meshes_vertices_lps=vertices, origins_lps=origins, mode=mode, meshes_faces=faces,
-                           camera_centres_lps=centres, **rule_options)
+                           meshes_vertices_lps=vertices, origins_lps=origins or None, mode=mode,
+                           meshes_faces=faces, camera_poses=poses or None, **rule_options)
     t2 = time.perf_counter()
 
     write_ct_dicom(ct.with_values(result.hu), out, source=ct, description=description)

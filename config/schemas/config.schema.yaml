@@ -74,7 +74,7 @@ properties:
     default: {}
     properties:
       voxel_size: {type: [number, "null"], exclusiveMinimum: 0, default: null}
-      keep_components: {type: integer, minimum: 1, default: 1}
+      keep_components: {type: [integer, "null"], minimum: 1, default: null}
   place_landmarks:
     type: object
     additionalProperties: false
@@ -100,6 +100,13 @@ properties:
       dilation_mm: {type: number, minimum: 0, default: 0.5}
       closing_mm: {type: number, minimum: 0, default: 1.0}
       fill_holes: {type: boolean, default: true}
+      occlusion_max_cameras: {type: integer, minimum: 1, default: 32}
+      occlusion_pixels:
+        type: array
+        items: {type: integer, minimum: 2}
+        minItems: 2
+        maxItems: 2
+        default: [64, 48]
   evaluate:
     type: object
     additionalProperties: false
