@@ -86,8 +86,10 @@ register:
 
 # The viCT update (DESIGN §6): M_viCT = M_pCT AND NOT M_rec.
 update:
-  # paper: rays from one camera origin to every mesh vertex; occlusion: from every camera to what it sees.
-  mode: paper
+  # occlusion: from every camera along its pixel rays to the surface it sees; paper: the paper's rays from one
+  # camera origin to every mesh vertex, which cross structures between them (on a truth surface of the tiny
+  # specimen: DSC 0.97 occlusion, 0.94-0.95 paper, 0.96 static pCT).
+  mode: occlusion
   # sequential: each interval updates the previous interval's viCT; from_pct: every interval updates the pCT.
   chain: sequential
   # Tissue threshold tau of M_pCT = [I_pCT > tau], HU.

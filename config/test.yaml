@@ -28,7 +28,7 @@ register:
   mode: similarity
   icp: false
 update:
-  mode: paper
+  mode: occlusion
   chain: sequential
   tau_hu: -300
   step_fraction: 0.5

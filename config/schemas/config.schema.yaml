@@ -93,7 +93,7 @@ properties:
     additionalProperties: false
     default: {}
     properties:
-      mode: {type: string, enum: [paper, occlusion], default: paper}
+      mode: {type: string, enum: [paper, occlusion], default: occlusion}
       chain: {type: string, enum: [sequential, from_pct], default: sequential}
       tau_hu: {type: number, default: -300}
       step_fraction: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
