@@ -21,10 +21,13 @@ def main() -> None:
         rows.append(row(f"simulate {preset}: wall", round(t(), 2), "s", target=target,
                         note=f"CT {'x'.join(map(str, summary['ct_shape_zyx'][::-1]))} voxels at {summary['spacing_mm']} mm; "
                              f"6 videos of {summary['videos']['complete_L']['frames']} frames"))
-        for stage, key in (("phantom", "phantom_s"), ("CT + truth volumes", "ct_s"), ("videos", "video_s")):
+        for stage, key in (("phantom and scope paths", "phantom_s"), ("CTs and truth volumes (videos rendering beside)", "ct_s"),
+                           ("until the last video is written", "videos_done_s")):
             rows.append(row(f"simulate {preset}: {stage}", summary["timings"][key], "s"))
         if preset == "default":
             for interval, sides in summary["removed_ml"].items():
+                if interval == "pre":
+                    continue
                 for side, vol in sides.items():
                     rows.append(row(f"removed tissue {interval} {side}", round(vol["cumulative_ml"], 2), "mL",
                                     note="cumulative, default preset, seed 1"))

@@ -269,9 +269,30 @@ def _rescale(ds: Any, stored: np.ndarray) -> tuple[np.ndarray, bool]:
         return stored, True
     slope = float(ds.get("RescaleSlope", 1.0))
     intercept = float(ds.get("RescaleIntercept", 0.0))
+    if slope == 1.0 and intercept == 0.0 and stored.dtype == np.int16:
+        return stored, False  # the common case (and vict's own series): no copy, no widening
     if slope == 1.0 and intercept == round(intercept):
         return stored.astype(np.int32) + int(intercept), False
     return stored.astype(np.float64) * slope + intercept, False
+
+
+def _stored_pixels(ds: Any) -> np.ndarray:
+    """Stored values of one slice; uncompressed 16-bit data is viewed straight from the bytes.
+
+    ``pixel_array`` validates and converts each slice through pydicom's handlers, which cost
+    about 5 ms a 512 x 512 slice; the raw view is what it would return for this data.
+    """
+    ts = ds.file_meta.get("TransferSyntaxUID")
+    rows, cols = int(ds.Rows), int(ds.Columns)
+    if (ts is not None and not ts.is_compressed and ts.is_little_endian and "PixelData" in ds
+            and int(ds.get("BitsAllocated", 0)) == 16 and int(ds.get("SamplesPerPixel", 1)) == 1
+            and int(ds.get("NumberOfFrames", 1)) == 1 and len(ds.PixelData) >= rows * cols * 2):
+        dtype = np.int16 if int(ds.get("PixelRepresentation", 0)) == 1 else np.uint16
+        stored = np.frombuffer(ds.PixelData, dtype=dtype, count=rows * cols).reshape(rows, cols)
+        bits = int(ds.get("BitsStored", 16))
+        if bits == 16:
+            return stored
+    return ds.pixel_array
 
 
 def _read_pixels(files: list[Path]) -> np.ndarray:
@@ -283,7 +304,7 @@ def _read_pixels(files: list[Path]) -> np.ndarray:
     for k, path in enumerate(files):
         try:
             ds = pydicom.dcmread(path)
-            stored = ds.pixel_array
+            stored = _stored_pixels(ds)
         except Exception as exc:  # truncated, garbled or undecodable pixel data
             raise VictError(f"{path}: pixel data could not be decoded ({exc}); the file is corrupted or "
                             "uses an unsupported compression: replace it or export uncompressed") from exc
