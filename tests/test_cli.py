@@ -21,7 +21,7 @@ def test_console_script_is_installed():
     assert res.returncode == 0 and res.stdout.startswith("vict ")
 
 
-@pytest.mark.parametrize("command", ["info", "simulate", "frames", "sfm", "fuse", "register", "update"])
+@pytest.mark.parametrize("command", ["info", "simulate", "frames", "sfm", "nerf", "fuse", "register", "update", "evaluate"])
 def test_every_subcommand_has_help(command):
     res = run(command, "--help")
     assert res.returncode == 0

@@ -71,6 +71,28 @@ def _cmd_frames(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_nerf(args: argparse.Namespace) -> int:
+    from vict.recon.nerf_stage import run_nerf_stage
+    from vict.workflow import nerf_config
+
+    config = nerf_config({"preset": args.preset, "device": args.device, "seed": args.seed})
+    _print_json(run_nerf_stage(args.frames, args.sfm, args.out, config=config))
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from vict.evaluate import evaluate_files
+
+    out = Path(args.out)
+    out_json = out / "metrics.json" if out.suffix != ".json" else out
+    _print_json(evaluate_files(args.vict, args.gt, args.pct, args.roi, out_json, specimen=args.specimen,
+                               interval=args.interval, side=args.side, tau_hu=args.tau_hu,
+                               roi_margin_mm=args.roi_margin_mm, register=not args.no_register))
+    return 0
+
+
 def _cmd_fuse(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -142,6 +164,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--blur", type=float, default=0.35,
                    help="drop frames sharper than this fraction of the median sharpness only (default 0.35)")
     p.add_argument("--min-frames", type=int, default=8, help="fewest frames to keep (default 8)")
+
+    p = _add(sub, "nerf", _cmd_nerf, "depth maps by a hash-grid NeRF refined with virtual stereo (OUT/depth.npz)")
+    p.add_argument("frames", metavar="FRAMES", help="the frames stage's folder (images/, masks/)")
+    p.add_argument("sfm", metavar="SFM", help="the SfM stage's folder (cameras.json)")
+    p.add_argument("out", metavar="OUT")
+    p.add_argument("--preset", choices=["default", "tiny"], default="default")
+    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto",
+                   help="auto: CUDA when torch sees a GPU, else the CPU")
+    p.add_argument("--seed", type=int, default=0)
+
+    p = _add(sub, "evaluate", _cmd_evaluate, "compare a viCT with the interval CT inside a side's ROI (metrics.json)")
+    p.add_argument("vict", metavar="VICT", help="the viCT (DICOM folder, .nrrd)")
+    p.add_argument("gt", metavar="GT", help="the interval CT; registered to the pCT (or the viCT) first")
+    p.add_argument("--roi", required=True, metavar="MASK", help="the side's M_rec (.nrrd, the viCT's grid)")
+    p.add_argument("out", metavar="OUT", help="metrics.json, or a folder for it")
+    p.add_argument("--pct", metavar="PCT", help="the pCT: registration target and the static-navigation baseline")
+    p.add_argument("--specimen", default="")
+    p.add_argument("--interval", default="")
+    p.add_argument("--side", default="")
+    p.add_argument("--tau-hu", type=float, default=-300.0, help="cavity: HU <= tau (default -300)")
+    p.add_argument("--roi-margin-mm", type=float, default=3.0, help="ROI = MASK dilated by this (default 3 mm)")
+    p.add_argument("--no-register", action="store_true", help="GT is already in the viCT's grid")
 
     p = _add(sub, "fuse", _cmd_fuse, "TSDF fusion of depth maps into recon.stl and cameras.fcsv")
     p.add_argument("depth", metavar="DEPTH", help="depth.npz or the NeRF stage's folder holding it")
