@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -30,8 +31,9 @@ def test_hash_encoding_shape_and_vertex_value():
     ijk = (res[:, None] // 2).expand(-1, 3)
     expected = enc.table[enc.vertex_index(ijk)].reshape(-1)
     assert torch.allclose(enc(p)[0], expected, atol=1e-6)
-    # Levels 0-1 are dense (5^3, 9^3 <= 1024), the rest hashed: both paths are exercised.
-    assert enc.dense.tolist() == [True, True, False, False]
+    # Level 0 is dense (stride 8 for its 5 vertices a side, 8^3 <= 1024), the rest hashed: both
+    # paths are exercised.
+    assert enc.dense.tolist() == [True, False, False, False]
 
 
 def test_hash_encoding_continuous_and_differentiable():
@@ -146,3 +148,49 @@ def test_stage_refuses_few_frames(tmp_path):
     with pytest.raises(VictError, match="only 3 registered frames"):
         run_nerf_stage(tmp_path / "frames", tmp_path / "sfm", tmp_path / "out", config=preset("tiny"))
     assert not (tmp_path / "out").exists()
+
+
+def test_stage_on_small_tube_writes_finite_depth_and_qc(tmp_path):
+    """The whole stage on a 10-frame 64x48 tube video with true poses: finite depth for every
+    frame at the frames' resolution, PSNR per round in qc.json, depth near the truth."""
+    import cv2
+
+    from vict.simulate.endoscopy import render_video, tube_cavity
+
+    scene = tube_cavity(spacing_mm=0.5, seed=0)
+    video = render_video(scene.air_fraction, scene.origin_lps, scene.spacing_mm, scene.waypoints_lps,
+                         scene.targets_lps, width=64, height=48, n_frames=10, seed=1)
+    (tmp_path / "frames" / "images").mkdir(parents=True)
+    (tmp_path / "sfm").mkdir()
+    frames = []
+    for i, img in enumerate(video.frames):
+        cv2.imwrite(str(tmp_path / "frames" / "images" / f"f{i:03d}.png"), img[:, :, ::-1])
+        frames.append({"name": f"f{i:03d}", "cam_from_world": video.cam_from_world[i].tolist()})
+    truth = np.where(np.isfinite(video.depth), video.depth, np.nan).astype(np.float32)
+    # Sparse points from the true depth bound the scene, as the SfM's points do.
+    u, v = np.meshgrid(np.arange(64) + 0.5, np.arange(48) + 0.5)
+    pts = []
+    for i in range(10):
+        z = truth[i].reshape(-1)
+        cam = (np.stack([u.reshape(-1), v.reshape(-1), np.ones(z.size)], 1) @ np.linalg.inv(video.K).T) * z[:, None]
+        R, t = video.cam_from_world[i, :3, :3], video.cam_from_world[i, :3, 3]
+        pts.append(((cam - t) @ R)[np.isfinite(z)][::10])
+    (tmp_path / "sfm" / "cameras.json").write_text(json.dumps(
+        {"width": 64, "height": 48, "K": video.K.tolist(), "units": "mm", "frames": frames,
+         "points": np.concatenate(pts).tolist()}))
+    cfg = dataclasses.replace(preset("tiny"), image_scale=0.5, iterations=60, iterations_refine=20)
+    report = run_nerf_stage(tmp_path / "frames", tmp_path / "sfm", tmp_path / "out", config=cfg, truth_depth=truth)
+    out = np.load(tmp_path / "out" / "depth.npz")
+    assert list(out["names"]) == [f"f{i:03d}" for i in range(10)]
+    assert out["depth"].shape == out["depth_nerf"].shape == out["valid"].shape == (10, 48, 64)
+    assert out["depth"].dtype == np.float32
+    assert np.isfinite(out["depth_nerf"]).all()
+    valid = out["valid"]
+    assert np.isfinite(out["depth"][valid]).all() and np.isnan(out["depth"][~valid]).all()
+    assert (valid.reshape(10, -1).mean(1) > 0.3).all()  # every frame has depth for fusion
+    qc = json.loads((tmp_path / "out" / "qc.json").read_text())
+    assert qc == json.loads(json.dumps(report))
+    assert len(qc["rounds"]) == 2 and all(e["heldout_psnr_db"] > 12.0 for e in qc["rounds"])
+    # Loose: 60 iterations on 8 forward-moving views constrain depth only roughly (about 0.6).
+    assert 0.0 < qc["rounds"][0]["median_rel_depth_error_nerf"] < 1.0
+    assert (tmp_path / "out" / "qc.png").stat().st_size > 1000

@@ -48,8 +48,8 @@ def test_angle_search_recovers_stripe_direction():
     mask = np.zeros((h, w), bool)
     mask[5:-5, 5:-5] = True
 
-    def render(theta):
-        return _shift(img, 3 * math.cos(theta), 3 * math.sin(theta))
+    def render(thetas):
+        return [_shift(img, 3 * math.cos(t), 3 * math.sin(t)) for t in thetas]
 
     theta = best_baseline_angle(render, img, np.arange(12) * (2 * math.pi / 12), mask=mask)
     err = min(abs(math.degrees(theta) - 40.0), abs(math.degrees(theta) - 220.0))

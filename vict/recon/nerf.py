@@ -40,7 +40,7 @@ if TYPE_CHECKING:
 
 __all__ = ["HashEncoding", "FrequencyEncoding", "sh_encoding", "NerfField", "OccupancyGrid", "SceneBox",
            "RenderOutput", "render_rays", "volume_weights", "RayBatch", "TrainResult", "train_field",
-           "render_image", "resolve_device", "psnr"]
+           "render_image", "resolve_device", "psnr", "visible_cells"]
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +48,8 @@ log = logging.getLogger(__name__)
 # that neighbouring x share cache lines).
 _PRIMES = (1, 2654435761, 805459861)
 _OCC_DEPTH_CELLS = 3.0
+# Share of each ray's samples spread uniformly over [near, far], so that no stretch goes unseen.
+_UNIFORM_SHARE = 1e-3
 _PRIMES32 = tuple(p - (1 << 32) if p >= 1 << 31 else p for p in _PRIMES)
 
 # Real spherical-harmonics constants (orthonormal on the sphere, Condon-Shortley phase).
@@ -82,9 +84,14 @@ class HashEncoding(_module_base()):
 
     Level l has resolution ``N_l = floor(N_min * b^l)`` with ``b = exp((ln N_max - ln N_min) / (L - 1))``.
     A point's feature at level l is the trilinear interpolation of the table entries of the 8
-    vertices of its cell; a vertex (i, j, k) indexes the table densely, ``i + j (N_l+1) + k (N_l+1)^2``,
-    when the level's grid fits the table, else by the spatial hash
+    vertices of its cell. A vertex (i, j, k) indexes the table densely when the level's grid fits
+    it, ``i | j << s | k << 2s`` with ``2^s >= N_l + 1`` and ``2^{3s} <= T`` (a power-of-two stride,
+    so that dense and hashed levels share one XOR formula), else by the spatial hash
     ``(i * 1) XOR (j * 2654435761) XOR (k * 805459861) mod T``. Features of all levels are concatenated.
+
+    All levels are encoded at once: one gather from the flattened (L * T, F) table with int64
+    indices, trilinear weights built per corner on [B, L] tensors (levels innermost, so every
+    elementwise op runs over contiguous memory).
 
     Parameters
     ----------
@@ -110,10 +117,18 @@ class HashEncoding(_module_base()):
         growth = math.exp((math.log(max_resolution) - math.log(base_resolution)) / max(levels - 1, 1))
         res = [int(math.floor(base_resolution * growth ** lv)) for lv in range(levels)]
         self.register_buffer("resolution", torch.tensor(res, dtype=torch.float32), persistent=False)
-        dense = [(r + 1) ** 3 <= self.table_size for r in res]
+        shifts = [math.ceil(math.log2(r + 1)) for r in res]
+        dense = [3 * s <= log2_table_size for s in shifts]
         self.register_buffer("dense", torch.tensor(dense), persistent=False)
-        self.register_buffer("stride", torch.tensor([r + 1 for r in res], dtype=torch.int64), persistent=False)
+        # Per axis and level, the multiplier of the vertex coordinate: powers of two (dense levels)
+        # or the hash primes; int32 arithmetic wraps modulo 2^32, which leaves the low bits that
+        # index the table exact and halves the memory traffic that bounds this step on a CPU.
+        mult = [[1 << (a * s) for a in range(3)] if d else list(_PRIMES32) for s, d in zip(shifts, dense)]
+        self.register_buffer("mult", torch.tensor(mult, dtype=torch.int32).T.contiguous(), persistent=False)
         self.register_buffer("offset", torch.arange(levels, dtype=torch.int64) * self.table_size, persistent=False)
+        if levels * self.table_size >= 1 << 31:
+            raise ValueError("levels * 2^log2_table_size must stay below 2^31 (int32 table rows)")
+        self.register_buffer("offset32", self.offset.to(torch.int32), persistent=False)
         # Small uniform init as instant-NGP: the field starts near zero and smooth.
         self.table = torch.nn.Parameter(torch.empty(levels * self.table_size, features).uniform_(-1e-4, 1e-4))
 
@@ -123,42 +138,71 @@ class HashEncoding(_module_base()):
 
     def vertex_index(self, ijk: "torch.Tensor") -> "torch.Tensor":
         """Row of the flat table for integer vertices ``ijk`` [..., L, 3] (one vertex per level)."""
+        m = self.mult.T.long()
+        h = (ijk[..., 0] * m[:, 0]) ^ (ijk[..., 1] * m[:, 1]) ^ (ijk[..., 2] * m[:, 2])
+        return (h & (self.table_size - 1)) + self.offset
+
+    def corners(self, x: "torch.Tensor") -> tuple["torch.Tensor", "torch.Tensor"]:
+        """Table rows [B, L, 8] (int32) and trilinear weights [B, L, 8] of points ``x`` [B, 3] (clamped)."""
         import torch
 
-        stride = self.stride.view(-1, 1)
-        dense_idx = ijk[..., 0] + ijk[..., 1] * stride[:, 0] + ijk[..., 2] * stride[:, 0] ** 2
-        hashed = (ijk[..., 0] * _PRIMES[0]) ^ (ijk[..., 1] * _PRIMES[1]) ^ (ijk[..., 2] * _PRIMES[2])
-        idx = torch.where(self.dense, dense_idx, hashed) & (self.table_size - 1)
-        return idx + self.offset
+        with torch.no_grad():
+            x = x.clamp(0.0, 1.0)
+            b = x.shape[0]
+            hashes, weights = [], []
+            for a in range(3):
+                pos = x[:, a:a + 1] * self.resolution  # [B, L]
+                lo = torch.floor(pos)
+                frac = pos - lo
+                h0 = lo.to(torch.int32) * self.mult[a]
+                hashes.append((h0, h0 + self.mult[a]))
+                weights.append((1.0 - frac, frac))
+            # Corners written in place: no stacking copies, and int32 until the gather.
+            idx = torch.empty((b, self.levels, 8), dtype=torch.int32, device=x.device)
+            w = torch.empty((b, self.levels, 8), dtype=x.dtype, device=x.device)
+            for i in range(2):
+                for j in range(2):
+                    hij, wij = hashes[0][i] ^ hashes[1][j], weights[0][i] * weights[1][j]
+                    for k in range(2):
+                        c = 4 * i + 2 * j + k
+                        torch.bitwise_xor(hij, hashes[2][k], out=idx[..., c])
+                        torch.mul(wij, weights[2][k], out=w[..., c])
+            idx.bitwise_and_(self.table_size - 1).add_(self.offset32[:, None])
+            return idx, w
 
     def forward(self, x: "torch.Tensor") -> "torch.Tensor":
         """Encode points ``x`` [B, 3] in [0, 1]^3 (clamped) -> [B, L * F]."""
-        import torch
-
-        x = x.clamp(0.0, 1.0)
         b = x.shape[0]
-        pos = x[:, None, :] * self.resolution[None, :, None]  # [B, L, 3]
-        cell = torch.floor(pos)
-        frac = pos - cell
-        # Per axis, the two vertex coordinates of the cell [B, L, 3, 2]; the 8 corners are their
-        # combinations, so the hash (XOR) and the dense index (sum) are built by broadcasting
-        # three [B, L, 2] factors instead of hashing 8 x 3 coordinates (4x less work).
-        # int32 arithmetic wraps modulo 2^32, which leaves the low bits that index the table
-        # exact, and halves the memory traffic that bounds this step on a CPU.
-        lo = cell.to(torch.int32)
-        v = torch.stack([lo, lo + 1], -1)
-        stride = self.stride.view(1, -1, 1).to(torch.int32)
-        hx, hy, hz = v[:, :, 0] * _PRIMES32[0], v[:, :, 1] * _PRIMES32[1], v[:, :, 2] * _PRIMES32[2]
-        hashed = hx[..., :, None, None] ^ hy[..., None, :, None] ^ hz[..., None, None, :]
-        dx, dy, dz = v[:, :, 0], v[:, :, 1] * stride, v[:, :, 2] * stride * stride
-        dense_idx = dx[..., :, None, None] + dy[..., None, :, None] + dz[..., None, None, :]
-        idx = torch.where(self.dense.view(1, -1, 1, 1, 1), dense_idx, hashed) & (self.table_size - 1)
-        idx = (idx.long() + self.offset.view(1, -1, 1, 1, 1)).reshape(-1)
-        wts = torch.stack([1.0 - frac, frac], -1)  # [B, L, 3, 2]
-        w = (wts[:, :, 0, :, None, None] * wts[:, :, 1, None, :, None] * wts[:, :, 2, None, None, :])
-        # index_select's backward is index_add_ with int64 indices (int32 is much slower on CPU).
-        feats = torch.index_select(self.table, 0, idx).view(b, self.levels, 8, self.features)
-        return (feats * w.reshape(b, self.levels, 8, 1)).sum(2).reshape(b, -1)
+        idx, w = self.corners(x)
+        return _interpolate_table(self.table, idx, w).view(b, -1)
+
+
+def _interpolate_table(table: "torch.Tensor", idx: "torch.Tensor", w: "torch.Tensor") -> "torch.Tensor":
+    """sum_c w[..., c] table[idx[..., c]] for idx (int32), w [B, L, 8] -> [B, L, F], differentiable in ``table``."""
+    import torch
+
+    class _Interp(torch.autograd.Function):
+        # Forward: embedding_bag fuses the gather and the weighted sum (int32 rows are fine
+        # there). Backward: one index_add_ into the flat table with int64 indices (int32, embedding_bag's own backward and
+        # index_select's 2-D scatter were all slower on the CPU).
+        @staticmethod
+        def forward(ctx, tab, idx_, w_):
+            ctx.save_for_backward(idx_, w_)
+            ctx.shape = tab.shape
+            out = torch.nn.functional.embedding_bag(idx_.reshape(-1, 8), tab, per_sample_weights=w_.reshape(-1, 8),
+                                                    mode="sum")
+            return out.view(*idx_.shape[:-1], tab.shape[1])
+
+        @staticmethod
+        def backward(ctx, grad):
+            idx_, w_ = ctx.saved_tensors
+            n, f = ctx.shape
+            g = (grad[..., None, :] * w_[..., None]).reshape(-1)
+            flat_idx = ((idx_.long() * f)[..., None] + torch.arange(f, device=idx_.device)).reshape(-1)
+            return torch.zeros(n * f, dtype=grad.dtype, device=grad.device).index_add_(0, flat_idx, g).view(n, f), \
+                None, None
+
+    return _Interp.apply(table, idx, w)
 
 
 class FrequencyEncoding(_module_base()):
@@ -301,42 +345,48 @@ class SceneBox:
 class OccupancyGrid:
     """Coarse boolean grid over the unit cube marking where the field has density.
 
-    Updated every few iterations, instant-NGP style: a decayed running max of the density at
-    jittered cell centres (a quarter of the cells per update, all of them during warm-up);
-    a cell is occupied where it exceeds ``threshold`` (or the mean, if lower, so the grid
-    never empties).
+    instant-NGP style: every few iterations the density at jittered cell centres (a quarter of
+    the cells, all of them at the first update after warm-up) updates a decayed running max; a
+    cell is occupied where that exceeds ``threshold`` (or the mean, if lower, so the grid never
+    empties). Until the first update every cell of ``visible`` is occupied. Cells outside
+    ``visible`` (never crossed by a camera ray) stay empty: no image constrains them.
     """
 
-    def __init__(self, *, resolution: int = 64, device=None) -> None:
+    def __init__(self, *, resolution: int = 64, device=None, visible: "torch.Tensor | None" = None) -> None:
         import torch
 
         self.resolution = resolution
         self.density = torch.zeros((resolution,) * 3, device=device)
-        self.occupied = torch.ones((resolution,) * 3, dtype=torch.bool, device=device)
+        self.visible = (torch.ones((resolution,) * 3, dtype=torch.bool, device=device) if visible is None
+                        else visible.to(device=device, dtype=torch.bool))
+        self.occupied = self.visible.clone()
+        self.updates = 0
 
     @property
     def occupied_fraction(self) -> float:
         return float(self.occupied.float().mean())
 
     def update(self, density_fn, *, generator: "torch.Generator", threshold: float, decay: float = 0.95,
-               all_cells: bool = False, chunk: int = 65536) -> None:
+               all_cells: bool = False, chunk: int = 16384) -> None:
+        """Refresh from ``density_fn`` (points [B, 3] -> sigma [B]); ``threshold`` is a density."""
         import torch
 
         n = self.resolution
         dev = self.density.device
         flat = self.density.view(-1)
-        if all_cells:
-            cells = torch.arange(n ** 3, device=dev)
-        else:
-            cells = torch.randperm(n ** 3, generator=generator, device="cpu")[: n ** 3 // 4].to(dev)
-        ijk = torch.stack([cells // (n * n), (cells // n) % n, cells % n], -1).float()
+        vis = torch.nonzero(self.visible.view(-1))[:, 0]
+        if not (all_cells or self.updates == 0):
+            vis = vis[torch.randperm(len(vis), generator=generator, device="cpu")[: max(len(vis) // 4, 1)].to(dev)]
+        ijk = torch.stack([vis // (n * n), (vis // n) % n, vis % n], -1).float()
         x = (ijk + torch.rand(ijk.shape, generator=generator, device="cpu").to(dev)) / n
         with torch.no_grad():
             sig = torch.cat([density_fn(x[i:i + chunk]) for i in range(0, len(x), chunk)])
         flat.mul_(decay)
-        flat[cells] = torch.maximum(flat[cells], sig)
-        thr = min(threshold, float(flat.mean()))
-        self.occupied = self.density > thr
+        flat[vis] = torch.maximum(flat[vis], sig)
+        sel = flat[self.visible.view(-1)]
+        thr = min(threshold, float(sel.mean())) if len(sel) else threshold
+        self.occupied = (self.density > thr) & self.visible
+        self.updates += 1
 
     def lookup(self, x: "torch.Tensor") -> "torch.Tensor":
         """Occupied flag of points ``x`` [..., 3] in the unit cube (False outside)."""
@@ -345,6 +395,26 @@ class OccupancyGrid:
         inside = ((ijk >= 0) & (ijk < n)).all(-1)
         ijk = ijk.clamp(0, n - 1)
         return self.occupied[ijk[..., 0], ijk[..., 1], ijk[..., 2]] & inside
+
+
+def visible_cells(origins: "torch.Tensor", dirs: "torch.Tensor", near: "torch.Tensor", far: "torch.Tensor", *,
+                  resolution: int, steps: int = 256, dilate: int = 1, chunk: int = 4096) -> "torch.Tensor":
+    """Bool [n, n, n] grid of the cells that rays ``o + t d``, ``near <= t <= far`` cross, dilated by
+    ``dilate`` cells (so that the sparse rays given miss no cell between them)."""
+    import torch
+
+    n = resolution
+    hit = torch.zeros(n ** 3, dtype=torch.bool, device=origins.device)
+    s = (torch.arange(steps, device=origins.device) + 0.5) / steps
+    for i in range(0, len(origins), chunk):
+        t = near[i:i + chunk, None] + (far - near)[i:i + chunk, None] * s
+        p = origins[i:i + chunk, None, :] + dirs[i:i + chunk, None, :] * t[..., None]
+        ijk = (p * n).long().clamp(0, n - 1).reshape(-1, 3)
+        hit[(ijk[:, 0] * n + ijk[:, 1]) * n + ijk[:, 2]] = True
+    grid = hit.view(1, 1, n, n, n).float()
+    if dilate > 0:
+        grid = torch.nn.functional.max_pool3d(grid, 2 * dilate + 1, stride=1, padding=dilate)
+    return grid[0, 0] > 0
 
 
 @dataclass
@@ -505,18 +575,19 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
     dev = rays.origins.device
     params = list(field_.parameters())
     if optimizer is None:
-        optimizer = torch.optim.Adam(params, lr=lr, betas=(0.9, 0.99), eps=1e-15)
+        optimizer = torch.optim.Adam(params, lr=lr, betas=(0.9, 0.99), eps=1e-15, fused=True)
     n_rays = rays.origins.shape[0]
     has_depth = rays.depth is not None and lambda_d > 0
     step = step_fn or _make_step(field_, n_samples)
     result = TrainResult(iterations=0, seconds=0.0)
     start = time.perf_counter()
     mse_acc, n_acc = 0.0, 0
-    grid_step = math.sqrt(3.0) / n_samples
     for it in range(start_iteration, start_iteration + iterations):
-        if occupancy is not None and it % occ_every == 0:
-            occupancy.update(field_.density, generator=generator, threshold=0.01 / grid_step,
-                             all_cells=it < occ_warmup)
+        if occupancy is not None and it >= occ_warmup and it % occ_every == 0:
+            # Empty where crossing a whole cell would absorb under 1% of the light:
+            # 1 - exp(-sigma / n) < 0.01.
+            occupancy.update(field_.density, generator=generator,
+                             threshold=-math.log(0.99) * occupancy.resolution)
         idx = torch.randint(0, n_rays, (batch_rays,), generator=generator).to(dev)
         jitter = torch.rand(batch_rays, n_samples, generator=generator).to(dev)
         target_d = rays.depth[idx] if has_depth else None
@@ -591,7 +662,9 @@ def _sample_with_jitter(origins, dirs, near, far, n_samples, occupancy, jitter, 
         # Treat occupied space as semi-opaque (transmittance 1/e per `_OCC_DEPTH_CELLS` cells), so
         # samples gather at the first occupied stretch rather than in unseen space behind a wall.
         occ_len = torch.cumsum(occ, 1) * (span / n_candidates) - occ * (span / n_candidates)
-        pdf = occ * torch.exp(-occ_len * occupancy.resolution / _OCC_DEPTH_CELLS) + 1e-3
+        pdf = occ * torch.exp(-occ_len * occupancy.resolution / _OCC_DEPTH_CELLS)
+        pdf = pdf / pdf.sum(1, keepdim=True).clamp(min=1e-12)
+        pdf = (1.0 - _UNIFORM_SHARE) * pdf + _UNIFORM_SHARE / n_candidates
     pdf = pdf / pdf.sum(1, keepdim=True)
     cdf = torch.cat([torch.zeros_like(pdf[:, :1]), torch.cumsum(pdf, 1)], 1)
     cdf[:, -1] = 1.0
@@ -605,15 +678,20 @@ def _sample_with_jitter(origins, dirs, near, far, n_samples, occupancy, jitter, 
 
 
 def render_image(field_: "NerfField", rays: dict, *, n_samples: int, occupancy: OccupancyGrid | None,
-                 chunk: int = 8192) -> dict[str, np.ndarray]:
+                 chunk_points: int = 16384) -> dict[str, np.ndarray]:
     """Render flattened rays (a :func:`pixel_rays` dict of arrays) -> rgb [R, 3], z-depth and
-    weight-median z-depth [R] in world units, opacity [R]."""
+    weight-median z-depth [R] in world units, opacity [R].
+
+    Rays go through the field in chunks of about ``chunk_points`` samples: the encoding's
+    intermediates then stay in the CPU caches (several times faster than one big batch).
+    """
     import torch
 
     dev = next(field_.parameters()).device
     out = {"rgb": [], "depth": [], "depth_median": [], "opacity": []}
     tens = {k: torch.as_tensor(np.ascontiguousarray(v)).to(dev) for k, v in rays.items()}
-    with torch.no_grad():
+    chunk = max(1, chunk_points // n_samples)
+    with torch.inference_mode():
         for i in range(0, tens["dirs"].shape[0], chunk):
             sl = slice(i, i + chunk)
             ro = render_rays(field_, tens["origins"][sl], tens["dirs"][sl], tens["near"][sl], tens["far"][sl],

@@ -7,6 +7,8 @@ each training view gets a virtual-stereo depth map (:mod:`vict.recon.stereo`) at
 grows by ``baseline_growth`` per round, and the next round trains with the depth term on.
 The stage's depth maps are the field's (dense) depth after the last round; ``depth_nerf`` keeps
 round 0's and ``depth_stereo`` the last stereo maps, so the refinement can be judged.
+Training and rendering run at ``image_scale`` of the frames' resolution (K scaled to match);
+every map in depth.npz is written at the frames' resolution (nearest-neighbour upsampling).
 
 Inputs: FRAMES/images/<name>.png (RGB), optional FRAMES/masks/<name>.png (255 = valid), and
 SFM/cameras.json ({"width","height","K","units","frames":[{"name","cam_from_world"}]}; an
@@ -39,29 +41,32 @@ _MIN_FRAMES = 8
 class NerfConfig:
     """Settings of the NeRF stage."""
 
-    iterations: int = 1200
+    iterations: int = 400
     """Training iterations of round 0 (colour only)."""
-    iterations_refine: int = 400
+    iterations_refine: int = 150
     """Training iterations of each depth-supervised round (continuing the same field)."""
     batch_rays: int = 1024
     """Rays per iteration."""
-    levels: int = 16
+    levels: int = 12
     """Hash-grid levels L."""
     log2_table_size: int = 15
     """log2 of the hash-table size T per level."""
     features: int = 2
     """Features per hash-table entry F."""
-    max_resolution: int = 512
+    max_resolution: int = 256
     """Finest hash-grid resolution over the unit cube."""
-    hidden: int = 24
+    hidden: int = 16
     """Width of the density and colour MLPs."""
+    sh_degree: int = 1
+    """Spherical-harmonics bands of the view direction (fewer: less view-dependent colour, which
+    leaves less room to explain the images with wrong geometry)."""
     encoding: Literal["hash", "frequency"] = "hash"
     """Position encoding: the hash grid, or NeRF's frequency encoding (baseline, slower to learn)."""
-    samples: int = 48
+    samples: int = 32
     """Field evaluations per ray (placed in occupied space by the occupancy grid)."""
     occupancy_resolution: int = 64
     """Cells per axis of the occupancy grid."""
-    lr: float = 1e-2
+    lr: float = 3e-3
     """Adam learning rate."""
     lambda_d: float = 0.1
     """Weight of the depth term (mean relative L1 z-depth error against the stereo depth)."""
@@ -69,15 +74,15 @@ class NerfConfig:
     """Stereo baseline of the first stereo round as a fraction of the median scene depth."""
     baseline_growth: float = 1.5
     """Factor applied to the baseline at each further round."""
-    angles: int = 12
+    angles: int = 8
     """Coarse in-plane angles of the ZNCC baseline-direction search."""
-    search_width: int = 40
+    search_width: int = 24
     """Width (px) of the low-resolution renders of the angle search."""
     depth_estimator: Literal["expected", "median"] = "expected"
     """Depth of a ray: expected distance under the weights, or where they reach half the opacity."""
     tol: float = 0.01
     """Stop when the median relative depth change between rounds is below this."""
-    max_rounds: int = 3
+    max_rounds: int = 2
     """Most rounds, the colour-only round 0 included."""
     holdout_every: int = 8
     """Every k-th registered frame is held out of training to measure PSNR."""
@@ -90,16 +95,26 @@ class NerfConfig:
     compile: bool = False
     """torch.compile the field. Off by default: on 2 shared CPU cores it was not faster (see the bench)
     and its first step costs about a minute."""
+    image_scale: float = 0.25
+    """Train and render at this fraction of the frames' resolution (K scaled to match); the depth
+    maps are written at the frames' resolution (nearest-neighbour upsampling)."""
+    stereo_every: int = 2
+    """Virtual-stereo depth for every k-th training view only (the others train on colour alone)."""
+    threads: int = 1
+    """CPU threads of torch; 0 leaves torch's default (all cores). One by default: when another job
+    shares the 2 cores, torch's two OpenMP threads ran 3-6x slower than one (measured)."""
 
 
 def preset(name: Literal["tiny", "default"]) -> NerfConfig:
-    """``tiny``: a few hundred iterations on a small table (tests); ``default``: :class:`NerfConfig`."""
+    """``tiny``: a short run for tests and the test specimen (240x180, 40 frames: well under a
+    minute on 2 CPU cores); ``default``: the study's settings, sized so that one interval x side at
+    the default size (320x240, 80 frames) takes under 5 minutes on 2 CPU cores."""
     if name == "default":
         return NerfConfig()
     if name == "tiny":
-        return NerfConfig(iterations=200, iterations_refine=60, batch_rays=256, levels=8, log2_table_size=12,
-                          max_resolution=128, hidden=16, samples=24, occupancy_resolution=32, max_rounds=2,
-                          holdout_every=4, device="cpu")
+        return NerfConfig(iterations=150, iterations_refine=50, batch_rays=512, levels=8, log2_table_size=13,
+                          max_resolution=128, samples=24, occupancy_resolution=32, holdout_every=4, angles=6,
+                          device="cpu")
     raise ValueError(f"unknown NeRF preset {name!r}; use 'tiny' or 'default'")
 
 
@@ -140,8 +155,23 @@ def load_views(frames_dir: str | Path, sfm_dir: str | Path) -> dict:
         masks.append(np.ones((h, w), bool) if mask is None else mask > 127)
         poses.append(np.asarray(fr["cam_from_world"], np.float64))
     pts = cams.get("points")
+    if pts is None and (sfm_dir / "sparse").is_dir():
+        pts = _sparse_points(sfm_dir / "sparse")
     return {"names": names, "images": np.stack(images), "masks": np.stack(masks), "K": K,
             "cam_from_world": np.stack(poses), "points": None if pts is None else np.asarray(pts, float)}
+
+
+def _sparse_points(model_dir: Path) -> np.ndarray | None:
+    """xyz (M, 3) of the SfM's sparse points (a COLMAP model folder), None if unreadable."""
+    try:
+        import pycolmap
+
+        rec = pycolmap.Reconstruction(str(model_dir))
+        pts = np.array([p.xyz for p in rec.points3D.values()], float)
+    except Exception as exc:  # noqa: BLE001 - the points only tighten the scene box
+        log.warning("%s: cannot read sparse points (%s); bounding the scene by the camera path", model_dir, exc)
+        return None
+    return pts if len(pts) else None
 
 
 def _scene_box(poses: np.ndarray, points: np.ndarray | None):
@@ -180,18 +210,33 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     VictError
         Too few registered frames, unreadable inputs, or diverged training.
     """
+    import cv2
     import torch
 
     from vict.recon import nerf as N
     from vict.recon.stereo import best_baseline_angle, stereo_depth_rotated, virtual_camera
 
     cfg = config or NerfConfig()
+    if not 0.0 < cfg.image_scale <= 1.0:
+        raise ValueError(f"image_scale must be in (0, 1], got {cfg.image_scale}")
     t_start = time.perf_counter()
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
     views = load_views(frames_dir, sfm_dir)
-    names, images, masks, K, poses = (views[k] for k in ("names", "images", "masks", "K", "cam_from_world"))
-    n, h, w = images.shape[:3]
-    if truth_depth is not None and np.shape(truth_depth) != (n, h, w):
-        raise ValueError(f"truth_depth must be [N, H, W] = {(n, h, w)}, got {np.shape(truth_depth)}")
+    names, images_full, masks_full, K_full, poses = (views[k] for k in ("names", "images", "masks", "K",
+                                                                         "cam_from_world"))
+    n, h_full, w_full = images_full.shape[:3]
+    if truth_depth is not None and np.shape(truth_depth) != (n, h_full, w_full):
+        raise ValueError(f"truth_depth must be [N, H, W] = {(n, h_full, w_full)}, got {np.shape(truth_depth)}")
+    w, h = max(int(round(w_full * cfg.image_scale)), 8), max(int(round(h_full * cfg.image_scale)), 8)
+    # Pixel coordinates (corner at 0, centres at u + 0.5) scale with the image: K' = diag(sx, sy, 1) K.
+    K = np.diag([w / w_full, h / h_full, 1.0]) @ K_full
+    if (w, h) == (w_full, h_full):
+        images, masks = images_full, masks_full
+    else:
+        images = np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) for im in images_full])
+        masks = np.stack([cv2.resize(m.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
+                          for m in masks_full])
     device = N.resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -200,8 +245,8 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     held = np.array([(i % cfg.holdout_every) == cfg.holdout_every - 1 for i in range(n)]) \
         if cfg.holdout_every > 1 else np.zeros(n, bool)
     train = np.flatnonzero(~held)
-    log.info("NeRF stage: %d frames (%d held out), %dx%d, device %s, scene cube side %.4g units",
-             n, int(held.sum()), w, h, device, 1.0 / box.scale)
+    log.info("NeRF stage: %d frames (%d held out), %dx%d trained at %dx%d, device %s, scene cube side %.4g units",
+             n, int(held.sum()), w_full, h_full, w, h, device, 1.0 / box.scale)
 
     rays_np = [N.pixel_rays(K, poses[i], box, w, h, near=near) for i in train]
 
@@ -213,26 +258,40 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
                        rgb=torch.as_tensor(images[train].reshape(-1, 3)).to(device),
                        mask=torch.as_tensor(masks[train].reshape(-1)).to(device))
     field = N.NerfField(encoding=cfg.encoding, levels=cfg.levels, log2_table_size=cfg.log2_table_size,
-                        features=cfg.features, max_resolution=cfg.max_resolution, hidden=cfg.hidden).to(device)
+                        features=cfg.features, max_resolution=cfg.max_resolution, hidden=cfg.hidden,
+                        sh_degree=cfg.sh_degree).to(device)
     model = torch.compile(field) if cfg.compile else field
-    occ = N.OccupancyGrid(resolution=cfg.occupancy_resolution, device=device)
+    # Cells no training ray crosses stay empty; a sparse subset of rays, dilated, finds them.
+    sub = torch.arange(0, batch.origins.shape[0], max(1, batch.origins.shape[0] // 60000), device=device)
+    visible = N.visible_cells(batch.origins[sub], batch.dirs[sub], batch.near[sub], batch.far[sub],
+                              resolution=cfg.occupancy_resolution)
+    occ = N.OccupancyGrid(resolution=cfg.occupancy_resolution, device=device, visible=visible)
     # Low-resolution camera of the angle search.
-    s = cfg.search_width / w
-    sw, sh = cfg.search_width, max(int(round(h * s)), 8)
-    K_small = np.diag([s, s, 1.0]) @ K
+    s_small = cfg.search_width / w
+    sw, sh = cfg.search_width, max(int(round(h * s_small)), 8)
+    K_small = np.diag([sw / w, sh / h, 1.0]) @ K
 
-    def render(K_, pose, ww, hh):
-        out = N.render_image(model, N.pixel_rays(K_, pose, box, ww, hh, near=near), n_samples=cfg.samples,
-                             occupancy=occ)
-        z = out["depth" if cfg.depth_estimator == "expected" else "depth_median"].reshape(hh, ww)
+    def render_many(K_, cams, ww, hh):
+        """Render several cameras in one batch -> rgb [C, hh, ww, 3], z-depth [C, hh, ww], opacity."""
+        rays = [N.pixel_rays(K_, c, box, ww, hh, near=near) for c in cams]
+        out = N.render_image(model, {k: np.concatenate([r[k] for r in rays]) for k in rays[0]},
+                             n_samples=cfg.samples, occupancy=occ)
         if not np.all(np.isfinite(out["rgb"])):
             raise VictError("NeRF rendering produced NaN values; training diverged: lower NerfConfig.lr")
-        return out["rgb"].reshape(hh, ww, 3), z, out["opacity"].reshape(hh, ww)
+        z = out["depth" if cfg.depth_estimator == "expected" else "depth_median"]
+        c = len(cams)
+        return out["rgb"].reshape(c, hh, ww, 3), z.reshape(c, hh, ww), out["opacity"].reshape(c, hh, ww)
+
+    def full_size(a):
+        return a if (w, h) == (w_full, h_full) else np.stack(
+            [cv2.resize(x, (w_full, h_full), interpolation=cv2.INTER_NEAREST) for x in a])
 
     rounds, optimizer, it0 = [], None, 0
-    prev_depth, depth_nerf, stereo = None, None, None
+    prev_depth, depth_nerf, stereo, baseline = None, None, None, None
     depth = np.zeros((n, h, w), np.float32)
     opacity = np.zeros((n, h, w), np.float32)
+    rgb_all = np.zeros_like(images)
+    stereo_views = train[::max(cfg.stereo_every, 1)]
     for rnd in range(cfg.max_rounds):
         t_round = time.perf_counter()
         if stereo is not None:
@@ -244,16 +303,17 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
                             occ_warmup=min(256, cfg.iterations // 4))
         optimizer, it0 = res.optimizer, it0 + res.iterations
         t_train = time.perf_counter() - t_round
-        rgb_all = np.zeros_like(images)
-        for i in range(n):
-            rgb_all[i], depth[i], opacity[i] = render(K, poses[i], w, h)
+        for i0 in range(0, n, 8):
+            sl = slice(i0, min(i0 + 8, n))
+            rgb_all[sl], depth[sl], opacity[sl] = render_many(K, poses[sl], w, h)
+        t_render = time.perf_counter() - t_round - t_train
         if not np.all(np.isfinite(depth)):
             raise VictError(f"NeRF depth is NaN after round {rnd}; training diverged: lower NerfConfig.lr")
         psnr_held = [N.psnr(rgb_all[i], images[i], masks[i]) for i in np.flatnonzero(held)]
         entry = {"round": rnd, "iterations": res.iterations, "train_seconds": round(t_train, 2),
-                 "train_psnr_db": round(res.train_psnr, 3),
+                 "render_seconds": round(t_render, 2), "train_psnr_db": round(res.train_psnr, 3),
                  "heldout_psnr_db": round(float(np.mean(psnr_held)), 3) if psnr_held else None,
-                 "depth_supervised": stereo is not None}
+                 "occupied_fraction": round(occ.occupied_fraction, 4), "depth_supervised": stereo is not None}
         if stereo is not None:
             entry["baseline"] = float(baseline)
         change = None
@@ -261,10 +321,10 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
             change = float(np.median(np.abs(depth - prev_depth) / np.maximum(prev_depth, 1e-12)))
             entry["median_rel_depth_change"] = round(change, 5)
         if truth_depth is not None:
-            entry["median_rel_depth_error_nerf"] = _rel_err(depth, truth_depth)
+            entry["median_rel_depth_error_nerf"] = _rel_err(full_size(depth), truth_depth)
             if stereo is not None:
-                entry["median_rel_depth_error_stereo"] = _rel_err(stereo, truth_depth)
-                entry["stereo_valid_fraction"] = round(float(np.isfinite(stereo[train]).mean()), 4)
+                entry["median_rel_depth_error_stereo"] = _rel_err(full_size(stereo), truth_depth)
+                entry["stereo_valid_fraction"] = round(float(np.isfinite(stereo[stereo_views]).mean()), 4)
         if rnd == 0:
             depth_nerf = depth.copy()
         prev_depth = depth.copy()
@@ -279,13 +339,12 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
             n_disp = int(min(max(16 * math.ceil(d_max / 16), 16), 256))
             angles = np.arange(cfg.angles) * (2.0 * math.pi / cfg.angles)
             thetas = []
-            import cv2
-
-            for i in train:
+            for i in stereo_views:
                 small = cv2.resize(images[i], (sw, sh), interpolation=cv2.INTER_AREA)
                 theta = best_baseline_angle(
-                    lambda a, i=i: render(K_small, virtual_camera(poses[i], baseline, a), sw, sh)[0], small, angles)
-                novel = render(K, virtual_camera(poses[i], baseline, theta), w, h)[0]
+                    lambda th, i=i: render_many(K_small, [virtual_camera(poses[i], baseline, a) for a in th],
+                                                sw, sh)[0], small, angles, refine_iters=1)
+                novel = render_many(K, [virtual_camera(poses[i], baseline, theta)], w, h)[0][0]
                 stereo[i] = stereo_depth_rotated(images[i], novel, K, baseline, theta, mask=masks[i],
                                                  num_disparities=n_disp)
                 thetas.append(theta)
@@ -298,14 +357,16 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
         if done:
             break
 
-    valid = np.isfinite(depth) & (opacity > 0.5) & masks
-    report = {"frames": n, "held_out": int(held.sum()), "width": w, "height": h, "device": str(device),
+    valid = full_size((np.isfinite(depth) & (opacity > 0.5) & masks).astype(np.uint8)) > 0
+    depth, depth_nerf = full_size(depth), full_size(depth_nerf)
+    stereo = full_size(stereo) if stereo is not None else np.full_like(depth, np.nan)
+    report = {"frames": n, "held_out": int(held.sum()), "width": w_full, "height": h_full,
+              "render_width": w, "render_height": h, "device": str(device),
               "rounds": rounds, "seconds": round(time.perf_counter() - t_start, 2),
               "scene_cube_side": float(1.0 / box.scale), "settings": asdict(cfg)}
     with atomic_dir(out_dir) as tmp:
         np.savez_compressed(tmp / "depth.npz", names=np.array(names), depth=np.where(valid, depth, np.nan),
-                            depth_nerf=depth_nerf, valid=valid,
-                            depth_stereo=stereo if stereo is not None else np.full_like(depth, np.nan))
+                            depth_nerf=depth_nerf, valid=valid, depth_stereo=stereo)
         (tmp / "qc.json").write_text(json.dumps(report, indent=2))
         _plot_qc(rounds, tmp / "qc.png")
     return report

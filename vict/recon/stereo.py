@@ -41,27 +41,33 @@ def zncc(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
     return float((x * y).sum() / den) if den > 0 else 0.0
 
 
-def best_baseline_angle(render_fn: Callable[[float], np.ndarray], image: np.ndarray, angles: Sequence[float], *,
-                        refine_iters: int = 2, refine_points: int = 5, mask: np.ndarray | None = None) -> float:
+def best_baseline_angle(render_fn: Callable[[Sequence[float]], Sequence[np.ndarray]], image: np.ndarray,
+                        angles: Sequence[float], *, refine_iters: int = 2, refine_points: int = 5,
+                        mask: np.ndarray | None = None) -> float:
     """In-plane baseline angle (radians) whose rendered view best matches ``image`` by ZNCC.
 
     A coarse search over ``angles``, then ``refine_iters`` rounds of ``refine_points`` angles spanning
     the neighbouring coarse steps around the best, each round narrowing the span by the grid step.
-    ``render_fn(theta)`` must return an image of ``image``'s shape.
+    ``render_fn(thetas)`` renders several angles at once (one batch of rays is much cheaper than
+    many small ones) and returns one image of ``image``'s shape per angle.
     """
     angles = [float(a) for a in angles]
     if not angles:
         raise ValueError("need at least one angle")
-    scores = {a: zncc(image, render_fn(a), mask) for a in angles}
+
+    def score(batch):
+        batch = [a for a in batch if a not in scores]
+        for a, im in zip(batch, render_fn(batch), strict=True):
+            scores[a] = zncc(image, im, mask)
+
+    scores: dict[float, float] = {}
+    score(angles)
     best = max(scores, key=scores.get)
     step = (2.0 * math.pi / len(angles)) if len(angles) > 1 else 0.0
     for _ in range(refine_iters):
         if step == 0.0:
             break
-        for a in np.linspace(best - step, best + step, refine_points):
-            a = float(a)
-            if a not in scores:
-                scores[a] = zncc(image, render_fn(a), mask)
+        score([float(a) for a in np.linspace(best - step, best + step, refine_points)])
         best = max(scores, key=scores.get)
         step *= 2.0 / (refine_points - 1)
     return float(math.remainder(best, 2.0 * math.pi)) % (2.0 * math.pi)
