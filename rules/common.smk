@@ -96,7 +96,7 @@ def _recon(wc, what):
 def landmarks_rec(wc):
     """Landmarks on the reconstruction: placed by the simulator's stand-in, or the specimen's own file."""
     if SPECIMENS[wc.specimen].synthetic:
-        return _recon(wc, "landmarks_rec.fcsv")
+        return [_recon(wc, "landmarks_rec.fcsv")]
     own = f"{specimen_root(wc.specimen)}/landmarks_rec_{wc.interval}_{wc.side}.fcsv"
     return [own] if Path(own).is_file() else []
 

@@ -157,11 +157,13 @@ def place_landmarks(
     table = _landmark_table(Path(anatomy_json))
     true_c = _true_centres(Path(truth_cameras_json))
     rec_marks = read_fcsv(rec_fcsv)
-    pairs = [lab for lab in rec_marks.labels if lab != _ORIGIN and lab in true_c]
+    # COLMAP names frames by their image files (frame_00012.png), the truth by frame (frame_00012)
+    true_c = {Path(name).stem: c for name, c in true_c.items()}
+    pairs = [lab for lab in rec_marks.labels if lab != _ORIGIN and Path(lab).stem in true_c]
     if len(pairs) < 3:
         raise VictError(f"{rec_fcsv}: only {len(pairs)} camera labels also in {truth_cameras_json}; need >= 3 "
                         "to tie the reconstruction to the pCT. Pass the cameras of the same interval and side")
-    src = np.array([true_c[lab] for lab in pairs])
+    src = np.array([true_c[Path(lab).stem] for lab in pairs])
     dst = np.array([rec_marks.point(lab) for lab in pairs])
     scale, R, t, residuals = similarity_align(src, dst)
     T = np.eye(4)
