@@ -1,13 +1,21 @@
-"""The test study end to end through Snakemake, in a scratch working directory."""
+"""The test study end to end through Snakemake, in a scratch working directory.
+
+`rule all` and the metrics of the test case, i.e. every stage: simulate, figures, frames, SfM, NeRF,
+fusion, landmark placement, registration, the update and the evaluation.
+"""
 
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 
+import numpy as np
 import pytest
 
 from conftest import REPO
+
+METRICS = "results/metrics/tiny01/complete_L.json"
 
 
 @pytest.fixture(scope="module")
@@ -15,7 +23,7 @@ def study(tmp_path_factory, snakemake_bin):
     work = tmp_path_factory.mktemp("study")
     cmd = [snakemake_bin, "-s", str(REPO / "Snakefile"), "-d", str(work), "--configfile",
            str(REPO / "config/test.yaml"), "--cores", "2"]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    res = subprocess.run([*cmd, "all", METRICS], capture_output=True, text=True, timeout=1200)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     return work, cmd
 
@@ -35,11 +43,43 @@ def test_outputs_of_every_rule(study):
     assert frames["kept"] >= 30
     sfm = json.loads((recon / "sfm/sfm_report.json").read_text())
     assert sfm["registered"] >= 0.8 * sfm["total"]
-    assert (work / "results/logs/simulate/tiny01.log").is_file()
+    depth = np.load(recon / "nerf/depth.npz")
+    assert depth["depth"].shape[0] == sfm["registered"] and np.isfinite(depth["depth"]).mean() > 0.5
+    assert (recon / "fuse/recon.stl").stat().st_size > 10_000
+    reg = json.loads((work / "results/register/tiny01/complete_L/register_report.json").read_text())
+    assert reg["scale"] > 0 and np.isfinite(reg["fre_mm"])
+
+
+def test_metrics_and_the_vict_series(study):
+    from vict.io import read_ct
+
+    work, _ = study
+    m = json.loads((work / METRICS).read_text())
+    for key in ("specimen", "interval", "side", "dsc", "jaccard", "hd95_mm", "hd_mm", "msd_mm", "rmsd_mm",
+                "chamfer_mm2", "roi_voxels"):
+        assert key in m
+    assert 0 < m["dsc"] <= 1 and 0 < m["static_pCT"]["dsc"] <= 1 and m["roi_voxels"] > 1000
+    assert m["ct_registration"]["residual_vs_truth"]["roi"]["rms_mm"] < 0.5
+    pct = read_ct(work / "results/specimens/tiny01/pct")
+    vict = read_ct(work / "results/update/tiny01/complete/vict")
+    assert vict.hu.shape == pct.hu.shape and np.allclose(vict.origin, pct.origin)
+    assert vict.meta["StudyInstanceUID"] == pct.meta["StudyInstanceUID"]
+    assert vict.meta["SeriesInstanceUID"] != pct.meta["SeriesInstanceUID"]
+    changed = vict.hu != pct.hu
+    assert changed.any() and np.all(vict.hu[changed] == -1000)  # only tissue set to air
+
+
+@pytest.mark.skipif(shutil.which("dciodvfy") is None, reason="dciodvfy (dicom3tools) not installed")
+def test_vict_series_passes_dciodvfy(study):
+    work, _ = study
+    # (Snakemake leaves a .snakemake_timestamp file in directory outputs)
+    first = sorted((work / "results/update/tiny01/complete/vict").glob("*.dcm"))[0]
+    res = subprocess.run(["dciodvfy", str(first)], capture_output=True, text=True)
+    assert "Error" not in res.stdout + res.stderr, res.stdout + res.stderr
 
 
 def test_rerun_has_nothing_to_do(study):
     work, cmd = study
-    res = subprocess.run([*cmd, "-n"], capture_output=True, text=True, timeout=120)
+    res = subprocess.run([*cmd, "-n", "all", METRICS], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0
     assert "Nothing to be done" in res.stdout + res.stderr
