@@ -55,7 +55,9 @@ rule nerf:
         f"{RESULTS}/logs/nerf/{{specimen}}_{{interval}}_{{side}}.log",
     benchmark:
         f"{RESULTS}/benchmarks/nerf/{{specimen}}_{{interval}}_{{side}}.tsv"
-    threads: 2
+    # One torch thread: two ran 3-6x slower than one when another job shared the cores, so two NeRF
+    # jobs side by side use 2 cores best.
+    threads: 1
     resources:
         mem_mb=6000,
         runtime=30,
