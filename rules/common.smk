@@ -129,5 +129,9 @@ def all_targets():
             f"{RESULTS}/figures/{spec.id}/ct_slices.png",
             f"{RESULTS}/figures/{spec.id}/video_montage.png",
         ]
-    targets += [f"{RESULTS}/recon/{s}/{i}_{side}/sfm" for s, i, side in STUDY.cases()]
+    for s, i, side in STUDY.cases():
+        spec = SPECIMENS[s]
+        has_ct = spec.synthetic or Path(_existing_ct(specimen_root(s), f"ct_{i}")).exists()
+        # metrics where an interval CT exists to compare with; else the viCT itself
+        targets.append(f"{RESULTS}/metrics/{s}/{i}_{side}.json" if has_ct else f"{RESULTS}/update/{s}/{i}/vict")
     return targets

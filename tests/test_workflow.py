@@ -33,7 +33,9 @@ def test_default_study_dag_lists_every_specimen(snakemake_bin):
     assert counts["simulate"] == 4
     assert counts["specimen_figures"] == 4
     # 4 specimens x 3 intervals x 2 sides, the paper's design
-    assert counts["frames"] == counts["sfm"] == 24
+    for rule in ("frames", "sfm", "nerf", "fuse", "place_landmarks", "register", "evaluate"):
+        assert counts[rule] == 24, rule
+    assert counts["update"] == 12  # one viCT per specimen and interval, both sides combined
     assert counts["all"] == 1
 
 
@@ -42,7 +44,8 @@ def test_test_config_dag_is_one_tiny_specimen(snakemake_bin):
     assert res.returncode == 0, res.stderr
     counts = job_counts(res.stdout)
     assert counts["simulate"] == 1 and counts["specimen_figures"] == 1
-    assert counts["frames"] == counts["sfm"] == 1
+    for rule in ("frames", "sfm", "nerf", "fuse", "place_landmarks", "register", "update", "evaluate"):
+        assert counts[rule] == 1, rule
 
 
 def test_a_sheet_row_adds_that_specimens_jobs(snakemake_bin, tmp_path):
@@ -53,7 +56,7 @@ def test_a_sheet_row_adds_that_specimens_jobs(snakemake_bin, tmp_path):
     assert res.returncode == 0, res.stderr
     counts = job_counts(res.stdout)
     assert counts["simulate"] == 5 and counts["specimen_figures"] == 5
-    assert counts["frames"] == counts["sfm"] == 30
+    assert counts["frames"] == counts["sfm"] == counts["evaluate"] == 30 and counts["update"] == 15
     assert "synth05" in res.stdout
 
 
@@ -103,7 +106,9 @@ def test_real_specimen_with_its_files_joins_the_dag(snakemake_bin, tmp_path):
     assert res.returncode == 0, res.stderr
     counts = job_counts(res.stdout)
     assert "simulate" not in counts and counts["specimen_figures"] == 1
-    assert counts["frames"] == counts["sfm"] == 2  # maxillary only, both sides
+    assert counts["frames"] == counts["sfm"] == counts["register"] == 2  # maxillary only, both sides
+    # no interval CT: the viCT is the target, nothing to evaluate; no simulated landmark placement
+    assert counts["update"] == 1 and "evaluate" not in counts and "place_landmarks" not in counts
     # Without the video of one listed side, the run stops before any job and names the file.
     (root / "video_maxillary_R.mp4").unlink()
     res = dry_run(snakemake_bin, "--config", f"specimens={tmp_path / 'sheet.tsv'}")
