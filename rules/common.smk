@@ -1,7 +1,7 @@
 # Sheet, config validation, input functions and wildcard constraints.
 from pathlib import Path
 
-from vict.config import load_study
+from vict.config import find_ct, load_study
 from vict.errors import VictError
 
 try:
@@ -33,10 +33,9 @@ def specimen_root(specimen):
 
 
 def _existing_ct(root, name):
-    for candidate in (f"{root}/{name}", f"{root}/{name}.nrrd", f"{root}/{name}.nii.gz", f"{root}/{name}.nii"):
-        if SPECIMENS and Path(candidate).exists():
-            return candidate
-    return f"{root}/{name}"
+    """``root/name`` as the DICOM folder, .nrrd or .nii.gz that exists (the folder name when none does)."""
+    found = find_ct(root, name)
+    return str(found) if found is not None else f"{root}/{name}"
 
 
 def pct(wildcards):

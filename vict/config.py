@@ -17,7 +17,7 @@ from typing import Any
 
 from vict.errors import VictError
 
-__all__ = ["INTERVALS", "SIDES", "Specimen", "Study", "load_study", "validate_config", "read_sheet"]
+__all__ = ["INTERVALS", "SIDES", "Specimen", "Study", "load_study", "validate_config", "read_sheet", "find_ct"]
 
 log = logging.getLogger(__name__)
 
@@ -115,8 +115,9 @@ def read_sheet(path: str | Path, schema: str | Path):
     return frame
 
 
-def _find_ct(folder: Path, name: str) -> Path | None:
+def find_ct(folder: str | Path, name: str) -> Path | None:
     """``folder/name`` as a DICOM folder or ``name.nrrd`` / ``.nii.gz``; None when absent."""
+    folder = Path(folder)
     if (folder / name).is_dir():
         return folder / name
     for suffix in _CT_SUFFIXES:
@@ -137,7 +138,7 @@ def check_data_specimen(spec: Specimen) -> None:
     where = f"specimen {spec.id!r} (path {spec.path})"
     if not spec.path.is_dir():
         raise VictError(f"{where}: folder not found; fix `path` in the specimen sheet")
-    if _find_ct(spec.path, "pct") is None:
+    if find_ct(spec.path, "pct") is None:
         raise VictError(f"{where}: no pCT; expected {spec.path / 'pct'}/ (DICOM) or pct.nrrd / pct.nii.gz")
     if not (spec.path / "landmarks_ct.fcsv").is_file():
         raise VictError(f"{where}: {spec.path / 'landmarks_ct.fcsv'} not found; place the CT landmarks in 3D Slicer and save them there")
