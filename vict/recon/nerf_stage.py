@@ -78,8 +78,10 @@ class NerfConfig:
     """Coarse in-plane angles of the ZNCC baseline-direction search."""
     search_width: int = 24
     """Width (px) of the low-resolution renders of the angle search."""
-    depth_estimator: Literal["expected", "median"] = "expected"
-    """Depth of a ray: expected distance under the weights, or where they reach half the opacity."""
+    depth_estimator: Literal["expected", "median"] = "median"
+    """Depth of a ray: expected distance under the weights, or where they reach half the opacity.
+    The median is the default: final (stereo-refined) median |depth error| 2.00 vs 2.19 mm at the
+    default size and 2.31 vs 2.89 mm at the tiny one (true poses, synthetic specimen)."""
     tol: float = 0.01
     """Stop when the median relative depth change between rounds is below this."""
     max_rounds: int = 2
