@@ -345,13 +345,17 @@ def _side_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
     add("nasal_bone", (-1.5, an.y_pa - 3, an.z_ceil_ant(an.y_pa - 3, sa) - 1), (sa.lw + 1.5, y_e0 + 1, zsb_e0 + 2),
         nasal_bone)
 
+    def turbinate_body(x, y, z, ab, c, y_range):
+        """A turbinate's elliptic cross-section (in x, z) extruded along y: (section sdf, |y| excess, body sdf)."""
+        d2 = ellipse_sdf(x - c[0], z - c[1], ab[0], ab[1])
+        yc, hl = (y_range[0] + y_range[1]) / 2, (y_range[1] - y_range[0]) / 2
+        dy = np.abs(y - yc) - hl
+        return d2, dy, extrude(d2, dy, 2.0)
+
     def turbinate_it(x, y, z, h):
         ax, az = sa.it_ab
         cx, cz = sa.it_c
-        d2 = ellipse_sdf(x - cx, z - cz, ax, az)
-        yc, hl = (sa.it_y[0] + sa.it_y[1]) / 2, (sa.it_y[1] - sa.it_y[0]) / 2
-        dy = np.abs(y - yc) - hl
-        body = extrude(d2, dy, 2.0)
+        d2, dy, body = turbinate_body(x, y, z, sa.it_ab, sa.it_c, sa.it_y)
         z_st = cz + az - 1.2
         stalk_b = _plane_box(x, y, z, (cx, sa.it_y[0] + 2, -99), (sa.lw + 0.5, sa.it_y[1] - 2, 99))
         solid = np.maximum(ramp(body, h), slab(z - z_st, 0.9, h) * ramp(stalk_b, h))
@@ -367,10 +371,7 @@ def _side_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
     def turbinate_mt(x, y, z, h):
         ax, az = sa.mt_ab
         cx, cz = sa.mt_c
-        d2 = ellipse_sdf(x - cx, z - cz, ax, az)
-        yc, hl = (sa.mt_y[0] + sa.mt_y[1]) / 2, (sa.mt_y[1] - sa.mt_y[0]) / 2
-        dy = np.abs(y - yc) - hl
-        body = extrude(d2, dy, 2.0)
+        d2, dy, body = turbinate_body(x, y, z, sa.mt_ab, sa.mt_c, sa.mt_y)
         lam_b = intersect(dy, cz - z, z - (an.z_sb(y) - 1.2))
         solid = np.maximum(ramp(body, h), slab(x - cx, 0.9, h) * ramp(lam_b, h))
         ring = slab(ellipse_sdf(x - cx, z - cz, ax - 0.9, az - 0.9), 0.3, h) * ramp(extrude(d2, dy + 1.5, 1.0), h)
