@@ -4,7 +4,9 @@ The default study's size (make_phantom(1), 0.5 mm, 320x240, 80 frames, interval 
 side L) with the ``default`` preset, and the test specimen's size (make_phantom(7), 1 mm,
 240x180, 40 frames) with the ``tiny`` preset. Poses are the renderer's (mm), and cameras.json
 carries sparse points from the true depth, as the SfM's sparse model would, so depth errors are
-in mm. Reports iterations/s, held-out PSNR and wall time per round, time to 28 dB (if reached),
+in mm; each frame also lists its 200 points' pixels and depth as "observations" (the sparse depth the
+SfM's model gives the stage), with 1% relative noise, about what COLMAP's points showed against truth
+on synth01 (median 0.85%). Reports iterations/s, held-out PSNR and wall time per round, time to 28 dB (if reached),
 NeRF-only (round 0) and final median absolute depth error (mm) against truth, total wall time,
 and the same model with NeRF's frequency encoding instead of the hash grid trained for the same
 wall time (the baseline).
@@ -49,7 +51,7 @@ def make_scene(root: Path, *, seed: int, spacing_mm: float, width: int, height: 
     rng = np.random.default_rng(0)
     u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
     Kinv = np.linalg.inv(video.K)
-    pts, frames = [], []
+    pts, frames, observations = [], [], []
     for i in range(n_frames):
         sel = rng.choice(width * height, 200, replace=False)
         z = depth[i].reshape(-1)[sel]
@@ -57,12 +59,15 @@ def make_scene(root: Path, *, seed: int, spacing_mm: float, width: int, height: 
         cam = (np.stack([u.reshape(-1)[sel], v.reshape(-1)[sel], np.ones(len(sel))], 1) @ Kinv.T) * z[:, None]
         R, t = video.cam_from_world[i, :3, :3], video.cam_from_world[i, :3, 3]
         pts.append(((cam - t) @ R)[ok])
+        z_obs = z[ok] * (1.0 + 0.01 * rng.standard_normal(int(ok.sum())))
+        observations.append(np.column_stack([u.reshape(-1)[sel][ok], v.reshape(-1)[sel][ok], z_obs]).round(4))
     with atomic_dir(root / "frames") as tmp:
         (tmp / "images").mkdir()
         for i, img in enumerate(video.frames):
             name = f"frame_{i:05d}"
             cv2.imwrite(str(tmp / "images" / f"{name}.png"), img[:, :, ::-1])
-            frames.append({"name": name, "cam_from_world": video.cam_from_world[i].tolist()})
+            frames.append({"name": name, "cam_from_world": video.cam_from_world[i].tolist(),
+                           "observations": observations[i].tolist()})
     with atomic_dir(root / "sfm") as tmp:
         (tmp / "cameras.json").write_text(json.dumps(
             {"width": width, "height": height, "K": video.K.tolist(), "units": "mm", "frames": frames,

@@ -194,3 +194,42 @@ def test_stage_on_small_tube_writes_finite_depth_and_qc(tmp_path):
     # Loose: 60 iterations on 8 forward-moving views constrain depth only roughly (about 0.6).
     assert 0.0 < qc["rounds"][0]["median_rel_depth_error_nerf"] < 1.0
     assert (tmp_path / "out" / "qc.png").stat().st_size > 1000
+
+
+def test_sparse_depth_maps_bins_points_by_working_pixel():
+    from vict.recon.nerf_stage import sparse_depth_maps
+
+    obs = [np.array([[0.2, 0.3, 2.0], [1.9, 1.9, 4.0], [1.1, 1.5, 6.0], [7.9, 5.9, 1.0], [9.0, 1.0, 3.0]]),
+           np.zeros((0, 3))]
+    # 8x6 frames at 4x3: a working pixel covers 2x2 frame pixels.
+    out = sparse_depth_maps(obs, 4, 3, 8, 6)
+    assert out.shape == (2, 3, 4) and np.isnan(out[1]).all()
+    assert out[0, 0, 0] == 4.0  # median of 2, 4, 6
+    assert out[0, 2, 3] == 1.0
+    assert np.isfinite(out[0]).sum() == 2  # the point at u = 9 lies outside the frame
+
+
+def test_sparse_depth_term_pulls_the_surface_to_the_points():
+    """Colour alone cannot place a uniformly grey wall; its sparse points' depth can."""
+    n = 3000
+    g = np.random.default_rng(0)
+    o = np.column_stack([np.full(n, 0.1), g.uniform(0.3, 0.7, n), g.uniform(0.3, 0.7, n)])
+    d = np.tile([1.0, 0.0, 0.0], (n, 1))
+    t = lambda a: torch.as_tensor(np.asarray(a, np.float32))  # noqa: E731
+    sparse = np.full(n, np.nan)
+    sparse[::5] = 0.5  # the wall at x = 0.6
+    rays = N.RayBatch(origins=t(o), dirs=t(d), near=t(np.full(n, 0.01)), far=t(np.full(n, 0.85)),
+                      z_per_t=t(np.ones(n)), rgb=t(np.full((n, 3), 0.4)), mask=torch.ones(n, dtype=torch.bool),
+                      sparse_depth=t(sparse))
+
+    def depth_after(lambda_sparse):
+        torch.manual_seed(0)
+        field = N.NerfField(levels=4, log2_table_size=10, max_resolution=32, hidden=8)
+        N.train_field(field, rays, iterations=150, batch_rays=256, n_samples=32, lr=1e-2, lambda_d=0.0,
+                      lambda_sparse=lambda_sparse, occupancy=None, generator=torch.Generator().manual_seed(0))
+        with torch.no_grad():
+            out = N.render_rays(field, rays.origins[:200], rays.dirs[:200], rays.near[:200], rays.far[:200],
+                                n_samples=64)
+        return float(out.depth_median.median())
+
+    assert abs(depth_after(1.0) - 0.5) < 0.05

@@ -505,6 +505,8 @@ class RayBatch:
     """[R] bool, pixels that count in the colour loss."""
     depth: "torch.Tensor | None" = None
     """[R] target z-depth (world units), NaN where none."""
+    sparse_depth: "torch.Tensor | None" = None
+    """[R] z-depth of the SfM's sparse points seen through the pixel (world units), NaN where none."""
 
 
 def pixel_rays(K: np.ndarray, cam_from_world: np.ndarray, box: SceneBox, width: int, height: int, *,
@@ -556,13 +558,18 @@ class TrainResult:
 
 def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_rays: int, n_samples: int,
                 lr: float, lambda_d: float, occupancy: OccupancyGrid | None, generator: "torch.Generator",
-                optimizer=None, start_iteration: int = 0, occ_every: int = 16, occ_warmup: int = 256,
+                lambda_sparse: float = 0.0, optimizer=None, start_iteration: int = 0, occ_every: int = 16,
+                occ_warmup: int = 256,
                 log_every: int = 100, time_limit_s: float | None = None, step_fn=None,
                 callback=None) -> TrainResult:
-    """Optimise ``field_`` on ``rays`` with L = MSE(rgb) + lambda_d * L1(relative z-depth).
+    """Optimise ``field_`` on ``rays`` with L = MSE(rgb) + lambda_d L_depth + lambda_sparse L_sparse.
 
     The depth term is the mean of |z - z*| / z* over rays with a finite target z* (stereo depth),
-    a relative error so that its weight does not depend on the SfM's arbitrary unit. Adam with
+    a relative error so that its weight does not depend on the SfM's arbitrary unit. The sparse
+    term (rays through the SfM's sparse points, ``rays.sparse_depth``) asks more of the ray, as
+    DS-NeRF does: its weights must lie at the point's depth, sum_k w_k |z_k - z*| / z* over
+    sum_k w_k, and the ray must be opaque there, + (1 - sum_k w_k); the expected depth alone can be
+    right with a floater in front of the surface and mass behind it. Adam with
     instant-NGP's betas (0.9, 0.99) and eps 1e-15; ``optimizer`` continues a previous one (rounds).
 
     Raises
@@ -578,6 +585,7 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
         optimizer = torch.optim.Adam(params, lr=lr, betas=(0.9, 0.99), eps=1e-15, fused=True)
     n_rays = rays.origins.shape[0]
     has_depth = rays.depth is not None and lambda_d > 0
+    has_sparse = rays.sparse_depth is not None and lambda_sparse > 0
     step = step_fn or _make_step(field_, n_samples)
     result = TrainResult(iterations=0, seconds=0.0)
     start = time.perf_counter()
@@ -591,9 +599,10 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
         idx = torch.randint(0, n_rays, (batch_rays,), generator=generator).to(dev)
         jitter = torch.rand(batch_rays, n_samples, generator=generator).to(dev)
         target_d = rays.depth[idx] if has_depth else None
+        target_s = rays.sparse_depth[idx] if has_sparse else None
         loss, mse = step(rays.origins[idx], rays.dirs[idx], rays.near[idx], rays.far[idx], rays.z_per_t[idx],
                          rays.rgb[idx], rays.mask[idx], target_d, jitter, occupancy,
-                         lambda_d if has_depth else 0.0)
+                         lambda_d if has_depth else 0.0, target_s, lambda_sparse if has_sparse else 0.0)
         lv = float(loss.detach())
         if not math.isfinite(lv):
             raise VictError(f"NeRF training diverged at iteration {it} (loss {lv}); lower the learning rate "
@@ -625,7 +634,8 @@ def _make_step(field_: "NerfField", n_samples: int):
     """The differentiable part of one iteration: render a batch and return (loss, colour MSE)."""
     import torch
 
-    def step(origins, dirs, near, far, z_per_t, rgb, mask, target_d, jitter, occupancy, lambda_d):
+    def step(origins, dirs, near, far, z_per_t, rgb, mask, target_d, jitter, occupancy, lambda_d,
+             target_s=None, lambda_s=0.0):
         t, delta = _sample_with_jitter(origins, dirs, near, far, n_samples, occupancy, jitter)
         r, k = t.shape
         pts = (origins[:, None, :] + dirs[:, None, :] * t[..., None]).reshape(-1, 3)
@@ -641,6 +651,14 @@ def _make_step(field_: "NerfField", n_samples: int):
             safe = torch.where(ok, target_d, torch.ones_like(target_d))
             rel = torch.where(ok, (z - safe).abs() / safe, torch.zeros_like(z))
             loss = loss + lambda_d * rel.sum() / ok.sum().clamp(min=1)
+        if target_s is not None and lambda_s > 0:
+            ok = torch.isfinite(target_s)
+            if bool(ok.any()):
+                zs = target_s[ok][:, None]
+                w = weights[ok]
+                acc = w.sum(1)
+                spread = (w * ((t[ok] * z_per_t[ok][:, None]) - zs).abs()).sum(1) / zs[:, 0] / acc.clamp(min=1e-6)
+                loss = loss + lambda_s * (spread + (1.0 - acc).clamp(min=0.0)).mean()
         return loss, mse.detach()
 
     return step

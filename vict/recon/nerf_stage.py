@@ -1,6 +1,7 @@
 """The NeRF stage: NeRF training and virtual-stereo depth in rounds (DESIGN §6 "NeRF", "Virtual stereo").
 
-Round 0 trains the field on colour only. After every round the field renders every registered
+Round 0 trains the field on colour and, where the SfM's sparse points are seen, on their depth
+(DS-NeRF's sparse depth supervision, on in every round; ``lambda_sparse`` = 0 turns it off). After every round the field renders every registered
 view (colour, depth); the held-out views give PSNR. Unless the depth maps changed by less than
 ``tol`` (median relative change against the previous round) or the round limit is reached,
 each training view gets a virtual-stereo depth map (:mod:`vict.recon.stereo`) at a baseline that
@@ -12,7 +13,10 @@ every map in depth.npz is written at the frames' resolution (nearest-neighbour u
 
 Inputs: FRAMES/images/<name>.png (RGB), optional FRAMES/masks/<name>.png (255 = valid), and
 SFM/cameras.json ({"width","height","K","units","frames":[{"name","cam_from_world"}]}; an
-optional "points" list of (x, y, z) SfM points bounds the scene, else the camera path does).
+optional "points" list of (x, y, z) SfM points bounds the scene, else the camera path does). The
+sparse depth comes from the COLMAP model in SFM/sparse (each frame's 2D points with a 3D point of
+``sparse_min_track`` or more observations), or from an optional per-frame "observations" list of
+(u, v, z): pixel coordinates at the frames' resolution (centres at u + 0.5) and z-depth.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ import numpy as np
 from vict.errors import VictError
 from vict.fsutil import atomic_dir
 
-__all__ = ["NerfConfig", "preset", "run_nerf_stage", "load_views"]
+__all__ = ["NerfConfig", "preset", "run_nerf_stage", "load_views", "sparse_depth_maps"]
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +74,12 @@ class NerfConfig:
     """Adam learning rate."""
     lambda_d: float = 0.1
     """Weight of the depth term (mean relative L1 z-depth error against the stereo depth)."""
+    lambda_sparse: float = 0.1
+    """Weight of the sparse depth term (rays through the SfM's points: weights at the point's depth and
+    an opaque ray there); 0 trains on colour (and stereo depth) alone."""
+    sparse_min_track: int = 3
+    """SfM points seen in fewer frames than this do not supervise depth (two-view points are the
+    least accurate)."""
     baseline_fraction: float = 0.08
     """Stereo baseline of the first stereo round as a fraction of the median scene depth."""
     baseline_growth: float = 1.5
@@ -120,11 +130,12 @@ def preset(name: Literal["tiny", "default"]) -> NerfConfig:
     raise ValueError(f"unknown NeRF preset {name!r}; use 'tiny' or 'default'")
 
 
-def load_views(frames_dir: str | Path, sfm_dir: str | Path) -> dict:
+def load_views(frames_dir: str | Path, sfm_dir: str | Path, *, min_track: int = 3) -> dict:
     """Read cameras.json and the registered frames' images and masks.
 
     Returns a dict with ``names`` (list), ``images`` float32 [N, H, W, 3] in [0, 1], ``masks`` bool
-    [N, H, W], ``K`` (3, 3), ``cam_from_world`` [N, 4, 4], ``points`` (M, 3) or None.
+    [N, H, W], ``K`` (3, 3), ``cam_from_world`` [N, 4, 4], ``points`` (M, 3) or None, and
+    ``observations``: per frame (u, v, z) [M_i, 3] of the sparse points it sees, or None.
     """
     import cv2
 
@@ -159,8 +170,70 @@ def load_views(frames_dir: str | Path, sfm_dir: str | Path) -> dict:
     pts = cams.get("points")
     if pts is None and (sfm_dir / "sparse").is_dir():
         pts = _sparse_points(sfm_dir / "sparse")
+    if all("observations" in fr for fr in frames):
+        obs = [np.asarray(fr["observations"], float).reshape(-1, 3) for fr in frames]
+    elif (sfm_dir / "sparse").is_dir():
+        obs = _sparse_observations(sfm_dir / "sparse", names, np.stack(poses), min_track=min_track)
+    else:
+        obs = None
     return {"names": names, "images": np.stack(images), "masks": np.stack(masks), "K": K,
-            "cam_from_world": np.stack(poses), "points": None if pts is None else np.asarray(pts, float)}
+            "cam_from_world": np.stack(poses), "points": None if pts is None else np.asarray(pts, float),
+            "observations": obs}
+
+
+def _sparse_observations(model_dir: Path, names: list[str], poses: np.ndarray, *, min_track: int = 3
+                         ) -> list[np.ndarray] | None:
+    """Per frame (u, v, z) [M, 3] of the COLMAP model's 2D points that have a 3D point seen in at
+    least ``min_track`` frames; z from the frame's pose in cameras.json. None if unreadable."""
+    try:
+        import pycolmap
+
+        rec = pycolmap.Reconstruction(str(model_dir))
+        by_name = {im.name: im for im in rec.images.values()}
+        xyz = {pid: (p.xyz, p.track.length()) for pid, p in rec.points3D.items()}
+    except Exception as exc:  # noqa: BLE001 - sparse depth is an aid; without it the stage trains on colour
+        log.warning("%s: cannot read the sparse model's observations (%s); no sparse depth supervision",
+                    model_dir, exc)
+        return None
+    out = []
+    for name, P in zip(names, poses):
+        im = by_name.get(name) or by_name.get(f"{Path(name).stem}.png")
+        rows = []
+        if im is not None:
+            for p2 in im.points2D:
+                if p2.has_point3D():
+                    X, n_obs = xyz[p2.point3D_id]
+                    if n_obs >= min_track:
+                        z = float(P[2, :3] @ X + P[2, 3])
+                        if z > 0:
+                            rows.append((p2.xy[0], p2.xy[1], z))
+        out.append(np.asarray(rows, float).reshape(-1, 3))
+    return out
+
+
+def sparse_depth_maps(observations: list[np.ndarray], width: int, height: int, full_width: int,
+                      full_height: int) -> np.ndarray:
+    """[N, height, width] z-depth of the sparse observations at a working resolution (NaN elsewhere).
+
+    (u, v) are pixel coordinates at the full resolution (pixel corners at integers); several points
+    falling into one working pixel give their median depth.
+    """
+    out = np.full((len(observations), height, width), np.nan, np.float32)
+    sx, sy = width / full_width, height / full_height
+    for i, ob in enumerate(observations):
+        if len(ob) == 0:
+            continue
+        col = np.floor(ob[:, 0] * sx).astype(np.int64)
+        row = np.floor(ob[:, 1] * sy).astype(np.int64)
+        ok = (col >= 0) & (col < width) & (row >= 0) & (row < height) & np.isfinite(ob[:, 2])
+        pix, z = row[ok] * width + col[ok], ob[ok, 2]
+        order = np.lexsort((z, pix))
+        pix, z = pix[order], z[order]
+        starts = np.flatnonzero(np.r_[True, pix[1:] != pix[:-1]])
+        counts = np.diff(np.r_[starts, len(pix)])
+        med = 0.5 * (z[starts + (counts - 1) // 2] + z[starts + counts // 2])
+        out[i].reshape(-1)[pix[starts]] = med
+    return out
 
 
 def _sparse_points(model_dir: Path) -> np.ndarray | None:
@@ -224,7 +297,7 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     t_start = time.perf_counter()
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
-    views = load_views(frames_dir, sfm_dir)
+    views = load_views(frames_dir, sfm_dir, min_track=cfg.sparse_min_track)
     names, images_full, masks_full, K_full, poses = (views[k] for k in ("names", "images", "masks", "K",
                                                                          "cam_from_world"))
     n, h_full, w_full = images_full.shape[:3]
@@ -259,6 +332,15 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
                        z_per_t=tensor("z_per_t"),
                        rgb=torch.as_tensor(images[train].reshape(-1, 3)).to(device),
                        mask=torch.as_tensor(masks[train].reshape(-1)).to(device))
+    sparse_info = {"frames_with_points": 0, "pixels": 0}
+    if views["observations"] is not None and cfg.lambda_sparse > 0:
+        sparse = sparse_depth_maps(views["observations"], w, h, w_full, h_full)
+        sparse[~masks] = np.nan
+        batch.sparse_depth = torch.as_tensor(sparse[train].reshape(-1)).to(device)
+        sparse_info = {"frames_with_points": int(sum(len(o) > 0 for o in views["observations"])),
+                       "pixels": int(np.isfinite(sparse[train]).sum()),
+                       "pixel_fraction": round(float(np.isfinite(sparse[train]).mean()), 4)}
+    log.info("sparse depth supervision: %s", sparse_info)
     field = N.NerfField(encoding=cfg.encoding, levels=cfg.levels, log2_table_size=cfg.log2_table_size,
                         features=cfg.features, max_resolution=cfg.max_resolution, hidden=cfg.hidden,
                         sh_degree=cfg.sh_degree).to(device)
@@ -301,6 +383,7 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
         iters = cfg.iterations if rnd == 0 else cfg.iterations_refine
         res = N.train_field(model, batch, iterations=iters, batch_rays=cfg.batch_rays, n_samples=cfg.samples,
                             lr=cfg.lr, lambda_d=cfg.lambda_d if stereo is not None else 0.0, occupancy=occ,
+                            lambda_sparse=cfg.lambda_sparse,
                             generator=gen, optimizer=optimizer, start_iteration=it0,
                             occ_warmup=min(256, cfg.iterations // 4))
         optimizer, it0 = res.optimizer, it0 + res.iterations
@@ -364,7 +447,7 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     stereo = full_size(stereo) if stereo is not None else np.full_like(depth, np.nan)
     report = {"frames": n, "held_out": int(held.sum()), "width": w_full, "height": h_full,
               "render_width": w, "render_height": h, "device": str(device),
-              "rounds": rounds, "seconds": round(time.perf_counter() - t_start, 2),
+              "rounds": rounds, "seconds": round(time.perf_counter() - t_start, 2), "sparse_depth": sparse_info,
               "scene_cube_side": float(1.0 / box.scale), "settings": asdict(cfg)}
     with atomic_dir(out_dir) as tmp:
         np.savez_compressed(tmp / "depth.npz", names=np.array(names), depth=np.where(valid, depth, np.nan),

@@ -1,0 +1,224 @@
+"""Quality of one reconstruction against a synthetic specimen's truth (issue 3's per-stage QC).
+
+A synthetic specimen knows every camera pose (``truth/cameras_<interval>_<side>.json``, pCT LPS mm)
+and the true z-depth of every video frame (``truth/depth_<interval>_<side>.npz``). The
+reconstruction lives in COLMAP's frame and units, so everything is compared after the similarity
+that best maps the estimated camera centres onto the true ones (Umeyama):
+
+- pose: camera-centre residuals after that alignment (RMS and max, mm and % of the path length) and
+  the rotation error of each camera (degrees);
+- depth: the NeRF-only depth (round 0) and the final, stereo-refined depth against the true depth,
+  converted to mm with the alignment's scale; median absolute error, median signed error (bias;
+  positive = the reconstruction sees the surface too far away, which makes the update carve tissue),
+  both on the pixels fusion used;
+- surface: the fused surface mapped into the pCT against the true visible surface (the points the
+  true depth maps see): accuracy (reconstruction to truth) and completeness (truth to reconstruction),
+  mean and 95th percentile, mm;
+- the NeRF's held-out PSNR from its qc.json;
+- registration (when the register folder is given): the registered transform against the true one
+  (the same camera alignment): target registration error at every CT landmark of the side (placed
+  or not) and the displacement of the registered surface's vertices, mm.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vict.errors import VictError
+from vict.geometry import camera_centres, similarity_align
+
+__all__ = ["recon_qc", "recon_qc_files", "rotation_errors_deg", "backproject"]
+
+
+def rotation_errors_deg(R_est: np.ndarray, R_true: np.ndarray, R_align: np.ndarray) -> np.ndarray:
+    """Angle (degrees) between each true rotation and the estimated one after the alignment.
+
+    ``R_est``/``R_true`` are cam_from_world rotations [N, 3, 3]; the alignment maps estimated world
+    coordinates to true ones (``x_true = s R_align x_est + t``), so the estimated camera's
+    rotation in the true world is ``R_est R_align^T``.
+    """
+    rel = np.einsum("nij,kj,nlk->nil", R_est, R_align, R_true)  # (R_est R_align^T) R_true^T
+    cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    return np.degrees(np.arccos(cos))
+
+
+def backproject(depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, *, step: int = 1) -> np.ndarray:
+    """World points (M, 3) of the finite pixels of one z-depth map [H, W] (pixel centres at u + 0.5)."""
+    h, w = depth.shape
+    v, u = np.mgrid[0:h:step, 0:w:step]
+    z = depth[v, u]
+    ok = np.isfinite(z) & (z > 0)
+    pix = np.stack([u[ok] + 0.5, v[ok] + 0.5, np.ones(ok.sum())], 1)
+    cam = (pix @ np.linalg.inv(K).T) * z[ok][:, None]
+    R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
+    return (cam - t) @ R
+
+
+def _stem(name: str) -> str:
+    return Path(str(name)).stem
+
+
+def _load_json(path: Path, what: str) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise VictError(f"{path}: cannot read the {what} ({exc})") from exc
+
+
+def _stats(x: np.ndarray) -> dict[str, float | None]:
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"mean": None, "median": None, "p95": None, "max": None}
+    return {"mean": float(x.mean()), "median": float(np.median(x)), "p95": float(np.percentile(x, 95)),
+            "max": float(x.max())}
+
+
+def recon_qc(sfm_dir: str | os.PathLike, nerf_dir: str | os.PathLike, fuse_dir: str | os.PathLike,
+             truth_dir: str | os.PathLike, *, interval: str, side: str,
+             register_dir: str | os.PathLike | None = None, landmarks_ct: str | os.PathLike | None = None,
+             surface_step: int = 4) -> dict[str, Any]:
+    """QC of one interval x side's reconstruction against truth; returns the report (see module doc).
+
+    Parameters
+    ----------
+    sfm_dir, nerf_dir, fuse_dir
+        The stage folders (cameras.json; depth.npz and qc.json; recon.stl).
+    truth_dir
+        The specimen's ``truth/`` folder.
+    interval, side
+        Which truth files apply.
+    register_dir, landmarks_ct
+        Optional: the register stage's folder (rec_to_ct.json) and the pCT landmarks
+        (landmarks_ct.fcsv) for the registration's true errors.
+    surface_step
+        Pixel stride of the true depth maps sampled for the true visible surface.
+    """
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    sfm_dir, nerf_dir, fuse_dir, truth_dir = map(Path, (sfm_dir, nerf_dir, fuse_dir, truth_dir))
+    est = _load_json(sfm_dir / "cameras.json", "SfM cameras")
+    true = _load_json(truth_dir / f"cameras_{interval}_{side}.json", "true cameras")
+    true_by = {_stem(f["name"]): np.asarray(f["cam_from_world"], float) for f in true["frames"]}
+    est_by = {_stem(f["name"]): np.asarray(f["cam_from_world"], float) for f in est["frames"]}
+    names = [n for n in est_by if n in true_by]
+    if len(names) < 3:
+        raise VictError(f"{sfm_dir / 'cameras.json'}: only {len(names)} frames also in the truth; "
+                        "pass the cameras of the same interval and side")
+    P_est = np.array([est_by[n] for n in names])
+    P_true = np.array([true_by[n] for n in names])
+    c_est, c_true = camera_centres(P_est), camera_centres(P_true)
+    try:
+        s, R, t, res = similarity_align(c_est, c_true)  # est -> true (mm)
+    except ValueError as exc:
+        raise VictError(f"{sfm_dir / 'cameras.json'}: cannot align the cameras to the truth ({exc})") from exc
+    path_mm = float(np.linalg.norm(np.diff(c_true, axis=0), axis=1).sum())
+    rot = rotation_errors_deg(P_est[:, :3, :3], P_true[:, :3, :3], R)
+    report: dict[str, Any] = {
+        "interval": interval, "side": side,
+        "pose": {"frames_compared": len(names), "scale_mm_per_unit": float(s), "path_length_mm": path_mm,
+                 "centre_rms_mm": float(np.sqrt(np.mean(res ** 2))), "centre_max_mm": float(res.max()),
+                 "centre_rms_percent_of_path": float(100 * np.sqrt(np.mean(res ** 2)) / max(path_mm, 1e-9)),
+                 "rotation_mean_deg": float(rot.mean()), "rotation_max_deg": float(rot.max())},
+    }
+
+    nerf_qc_path = nerf_dir / "qc.json"
+    if nerf_qc_path.is_file():
+        rounds = _load_json(nerf_qc_path, "NeRF qc.json").get("rounds", [])
+        report["nerf"] = {"heldout_psnr_db": [r.get("heldout_psnr_db") for r in rounds],
+                          "train_psnr_db": [r.get("train_psnr_db") for r in rounds],
+                          "rounds": len(rounds)}
+
+    truth_depth = np.load(truth_dir / f"depth_{interval}_{side}.npz")
+    tdepth = {_stem(n): i for i, n in enumerate(truth_depth["names"])}
+    td = truth_depth["depth_mm"]
+    with np.load(nerf_dir / "depth.npz") as d:
+        dnames = [_stem(n) for n in d["names"]]
+        maps = {k: d[k] for k in ("depth", "depth_nerf", "depth_stereo") if k in d.files}
+        valid = d["valid"] if "valid" in d.files else None
+    idx = [(i, tdepth[n]) for i, n in enumerate(dnames) if n in tdepth]
+    if not idx:
+        raise VictError(f"{nerf_dir / 'depth.npz'}: no frame names in common with the truth depth")
+    ei, ti = map(np.array, zip(*idx))
+    truth = td[ti]
+    depth_report: dict[str, Any] = {"frames": len(idx)}
+    if truth.shape[1:] != maps["depth"].shape[1:]:
+        depth_report["note"] = f"depth maps {maps['depth'].shape[1:]} vs truth {truth.shape[1:]}: not compared"
+    else:
+        mask = valid[ei].astype(bool) if valid is not None else np.ones(truth.shape, bool)
+        mask &= np.isfinite(truth)
+        for key, label in (("depth_nerf", "nerf_only"), ("depth", "final"), ("depth_stereo", "stereo")):
+            if key not in maps:
+                continue
+            est_mm = maps[key][ei] * s
+            ok = (mask if key != "depth_stereo" else np.isfinite(truth)) & np.isfinite(est_mm)
+            err = est_mm[ok] - truth[ok]
+            depth_report[label] = {
+                "median_abs_mm": float(np.median(np.abs(err))) if err.size else None,
+                "median_signed_mm": float(np.median(err)) if err.size else None,
+                "p90_abs_mm": float(np.percentile(np.abs(err), 90)) if err.size else None,
+                "median_rel": float(np.median(np.abs(err) / truth[ok])) if err.size else None,
+                "pixels": int(ok.sum()), "pixel_fraction": float(ok.mean())}
+    report["depth"] = depth_report
+
+    stl = fuse_dir / "recon.stl"
+    if stl.is_file():
+        mesh = trimesh.load(stl, force="mesh")
+        v = np.asarray(mesh.vertices, float) * s @ R.T + t
+        K = np.asarray(true["K"], float)
+        pts = np.concatenate([backproject(truth_depth["depth_mm"][j], K, true_by[n], step=surface_step)
+                              for n, j in tdepth.items() if n in true_by])
+        d_acc, _ = cKDTree(pts).query(v)
+        d_com, _ = cKDTree(v).query(pts)
+        report["surface"] = {"accuracy_mm": _stats(d_acc), "completeness_mm": _stats(d_com),
+                             "vertices": int(len(v)), "truth_points": int(len(pts)),
+                             "fraction_within_1mm": float((d_acc <= 1.0).mean())}
+    if register_dir is not None:
+        report["registration"] = _registration_qc(Path(register_dir), landmarks_ct, truth_dir, side, s, R, t,
+                                                  mesh_vertices=np.asarray(mesh.vertices) if stl.is_file() else None)
+    return report
+
+
+def _registration_qc(register_dir: Path, landmarks_ct: str | os.PathLike | None, truth_dir: Path, side: str,
+                     s: float, R: np.ndarray, t: np.ndarray, *, mesh_vertices: np.ndarray | None) -> dict[str, Any]:
+    from vict.io import read_fcsv
+
+    reg = _load_json(register_dir / "rec_to_ct.json", "registration")
+    T = np.asarray(reg["matrix"], float)
+    out: dict[str, Any] = {"method": reg.get("method"), "fre_mm": reg.get("fre_mm"),
+                           "scale_error_percent": float(100 * (reg.get("scale", s) / s - 1.0))}
+    if landmarks_ct is not None:
+        marks = read_fcsv(landmarks_ct)
+        table = {}
+        anatomy = truth_dir / "anatomy.json"
+        if anatomy.is_file():
+            table = {lm["label"]: lm.get("side") for lm in _load_json(anatomy, "anatomy").get("landmarks", [])}
+        labels = [lab for lab in marks.labels if table.get(lab, side) == side]
+        if labels:
+            p_ct = np.array([marks.point(lab) for lab in labels])
+            p_rec = (p_ct - t) @ R / s  # the true position of each landmark in the reconstruction's frame
+            err = np.linalg.norm(p_rec @ T[:3, :3].T + T[:3, 3] - p_ct, axis=1)
+            out["tre_mm"] = {lab: float(e) for lab, e in zip(labels, err)}
+            out["tre_mean_mm"] = float(err.mean())
+            out["tre_max_mm"] = float(err.max())
+    if mesh_vertices is not None and len(mesh_vertices):
+        v = np.asarray(mesh_vertices, float)
+        disp = np.linalg.norm((v @ T[:3, :3].T + T[:3, 3]) - (s * v @ R.T + t), axis=1)
+        out["surface_displacement_mm"] = _stats(disp)
+    return out
+
+
+def recon_qc_files(out_json: str | os.PathLike, *args: Any, **kwargs: Any) -> dict[str, Any]:
+    """:func:`recon_qc`, written to ``out_json`` (atomically); returns the report."""
+    from vict.fsutil import atomic_file
+
+    report = recon_qc(*args, **kwargs)
+    with atomic_file(out_json) as tmp:
+        Path(tmp).write_text(json.dumps(report, indent=2))
+    return report
