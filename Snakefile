@@ -22,9 +22,11 @@ include: "rules/simulate.smk"
 include: "rules/figures.smk"
 include: "rules/recon.smk"
 include: "rules/update.smk"
+include: "rules/aggregate.smk"
 
 
 rule all:
     input:
         all_targets(),
+        STUDY_TARGETS,
     default_target: True

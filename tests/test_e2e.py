@@ -1,7 +1,8 @@
 """The test study end to end through Snakemake, in a scratch working directory.
 
 `rule all` and the metrics of the test case, i.e. every stage: simulate, figures, frames, SfM, NeRF,
-fusion, landmark placement, registration, the update and the evaluation.
+fusion, landmark placement, registration, the update and the evaluation, then the study's tables, figures
+and the Snakemake report.
 """
 
 from __future__ import annotations
@@ -67,6 +68,26 @@ def test_metrics_and_the_vict_series(study):
     assert vict.meta["SeriesInstanceUID"] != pct.meta["SeriesInstanceUID"]
     changed = vict.hu != pct.hu
     assert changed.any() and np.all(vict.hu[changed] == -1000)  # only tissue set to air
+
+
+def test_study_tables_and_report(study):
+    import pandas as pd
+
+    work, cmd = study
+    m = json.loads((work / METRICS).read_text())
+    tidy = pd.read_csv(work / "results/tables/metrics.csv")
+    assert len(tidy) == 2 * 7 and not tidy.duplicated(["method", "metric"]).any()  # one case: method x metric
+    assert set(tidy["specimen"]) == {"tiny01"} and set(tidy["interval"]) == {"complete"}
+    dsc = tidy[(tidy["method"] == "viCT") & (tidy["metric"] == "dsc")]["value"].item()
+    assert dsc == pytest.approx(m["viCT"]["dsc"])
+    runtime = pd.read_csv(work / "results/tables/runtime.csv").set_index("step")
+    assert runtime.loc["total per video (frames + sfm + nerf + fuse)", "n_jobs"] == 1
+    assert (work / "results/figures/study/summary.png").stat().st_size > 30_000
+    report = work / "report.html"
+    res = subprocess.run([*cmd, "--report", str(report)], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    html = report.read_text()
+    assert "summary.png" in html and "stratified.png" in html and "Study" in html
 
 
 @pytest.mark.skipif(shutil.which("dciodvfy") is None, reason="dciodvfy (dicom3tools) not installed")
