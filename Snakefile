@@ -23,10 +23,12 @@ include: "rules/figures.smk"
 include: "rules/recon.smk"
 include: "rules/update.smk"
 include: "rules/aggregate.smk"
+include: "rules/case_figures.smk"
 
 
 rule all:
     input:
         all_targets(),
         STUDY_TARGETS,
+        case_figure_targets(),
     default_target: True
