@@ -22,6 +22,7 @@ include: "rules/simulate.smk"
 include: "rules/figures.smk"
 include: "rules/recon.smk"
 include: "rules/update.smk"
+include: "rules/qc.smk"
 include: "rules/aggregate.smk"
 include: "rules/case_figures.smk"
 
@@ -29,6 +30,7 @@ include: "rules/case_figures.smk"
 rule all:
     input:
         all_targets(),
+        qc_targets(),
         STUDY_TARGETS,
         case_figure_targets(),
     default_target: True

@@ -96,8 +96,10 @@ update:
   tau_hu: -300
   # Ray sampling step as a fraction of the smallest voxel spacing (finer than a voxel).
   step_fraction: 0.5
-  # Morphology of M_rec, mm: dilation radius, closing radius, and whether holes are filled.
-  dilation_mm: 0.5
+  # Morphology of M_rec, mm: dilation radius, closing radius, and whether holes are filled. No dilation by
+  # default: on synth01 complete (sparse-supervised NeRF, true registration) 0.5 mm of dilation gave DSC
+  # 0.955/0.958 (L/R) against 0.962/0.963 without; it only carves past the reconstructed surface.
+  dilation_mm: 0.0
   closing_mm: 1.0
   fill_holes: true
   # Occlusion mode: cameras used per side (evenly spread) and the grid of pixel rays cast from each.

@@ -32,7 +32,7 @@ update:
   chain: sequential
   tau_hu: -300
   step_fraction: 0.5
-  dilation_mm: 0.5
+  dilation_mm: 0.0
   closing_mm: 1.0
   fill_holes: true
   occlusion_max_cameras: 32

@@ -275,3 +275,23 @@ def test_atomic_write_replaces_folder(tmp_path):
     shutil.copy(_slices(out)[0], out / "stale.dcm")
     write_ct_dicom(_ramp_ct(), out)
     assert len(_slices(out)) == SHAPE[0] and not (out / "stale.dcm").exists()
+
+
+def test_atomic_outputs_get_the_usual_permissions(tmp_path):
+    """Outputs are readable by the group and others as the umask allows, like open() and mkdir(),
+    not private as mkstemp / mkdtemp make them (results folders are shared on clusters)."""
+    import os
+    import stat
+
+    from vict.fsutil import atomic_dir, atomic_file
+
+    old = os.umask(0o022)
+    try:
+        with atomic_file(tmp_path / "a.json") as tmp:
+            tmp.write_text("{}")
+        with atomic_dir(tmp_path / "d") as tmp:
+            (tmp / "x.txt").write_text("x")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "a.json").stat().st_mode) == 0o644
+    assert stat.S_IMODE((tmp_path / "d").stat().st_mode) == 0o755

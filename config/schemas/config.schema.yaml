@@ -97,7 +97,7 @@ properties:
       chain: {type: string, enum: [sequential, from_pct], default: sequential}
       tau_hu: {type: number, default: -300}
       step_fraction: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
-      dilation_mm: {type: number, minimum: 0, default: 0.5}
+      dilation_mm: {type: number, minimum: 0, default: 0.0}
       closing_mm: {type: number, minimum: 0, default: 1.0}
       fill_holes: {type: boolean, default: true}
       occlusion_max_cameras: {type: integer, minimum: 1, default: 32}
