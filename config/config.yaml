@@ -81,8 +81,13 @@ place_landmarks:
 register:
   # similarity (COLMAP has no scale) or rigid (metric reconstructions).
   mode: similarity
-  # Refine the landmark registration by ICP against the pCT's surface.
-  icp: false
+  # Refine the landmark registration by ICP against the pCT's surface: similarity ICP at each correspondence
+  # distance in turn (mm, coarse to fine), then point-to-plane at the last, on the mesh vertices within
+  # icp_near_factor x the median vertex-to-camera distance (null: all vertices). On synth01 complete (sparse-
+  # supervised NeRF, 3 placement seeds a side) the true TRE went from 1.77 mm (landmarks alone) to 0.99 mm.
+  icp: true
+  icp_max_distance_mm: [2.0, 1.0]
+  icp_near_factor: 1.5
 
 # The viCT update (DESIGN §6): M_viCT = M_pCT AND NOT M_rec.
 update:

@@ -26,7 +26,7 @@ place_landmarks:
   noise_mm: 0.5
 register:
   mode: similarity
-  icp: false
+  icp: true
 update:
   mode: occlusion
   chain: sequential

@@ -114,3 +114,19 @@ def test_closest_surface_points_on_a_triangle():
     tri = trimesh.Trimesh(vertices=[[0, 0, 0], [4, 0, 0], [0, 4, 0]], faces=[[0, 1, 2]], process=False)
     q, d = closest_surface_points(tri, np.array([[1.0, 1.0, 3.0], [-2.0, -1.0, 0.0]]))
     assert np.allclose(q, [[1, 1, 0], [0, 0, 0]]) and np.allclose(d, [3.0, np.sqrt(5)])
+
+
+def test_seen_in_video_needs_a_frame_whose_surface_is_the_point():
+    from vict.landmarks_sim import seen_in_video
+
+    K = np.array([[10.0, 0, 5], [0, 10.0, 5], [0, 0, 1]])
+    P = np.eye(4)[None]  # camera at the origin looking along +z
+    depth = np.full((1, 10, 10), 20.0)  # a wall at z = 20
+    pts = np.array([[0.0, 0.0, 20.0],   # on the wall, in view
+                    [0.0, 0.0, 12.0],   # in front of the wall: the wall there is 8 mm off
+                    [50.0, 0.0, 20.0],  # outside the image
+                    [0.0, 0.0, -5.0]])  # behind the camera
+    d = seen_in_video(pts, K, P, depth)
+    assert d[0] == 0.0 and d[1] == pytest.approx(8.0) and np.isinf(d[2:]).all()
+    depth[0, 5, 5] = np.nan  # nothing hit through that pixel
+    assert np.isinf(seen_in_video(pts[:1], K, P, depth)[0])

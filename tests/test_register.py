@@ -324,3 +324,23 @@ def test_register_files_with_icp(tmp_path):
     radius = np.linalg.norm(read_stl(tmp_path / "reg" / "registered.stl").vertices - centre, axis=1)
     assert abs(radius.mean() - 11.6) < 0.1  # ICP corrected the landmarks' scale
     assert report["scale"] == pytest.approx(11.6, rel=0.01)
+
+
+def test_icp_schedule_ignores_a_region_that_moved_away():
+    """Coarse-to-fine distances: a patch pushed 1.6 mm off the surface (as a resection moves the
+    reconstructed wall behind the pCT's) is dropped at the 1 mm stage, so the rest aligns exactly."""
+    import trimesh
+
+    surface = bumpy_surface()
+    points, faces = trimesh.sample.sample_surface(surface, 4000, seed=4)
+    normals = surface.face_normals[faces]
+    patch = np.linalg.norm(points[:, :2] - points[:, :2].mean(0), axis=1) < 6.0
+    changed = points + 1.6 * normals * patch[:, None]
+    offset = similarity(1.0, [0.5, 1.0, 0.8], [0.4, -0.3, 0.2])
+    moved = apply_transform(offset, changed)
+    T_one, _, _ = refine_icp(moved, surface, mode="rigid", max_distance_mm=2.5)
+    T_two, _, _ = refine_icp(moved, surface, mode="rigid", max_distance_mm=[2.5, 1.0])
+    err = lambda T: np.linalg.norm(apply_transform(T, moved[~patch]) - points[~patch], axis=1).mean()  # noqa: E731
+    assert err(T_two) < 0.05 and err(T_one) > 2 * err(T_two), (err(T_one), err(T_two))
+    with pytest.raises(ValueError, match="positive"):
+        refine_icp(moved, surface, max_distance_mm=[1.0, 0.0])

@@ -14,8 +14,10 @@ maps each landmark into the reconstruction, where it gets isotropic Gaussian
 placement noise of ``noise_mm`` (scaled by ``s`` into reconstruction units)
 and is snapped onto the reconstructed surface, as a click lands on the
 surface under the mouse. Only landmarks of the side, still present at the
-interval (anatomy.json ``stages``) and reconstructed (the surface passes
-within ``max_snap_mm`` of the mapped point) are placed; the others are
+interval (anatomy.json ``stages``), seen in the video (given the true depth
+maps: some frame sees the landmark's surface point within ``visible_mm``; a
+reader clicks only what the video showed) and reconstructed (the surface
+passes within ``max_snap_mm`` of the mapped point) are placed; the others are
 reported with the reason.
 """
 
@@ -33,7 +35,7 @@ from vict.errors import VictError
 from vict.geometry import camera_centres, similarity_align
 from vict.io import Markups, read_fcsv, read_stl, write_fcsv
 
-__all__ = ["closest_surface_points", "place_landmarks"]
+__all__ = ["closest_surface_points", "place_landmarks", "seen_in_video"]
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +74,31 @@ def closest_surface_points(mesh: Any, points: np.ndarray, *, candidates: int = 3
     return out, dist
 
 
+def seen_in_video(points: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, depth: np.ndarray,
+                  *, tol_mm: float = 1.0) -> np.ndarray:
+    """For each point (N, 3), the smallest |z - depth at its pixel| over the frames that have it in
+    view (mm; inf when no frame does): a point on the surface that a frame sees gives about 0.
+
+    ``cam_from_world`` [F, 4, 4] and the z-depth maps ``depth`` [F, H, W] (NaN = nothing hit) are
+    the video's true poses and depth, in mm.
+    """
+    pts = np.asarray(points, float).reshape(-1, 3)
+    f, h, w = depth.shape
+    best = np.full(len(pts), np.inf)
+    for i in range(f):
+        cam = pts @ cam_from_world[i, :3, :3].T + cam_from_world[i, :3, 3]
+        z = cam[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = (cam @ np.asarray(K, float).T)[:, :2] / z[:, None]
+        col, row = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
+        ok = (z > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        if ok.any():
+            d = np.abs(depth[i, row[ok], col[ok]] - z[ok])
+            d = np.where(np.isfinite(d), d, np.inf)
+            best[ok] = np.minimum(best[ok], d)
+    return best
+
+
 def _true_centres(path: Path) -> dict[str, np.ndarray]:
     try:
         cams = json.loads(path.read_text())
@@ -83,6 +110,22 @@ def _true_centres(path: Path) -> dict[str, np.ndarray]:
     if cams.get("units", "mm") != "mm":
         raise VictError(f"{path}: true cameras must be in mm (units {cams.get('units')!r}); pass the truth file")
     return dict(zip(names, camera_centres(poses)))
+
+
+def _seen(depth_npz: Path, cameras_json: Path, points: np.ndarray, tol_mm: float) -> np.ndarray:
+    try:
+        cams = json.loads(cameras_json.read_text())
+        poses = {Path(f["name"]).stem: np.asarray(f["cam_from_world"], float) for f in cams["frames"]}
+        with np.load(depth_npz) as z:
+            names, depth = [Path(str(n)).stem for n in z["names"]], np.asarray(z["depth_mm"], float)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise VictError(f"{depth_npz}: not a true depth file with depth_mm and names ({exc}); pass the "
+                        "specimen's truth/depth_<interval>_<side>.npz") from exc
+    keep = [i for i, n in enumerate(names) if n in poses]
+    if not keep:
+        raise VictError(f"{depth_npz}: no frame names in common with {cameras_json}")
+    return seen_in_video(points, np.asarray(cams["K"], float), np.stack([poses[names[i]] for i in keep]),
+                         depth[keep], tol_mm=tol_mm)
 
 
 def _landmark_table(anatomy_json: Path) -> dict[str, dict]:
@@ -108,6 +151,8 @@ def place_landmarks(
     seed: int = 0,
     max_snap_mm: float = 3.0,
     min_landmarks: int = 3,
+    truth_depth_npz: str | os.PathLike | None = None,
+    visible_mm: float = 1.0,
 ) -> dict[str, Any]:
     """Place the side's surviving, reconstructed CT landmarks on the reconstruction; write ``out_fcsv``.
 
@@ -136,6 +181,10 @@ def place_landmarks(
         mapped position; the noisy click is snapped onto the surface.
     min_landmarks
         Fewest placed landmarks accepted (a similarity needs 3).
+    truth_depth_npz, visible_mm
+        ``truth/depth_<interval>_<side>.npz`` (``depth_mm`` [F, H, W], ``names``): a landmark counts
+        as seen when a frame's true depth at its pixel is within ``visible_mm`` of its depth. None:
+        no visibility check.
 
     Returns
     -------
@@ -187,6 +236,14 @@ def place_landmarks(
     points: list[np.ndarray] = []
     snap: dict[str, float] = {}
     error: dict[str, float] = {}
+    if chosen and truth_depth_npz is not None:
+        seen = _seen(Path(truth_depth_npz), Path(truth_cameras_json),
+                     np.array([ct_marks.point(lab) for lab in chosen]), visible_mm)
+        for lab, d in zip(list(chosen), seen):
+            if not d <= visible_mm:
+                dropped[lab] = ("not seen in the video" if not np.isfinite(d) else
+                                f"not seen in the video (nearest view's surface {d:.1f} mm off)")
+                chosen.remove(lab)
     if chosen:
         p_ct = np.array([ct_marks.point(lab) for lab in chosen])
         p_rec = p_ct @ T[:3, :3].T + T[:3, 3]

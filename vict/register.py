@@ -45,6 +45,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -269,7 +270,7 @@ def _subset(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
     return points[np.random.default_rng(seed).choice(len(points), n, replace=False)]
 
 
-def refine_icp(mesh_rec_ct: Any, ct_surface: Any, *, max_distance_mm: float = 2.0,
+def refine_icp(mesh_rec_ct: Any, ct_surface: Any, *, max_distance_mm: float | Sequence[float] = 2.0,
                mode: Mode = "similarity", iterations: int = 50) -> tuple[np.ndarray, float, float]:
     """Refine a registration by ICP of the registered mesh against the pCT surface.
 
@@ -287,11 +288,14 @@ def refine_icp(mesh_rec_ct: Any, ct_surface: Any, *, max_distance_mm: float = 2.
     ct_surface
         The pCT's air/tissue surface (trimesh or (M, 3) points, LPS mm), e.g. from :func:`ct_surface`.
     max_distance_mm
-        Correspondences farther apart than this are ignored.
+        Correspondences farther apart than this are ignored. A decreasing sequence (e.g. 2, 1)
+        runs the similarity (point-to-point) ICP at each distance in turn, coarse to fine, and the
+        point-to-plane ICP at the last one: the fine distance then ignores the resected regions,
+        where the reconstruction lies behind the pCT's surface.
     mode
         ``"similarity"`` or ``"rigid"``.
     iterations
-        ICP iteration limit.
+        ICP iteration limit (per distance).
 
     Returns
     -------
@@ -312,16 +316,34 @@ def refine_icp(mesh_rec_ct: Any, ct_surface: Any, *, max_distance_mm: float = 2.
     target = _point_cloud(dst_pts, dst_normals)
     if dst_normals is None:
         target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * max_distance_mm, max_nn=30))
+    distances = [float(d) for d in np.atleast_1d(max_distance_mm)]
+    if not distances or min(distances) <= 0:
+        raise ValueError(f"max_distance_mm must be positive, got {max_distance_mm!r}")
     criteria = reg.ICPConvergenceCriteria(max_iteration=iterations)
     T_init = np.eye(4)
     if mode == "similarity":
-        T_init = reg.registration_icp(source, target, max_distance_mm, T_init,
-                                      reg.TransformationEstimationPointToPoint(with_scaling=True),
-                                      criteria).transformation
-    result = reg.registration_icp(source, target, max_distance_mm, T_init,
+        for d in distances:
+            T_init = reg.registration_icp(source, target, d, T_init,
+                                          reg.TransformationEstimationPointToPoint(with_scaling=True),
+                                          criteria).transformation
+    result = reg.registration_icp(source, target, distances[-1], T_init,
                                   reg.TransformationEstimationPointToPlane(), criteria)
     log.info("ICP (%s): fitness %.3f, inlier RMSE %.3f mm", mode, result.fitness, result.inlier_rmse)
     return np.asarray(result.transformation, dtype=float), float(result.fitness), float(result.inlier_rmse)
+
+
+def _near_cameras(vertices: np.ndarray, cameras: Markups, factor: float | None) -> np.ndarray:
+    """Mask of the vertices within ``factor`` x the median vertex-to-nearest-camera distance."""
+    if factor is None:
+        return np.ones(len(vertices), bool)
+    from scipy.spatial import cKDTree
+
+    centres = np.array([cameras.point(lab) for lab in cameras.labels if lab.strip() != "origin"])
+    if len(centres) == 0:
+        return np.ones(len(vertices), bool)
+    d, _ = cKDTree(centres).query(vertices)
+    keep = d <= factor * float(np.median(d))
+    return keep if keep.sum() >= 100 else np.ones(len(vertices), bool)
 
 
 def ct_surface(hu: np.ndarray, origin: Any, spacing: Any, direction: Any, *, level_hu: float = SURFACE_HU,
@@ -529,8 +551,9 @@ def _load_ct(pct: Any) -> Any:
 def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.PathLike | None,
                    mesh_stl: str | os.PathLike, cameras_fcsv: str | os.PathLike, out_dir: str | os.PathLike, *,
                    mode: Mode = "similarity", icp: bool = False, pct: Any = None, automatic: bool = False,
-                   icp_max_distance_mm: float = 2.0, voxel_mm: float = 2.0,
-                   margin_mm: float = 20.0, cameras_json: str | os.PathLike | None = None) -> dict[str, Any]:
+                   icp_max_distance_mm: float | Sequence[float] = (2.0, 1.0), voxel_mm: float = 2.0,
+                   margin_mm: float = 20.0, cameras_json: str | os.PathLike | None = None,
+                   icp_near_factor: float | None = 1.5) -> dict[str, Any]:
     """Register a reconstruction to the pCT and write the registered files into ``out_dir``.
 
     Writes (atomically, the whole folder at once) ``registered.stl``,
@@ -558,8 +581,13 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
     automatic
         Landmark-free registration (:func:`register_automatic`), needs ``pct``.
     icp_max_distance_mm, voxel_mm, margin_mm
-        ICP correspondence distance, automatic mode's feature scale, and the
-        margin of the pCT box meshed around the landmarks.
+        ICP correspondence distance(s) (see :func:`refine_icp`), automatic mode's feature scale,
+        and the margin of the pCT box meshed around the landmarks.
+    icp_near_factor
+        ICP uses only the mesh vertices within this factor of the median vertex-to-nearest-camera
+        distance of a camera centre: surfaces seen from close by are the reconstruction's most
+        accurate (on synth01 the far field's depth was several mm short), and far-field errors
+        pulled the fit. None uses every vertex.
     cameras_json
         The reconstruction's cameras.json (rec units, the SfM stage's), mapped into
         ``registered_cameras.json`` for the update's occlusion mode. None: ``cameras.json`` beside
@@ -622,12 +650,16 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
         report["method"] = "landmarks"
         report["landmarks"] = registration_report(labels, fixed_pts, moving_pts, rec_to_ct, mode=mode)
         if icp:
-            T_delta, fitness, rmse = refine_icp(apply_transform(rec_to_ct, mesh.vertices), surface,
+            vertices = np.asarray(mesh.vertices, dtype=float)
+            used = _near_cameras(vertices, cameras, icp_near_factor)
+            T_delta, fitness, rmse = refine_icp(apply_transform(rec_to_ct, vertices[used]), surface,
                                                 max_distance_mm=icp_max_distance_mm, mode=mode)
             rec_to_ct = T_delta @ rec_to_ct
             report["method"] = "landmarks+icp"
             report["icp"] = {"fitness": fitness, "inlier_rmse_mm": rmse,
-                             "max_distance_mm": icp_max_distance_mm, "delta": T_delta.tolist()}
+                             "max_distance_mm": np.atleast_1d(icp_max_distance_mm).tolist(),
+                             "near_factor": icp_near_factor, "vertices_used": int(used.sum()),
+                             "delta": T_delta.tolist()}
     scale = _transform_scale(rec_to_ct)
     fre = None
     if pairs is not None:

@@ -87,7 +87,13 @@ properties:
     default: {}
     properties:
       mode: {type: string, enum: [similarity, rigid], default: similarity}
-      icp: {type: boolean, default: false}
+      icp: {type: boolean, default: true}
+      icp_max_distance_mm:
+        type: array
+        items: {type: number, exclusiveMinimum: 0}
+        minItems: 1
+        default: [2.0, 1.0]
+      icp_near_factor: {type: [number, "null"], exclusiveMinimum: 0, default: 1.5}
   update:
     type: object
     additionalProperties: false

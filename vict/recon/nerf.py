@@ -698,7 +698,9 @@ def _sample_with_jitter(origins, dirs, near, far, n_samples, occupancy, jitter, 
 def render_image(field_: "NerfField", rays: dict, *, n_samples: int, occupancy: OccupancyGrid | None,
                  chunk_points: int = 16384) -> dict[str, np.ndarray]:
     """Render flattened rays (a :func:`pixel_rays` dict of arrays) -> rgb [R, 3], z-depth and
-    weight-median z-depth [R] in world units, opacity [R].
+    weight-median z-depth [R] in world units, opacity [R], and ``spread`` [R]: the distance between
+    the first and third quartiles of the ray's weights over the median distance (a sharp surface
+    gives nearly 0, a fog of low density that colour alone placed gives large values).
 
     Rays go through the field in chunks of about ``chunk_points`` samples: the encoding's
     intermediates then stay in the CPU caches (several times faster than one big batch).
@@ -706,7 +708,7 @@ def render_image(field_: "NerfField", rays: dict, *, n_samples: int, occupancy: 
     import torch
 
     dev = next(field_.parameters()).device
-    out = {"rgb": [], "depth": [], "depth_median": [], "opacity": []}
+    out = {"rgb": [], "depth": [], "depth_median": [], "opacity": [], "spread": []}
     tens = {k: torch.as_tensor(np.ascontiguousarray(v)).to(dev) for k, v in rays.items()}
     chunk = max(1, chunk_points // n_samples)
     with torch.inference_mode():
@@ -719,4 +721,10 @@ def render_image(field_: "NerfField", rays: dict, *, n_samples: int, occupancy: 
             out["depth"].append((ro.depth * zt).cpu())
             out["depth_median"].append((ro.depth_median * zt).cpu())
             out["opacity"].append(ro.opacity.cpu())
+            cum = torch.cumsum(ro.weights, 1)
+            k = ro.t.shape[1]
+            q = torch.searchsorted(cum, ro.opacity[:, None] * torch.tensor([0.25, 0.75], device=dev)[None]
+                                   ).clamp(max=k - 1)
+            tq = torch.gather(ro.t, 1, q)
+            out["spread"].append(((tq[:, 1] - tq[:, 0]) / ro.depth_median.clamp(min=1e-9)).cpu())
     return {k: torch.cat(v).numpy() for k, v in out.items()}

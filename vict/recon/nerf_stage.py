@@ -112,6 +112,9 @@ class NerfConfig:
     maps are written at the frames' resolution (nearest-neighbour upsampling)."""
     stereo_every: int = 2
     """Virtual-stereo depth for every k-th training view only (the others train on colour alone)."""
+    max_depth_spread: float = float("inf")
+    """Depth is kept for fusion only where the interquartile spread of the ray's weights, over its
+    median depth, is below this (rays through a fog of low density carry no surface)."""
     threads: int = 1
     """CPU threads of torch; 0 leaves torch's default (all cores). One by default: when another job
     shares the 2 cores, torch's two OpenMP threads ran 3-6x slower than one (measured)."""
@@ -356,7 +359,7 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     K_small = np.diag([sw / w, sh / h, 1.0]) @ K
 
     def render_many(K_, cams, ww, hh):
-        """Render several cameras in one batch -> rgb [C, hh, ww, 3], z-depth [C, hh, ww], opacity."""
+        """Render several cameras in one batch -> rgb [C, hh, ww, 3], z-depth [C, hh, ww], opacity, spread."""
         rays = [N.pixel_rays(K_, c, box, ww, hh, near=near) for c in cams]
         out = N.render_image(model, {k: np.concatenate([r[k] for r in rays]) for k in rays[0]},
                              n_samples=cfg.samples, occupancy=occ)
@@ -364,7 +367,8 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
             raise VictError("NeRF rendering produced NaN values; training diverged: lower NerfConfig.lr")
         z = out["depth" if cfg.depth_estimator == "expected" else "depth_median"]
         c = len(cams)
-        return out["rgb"].reshape(c, hh, ww, 3), z.reshape(c, hh, ww), out["opacity"].reshape(c, hh, ww)
+        return (out["rgb"].reshape(c, hh, ww, 3), z.reshape(c, hh, ww), out["opacity"].reshape(c, hh, ww),
+                out["spread"].reshape(c, hh, ww))
 
     def full_size(a):
         return a if (w, h) == (w_full, h_full) else np.stack(
@@ -374,6 +378,7 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     prev_depth, depth_nerf, stereo, baseline = None, None, None, None
     depth = np.zeros((n, h, w), np.float32)
     opacity = np.zeros((n, h, w), np.float32)
+    spread = np.zeros((n, h, w), np.float32)
     rgb_all = np.zeros_like(images)
     stereo_views = train[::max(cfg.stereo_every, 1)]
     for rnd in range(cfg.max_rounds):
@@ -390,7 +395,7 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
         t_train = time.perf_counter() - t_round
         for i0 in range(0, n, 8):
             sl = slice(i0, min(i0 + 8, n))
-            rgb_all[sl], depth[sl], opacity[sl] = render_many(K, poses[sl], w, h)
+            rgb_all[sl], depth[sl], opacity[sl], spread[sl] = render_many(K, poses[sl], w, h)
         t_render = time.perf_counter() - t_round - t_train
         if not np.all(np.isfinite(depth)):
             raise VictError(f"NeRF depth is NaN after round {rnd}; training diverged: lower NerfConfig.lr")
@@ -442,7 +447,8 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
         if done:
             break
 
-    valid = full_size((np.isfinite(depth) & (opacity > 0.5) & masks).astype(np.uint8)) > 0
+    valid = full_size((np.isfinite(depth) & (opacity > 0.5) & (spread < cfg.max_depth_spread)
+                       & masks).astype(np.uint8)) > 0
     depth, depth_nerf = full_size(depth), full_size(depth_nerf)
     stereo = full_size(stereo) if stereo is not None else np.full_like(depth, np.nan)
     report = {"frames": n, "held_out": int(held.sum()), "width": w_full, "height": h_full,
@@ -451,7 +457,8 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
               "scene_cube_side": float(1.0 / box.scale), "settings": asdict(cfg)}
     with atomic_dir(out_dir) as tmp:
         np.savez_compressed(tmp / "depth.npz", names=np.array(names), depth=np.where(valid, depth, np.nan),
-                            depth_nerf=depth_nerf, valid=valid, depth_stereo=stereo)
+                            depth_nerf=depth_nerf, valid=valid, depth_stereo=stereo, spread=full_size(spread),
+                            opacity=full_size(opacity))
         (tmp / "qc.json").write_text(json.dumps(report, indent=2))
         _plot_qc(rounds, tmp / "qc.png")
     return report
