@@ -110,6 +110,10 @@ update:
   # Occlusion mode: cameras used per side (evenly spread) and the grid of pixel rays cast from each.
   occlusion_max_cameras: 32
   occlusion_pixels: [64, 48]
+  # Write the viCT without the pCT's patient identity (DICOM basic confidentiality profile: pseudonymous
+  # patient, new study / frame-of-reference UIDs, no dates or institution), for sharing. Default: the pCT's
+  # patient and study, so the viCT files in beside the pCT in a PACS or in Slicer.
+  anonymize: false
 
 # Evaluation against the interval CT, per side.
 evaluate:

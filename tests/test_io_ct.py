@@ -295,3 +295,30 @@ def test_atomic_outputs_get_the_usual_permissions(tmp_path):
         os.umask(old)
     assert stat.S_IMODE((tmp_path / "a.json").stat().st_mode) == 0o644
     assert stat.S_IMODE((tmp_path / "d").stat().st_mode) == 0o755
+
+
+def test_anonymized_series_drops_identity_and_keeps_the_image(tmp_path):
+    ident = {"PatientName": "DOE^JANE", "PatientID": "MRN123", "PatientBirthDate": "19600101", "PatientSex": "F",
+             "PatientAge": "064Y", "InstitutionName": "St Elsewhere", "AccessionNumber": "A77",
+             "ReferringPhysicianName": "HOUSE^G", "StudyDate": "20250101"}
+    src = read_ct(write_ct_dicom(_oblique_ct(), tmp_path / "pct", identity=ident))
+    out = write_ct_dicom(src, tmp_path / "anon", source=src, description="viCT", anonymize=True)
+    again = write_ct_dicom(src, tmp_path / "anon2", source=src, description="viCT", anonymize=True)
+    back = read_ct(out)
+    assert np.array_equal(back.hu, src.hu) and np.allclose(back.origin, src.origin)
+    assert np.allclose(back.direction, src.direction)
+    ds = pydicom.dcmread(_slices(out)[0])
+    text = "\n".join(str(el.value) for el in ds.iterall() if el.keyword != "PixelData")
+    for secret in ("DOE", "MRN123", "19600101", "St Elsewhere", "A77", "HOUSE", "20250101",
+                   src.meta["StudyInstanceUID"], src.meta["FrameOfReferenceUID"], src.meta["SeriesInstanceUID"],
+                   *src.meta["SOPInstanceUIDs"]):
+        assert secret not in text, secret
+    assert "PatientAge" not in ds and "InstitutionName" not in ds and "SourceImageSequence" not in ds
+    assert ds.PatientIdentityRemoved == "YES" and ds.DeidentificationMethodCodeSequence[0].CodeValue == "113100"
+    # a pseudonym and UIDs that are the same for every series written from this patient and study
+    ds2 = pydicom.dcmread(_slices(again)[0])
+    assert ds.PatientID == ds2.PatientID and ds.PatientID.startswith("VICT-")
+    assert ds.StudyInstanceUID == ds2.StudyInstanceUID and ds.FrameOfReferenceUID == ds2.FrameOfReferenceUID
+    if Path("/usr/bin/dciodvfy").exists():
+        res = subprocess.run(["/usr/bin/dciodvfy", str(_slices(out)[1])], capture_output=True, text=True)
+        assert not [line for line in (res.stdout + res.stderr).splitlines() if line.startswith("Error")], res.stderr

@@ -120,7 +120,8 @@ def _cmd_update(args: argparse.Namespace) -> int:
     if len(args.mesh) != len(args.cameras):
         raise VictError(f"give one --cameras per --mesh (got {len(args.mesh)} meshes, {len(args.cameras)} camera files)")
     _print_json(update_ct_files(args.pct, args.out, meshes=args.mesh, cameras=args.cameras, mode=args.mode,
-                                dilation_mm=args.dilation_mm, closing_mm=args.closing_mm))
+                                dilation_mm=args.dilation_mm, closing_mm=args.closing_mm,
+                                anonymize=args.anonymize))
     return 0
 
 
@@ -214,8 +215,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="registered camera centres with `origin`; one per --mesh")
     p.add_argument("--mode", choices=["paper", "occlusion"], default="paper",
                    help="paper: rays from one origin to every vertex; occlusion: from every camera to what it sees")
-    p.add_argument("--dilation-mm", type=float, default=0.5)
-    p.add_argument("--closing-mm", type=float, default=1.0)
+    p.add_argument("--dilation-mm", type=float, default=0.0, help="dilation of M_rec, mm (default 0)")
+    p.add_argument("--closing-mm", type=float, default=1.0, help="closing of M_rec, mm (default 1)")
+    p.add_argument("--anonymize", action="store_true",
+                   help="write the viCT without the pCT's patient identity (DICOM basic profile), for sharing")
     return parser
 
 

@@ -532,6 +532,7 @@ def update_ct_files(
     removed_path: str | os.PathLike | None = None,
     side_mrec_paths: list[str | os.PathLike] | None = None,
     description: str = "vict viCT",
+    anonymize: bool = False,
     **rule_options: Any,
 ) -> dict[str, Any]:
     """Update a pCT on disk: read it, apply :func:`update_volume`, write a derived DICOM series and masks.
@@ -558,6 +559,9 @@ def update_ct_files(
         Optional: one path per mesh for that side's own ``M_rec`` (.nrrd), the ROI of its evaluation.
     description
         SeriesDescription of the viCT.
+    anonymize
+        Write the viCT for sharing, without the pCT's patient identity (DICOM basic profile; see
+        :func:`vict.io.write_ct_dicom`). Default: the pCT's patient and study.
     **rule_options
         Passed to :func:`update_volume` (``tau_hu``, ``dilation_mm``, ...).
 
@@ -604,7 +608,7 @@ def update_ct_files(
                            meshes_faces=faces, camera_poses=poses or None, **rule_options)
     t2 = time.perf_counter()
 
-    write_ct_dicom(ct.with_values(result.hu), out, source=ct, description=description)
+    write_ct_dicom(ct.with_values(result.hu), out, source=ct, description=description, anonymize=anonymize)
     t_dicom = time.perf_counter()
     write_ct_nrrd(result.m_rec, mrec, like=ct)
     write_ct_nrrd(result.removed, gone, like=ct)

@@ -113,6 +113,7 @@ properties:
         minItems: 2
         maxItems: 2
         default: [64, 48]
+      anonymize: {type: boolean, default: false}
   evaluate:
     type: object
     additionalProperties: false

@@ -231,9 +231,39 @@ def _integer_hu(hu: np.ndarray) -> np.ndarray:
     return values.astype("<i2", copy=False)
 
 
+#: Attributes the Basic Application Level Confidentiality Profile removes (X) or empties (Z) that the
+#: writer could otherwise carry over from the source.
+_REMOVED_BY_PROFILE = ("PatientAge", "InstitutionName", "ManufacturerModelName", "KVP")
+_EMPTIED_BY_PROFILE = ("PatientBirthDate", "PatientSex", "StudyDate", "StudyTime", "AccessionNumber",
+                       "ReferringPhysicianName", "StudyID", "StudyDescription")
+
+
+def _pseudonym(value: str, n: int = 12) -> str:
+    import hashlib
+
+    return hashlib.sha256(f"vict-anonymize:{value}".encode()).hexdigest()[:n].upper()
+
+
+def _anonymized_identity(ident: dict[str, Any]) -> dict[str, Any]:
+    """The identity of :func:`write_ct_dicom` after the Basic Application Level Confidentiality
+    Profile (see its ``anonymize``): pseudonyms and UIDs derived one way from the originals."""
+    from pydicom.uid import generate_uid
+
+    out = {k: v for k, v in ident.items() if k not in _REMOVED_BY_PROFILE}
+    pid = _pseudonym(str(ident.get("PatientID", "")))
+    out["PatientName"] = f"ANONYMIZED^{pid}"
+    out["PatientID"] = f"VICT-{pid}"
+    for kw in _EMPTIED_BY_PROFILE:
+        out[kw] = ""
+    for kw in ("StudyInstanceUID", "FrameOfReferenceUID"):
+        out[kw] = generate_uid(entropy_srcs=["vict-anonymize", str(ident.get(kw, ""))])
+    out["KVP"] = ""  # type 2 in the CT Image module: present, empty
+    return out
+
+
 def write_ct_dicom(ct: CT, folder: str | os.PathLike, *, source: CT | None = None,
                    description: str = "vict viCT", series_number: int | None = None,
-                   identity: dict[str, Any] | None = None) -> Path:
+                   identity: dict[str, Any] | None = None, anonymize: bool = False) -> Path:
     """Write a CT as a DICOM series, one CT Image Storage file per slice.
 
     Values are written as int16 HU with RescaleSlope 1 and RescaleIntercept 0;
@@ -264,6 +294,15 @@ def write_ct_dicom(ct: CT, folder: str | os.PathLike, *, source: CT | None = Non
         DICOM keywords overriding the identity (e.g. ``{"PatientName":
         "VICT^SYNTHETIC^s01", "PatientID": "s01", "StudyInstanceUID": ...}``);
         without source or identity the patient is ``VICT^SYNTHETIC`` / ``VICT``.
+    anonymize
+        Write the series for sharing, after DICOM PS3.15's Basic Application Level
+        Confidentiality Profile: patient name and ID become a pseudonym derived from the
+        original ID (the same for every series of that patient), birth date, sex, age, dates,
+        times, accession number, physicians, institution and station are emptied or removed,
+        the study and frame-of-reference UIDs are replaced by UIDs derived from the originals
+        (consistent across series, not reversible), references to the source series are
+        dropped, and PatientIdentityRemoved / DeidentificationMethod(CodeSequence) say so.
+        Geometry and HU are unchanged.
 
     Returns
     -------
@@ -299,6 +338,10 @@ def write_ct_dicom(ct: CT, folder: str | os.PathLike, *, source: CT | None = Non
         if kw in src_meta:
             ident[kw] = src_meta[kw]
     ident.update(identity or {})
+    if anonymize:
+        ident = _anonymized_identity(ident)
+        src_meta = {k: v for k, v in src_meta.items() if k not in ("SeriesInstanceUID", "SOPInstanceUIDs")}
+        today = clock = ""
 
     series_uid = generate_uid()
     if series_number is None:
@@ -330,6 +373,14 @@ def write_ct_dicom(ct: CT, folder: str | os.PathLike, *, source: CT | None = Non
     ds.RescaleIntercept, ds.RescaleSlope, ds.RescaleType = "0", "1", "HU"
     ds.WindowCenter, ds.WindowWidth = "400", "2000"  # a bone window: sinus CT is read in one
     ds.WindowCenterWidthExplanation = "BONE"
+    if anonymize:
+        ds.PatientIdentityRemoved = "YES"
+        ds.DeidentificationMethod = "vict: PS3.15 Basic Application Confidentiality Profile"
+        code = Dataset()
+        code.CodeValue, code.CodingSchemeDesignator = "113100", "DCM"
+        code.CodeMeaning = "Basic Application Confidentiality Profile"
+        ds.DeidentificationMethodCodeSequence = Sequence([code])
+        ds.BurnedInAnnotation = "NO"
 
     source_sops = list(src_meta.get("SOPInstanceUIDs", []))
     one_to_one = (source is not None and not src_meta.get("resampled", False)
