@@ -25,6 +25,7 @@ include: "rules/update.smk"
 include: "rules/qc.smk"
 include: "rules/aggregate.smk"
 include: "rules/case_figures.smk"
+include: "rules/provenance.smk"
 
 
 rule all:
@@ -33,4 +34,5 @@ rule all:
         qc_targets(),
         STUDY_TARGETS,
         case_figure_targets(),
+        f"{RESULTS}/provenance.json",
     default_target: True

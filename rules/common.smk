@@ -3,6 +3,7 @@ from pathlib import Path
 
 from vict.config import find_ct, load_study
 from vict.errors import VictError
+from vict.provenance import config_hash
 
 try:
     STUDY = load_study(config, workflow.basedir)

@@ -99,8 +99,59 @@ def test_vict_series_passes_dciodvfy(study):
     assert "Error" not in res.stdout + res.stderr, res.stdout + res.stderr
 
 
+def test_provenance_records_the_config_and_versions(study):
+    from vict.provenance import config_hash
+
+    work, _ = study
+    prov = json.loads((work / "results/provenance.json").read_text())
+    assert prov["config_sha256"] == config_hash(prov["config"])
+    assert prov["config"]["specimens"] and "torch" in prov["packages"] and "snakemake" in prov["packages"]
+
+
 def test_rerun_has_nothing_to_do(study):
     work, cmd = study
     res = subprocess.run([*cmd, "-n", "all", METRICS], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0
     assert "Nothing to be done" in res.stdout + res.stderr
+
+
+def _hashes(root):
+    import hashlib
+
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_killed_run_resumes_to_the_same_results_and_never_touches_inputs(study, tmp_path_factory):
+    """`kill -9` of the whole run while the NeRF trains, then the same command again: the resumed run
+    finishes with a metrics.csv identical to the uninterrupted one's (which also shows two runs from
+    scratch agree, seeded on the CPU), and no stage after `simulate` changed a byte of the
+    specimen's files (pCT, interval CTs, videos, landmarks, truth)."""
+    import os
+    import signal
+    import time
+
+    work, cmd = study
+    work2 = tmp_path_factory.mktemp("killed")
+    cmd2 = [*cmd[:cmd.index("-d") + 1], str(work2), *cmd[cmd.index("-d") + 2:]]
+    nerf_log = work2 / "results/logs/nerf/tiny01_complete_L.log"
+    proc = subprocess.Popen([*cmd2, "all", METRICS], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.time() + 900
+    while not (nerf_log.exists() and "iteration" in nerf_log.read_text()):
+        assert proc.poll() is None, "the run ended before the NeRF started"
+        assert time.time() < deadline, "the NeRF did not start in 15 minutes"
+        time.sleep(0.5)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (work2 / METRICS).exists()
+    inputs = work2 / "results/specimens/tiny01"
+    before = _hashes(inputs)
+    res = subprocess.run([*cmd2, "all", METRICS], capture_output=True, text=True, timeout=1200)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "nerf" in res.stdout + res.stderr  # the interrupted job ran again
+    assert _hashes(inputs) == before
+    assert (work2 / "results/tables/metrics.csv").read_bytes() == (work / "results/tables/metrics.csv").read_bytes()
+    # nothing half-written survives: the stage folders hold their complete outputs
+    nerf = "results/recon/tiny01/complete_L/nerf/depth.npz"
+    assert np.array_equal(np.load(work2 / nerf)["depth_nerf"], np.load(work / nerf)["depth_nerf"])
