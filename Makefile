@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 CORES  ?= 2
 
-.PHONY: study test bench dry-run lint clean-results system-deps
+.PHONY: study test test-slurm bench dry-run lint clean-results system-deps
 
 # The virtual environment, with vict installed in editable mode; rebuilt when the pins change.
 $(BIN)/vict: requirements.txt requirements-test.txt pyproject.toml
@@ -34,6 +34,14 @@ dry-run: $(BIN)/vict
 
 test: $(BIN)/vict
 	$(BIN)/python -m pytest
+
+# Opt-in, not part of `make test`: a one-node SLURM cluster on this machine (root, Debian's slurm-wlm and
+# munge), the test study locally and through `--executor slurm --profile profiles/slurm`, the same metrics.
+test-slurm: $(BIN)/vict
+	@start=$$(date +%s); \
+	bash tests/slurm/setup_cluster.sh && bash tests/slurm/run_slurm_test.sh; rc=$$?; \
+	bash tests/slurm/teardown_cluster.sh; \
+	echo "make test-slurm: $$(( $$(date +%s) - start )) s wall time (exit status $$rc)"; exit $$rc
 
 bench: $(BIN)/vict
 	$(BIN)/python bench/run_all.py
