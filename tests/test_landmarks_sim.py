@@ -130,3 +130,12 @@ def test_seen_in_video_needs_a_frame_whose_surface_is_the_point():
     assert d[0] == 0.0 and d[1] == pytest.approx(8.0) and np.isinf(d[2:]).all()
     depth[0, 5, 5] = np.nan  # nothing hit through that pixel
     assert np.isinf(seen_in_video(pts[:1], K, P, depth)[0])
+
+
+def test_the_minimum_is_made_up_from_the_nearest_unreconstructed_landmarks(specimen):
+    args, _, tmp = specimen
+    rep = place_landmarks(*args, tmp / "five.fcsv", interval="ethmoid", side="L", noise_mm=0.0, min_landmarks=5)
+    assert rep["placed"] == ["L_a", "L_b", "L_c", "L_d", "L_far"]
+    assert set(rep["placed_beyond_snap"]) == {"L_far"} and rep["placed_beyond_snap"]["L_far"] > 3.0
+    assert set(rep["dropped"]) == {"L_gone"}  # resected landmarks are never clicked
+    assert read_fcsv(tmp / "five.fcsv").labels == rep["placed"]

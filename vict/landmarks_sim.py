@@ -235,6 +235,7 @@ def place_landmarks(
     placed: list[str] = []
     points: list[np.ndarray] = []
     snap: dict[str, float] = {}
+    snap_all: dict[str, float] = {}
     error: dict[str, float] = {}
     if chosen and truth_depth_npz is not None:
         seen = _seen(Path(truth_depth_npz), Path(truth_cameras_json),
@@ -253,6 +254,7 @@ def place_landmarks(
         on_surface, _ = closest_surface_points(mesh, clicks)
         for i, lab in enumerate(chosen):
             d_mm = d_truth[i] / scale
+            snap_all[lab] = float(d_mm)
             if d_mm > max_snap_mm:
                 dropped[lab] = f"not reconstructed (surface {d_mm:.1f} mm away > {max_snap_mm} mm)"
                 continue
@@ -260,6 +262,23 @@ def place_landmarks(
             points.append(on_surface[i])
             snap[lab] = float(d_mm)
             error[lab] = float(np.linalg.norm(on_surface[i] - p_rec[i]) / scale)
+    forced: dict[str, float] = {}
+    if len(placed) < min_landmarks:
+        # A reader who must register clicks the landmarks the video showed where the reconstruction
+        # shows them, even off the true spot: the seen ones nearest the surface make up the minimum.
+        near = sorted((snap_all[lab], lab) for lab in chosen if lab not in placed and lab in snap_all)
+        for d_mm, lab in near[:min_landmarks - len(placed)]:
+            i = chosen.index(lab)
+            placed.append(lab)
+            points.append(on_surface[i])
+            snap[lab] = forced[lab] = float(d_mm)
+            error[lab] = float(np.linalg.norm(on_surface[i] - p_rec[i]) / scale)
+            dropped.pop(lab, None)
+        if forced:
+            log.warning("%s: only %d landmarks within %.1f mm of the reconstruction; also placed %s (surface "
+                        "%s mm away), the nearest of the others the video showed", recon_stl,
+                        len(placed) - len(forced), max_snap_mm, ", ".join(forced),
+                        ", ".join(f"{v:.1f}" for v in forced.values()))
     if len(placed) < min_landmarks:
         raise VictError(f"{recon_stl}: only {len(placed)} of the {len(chosen)} surviving {side} landmarks of "
                         f"{ct_fcsv} lie on the reconstruction (need {min_landmarks}; dropped: "
@@ -273,6 +292,7 @@ def place_landmarks(
         "T_rec_from_ct": T.tolist(), "camera_pairs": len(pairs),
         "camera_residual_mm": {"rms": float(np.sqrt(np.mean(res_mm ** 2))), "max": float(res_mm.max())},
         "snap_mm": snap, "error_mm": error, "noise_mm": noise_mm, "seed": seed,
+        "placed_beyond_snap": forced,
     }
     log.info("placed %d landmarks on %s (%s %s), dropped %d; camera alignment %.2f mm RMS", len(placed),
              recon_stl, interval, side, len(dropped), report["camera_residual_mm"]["rms"])

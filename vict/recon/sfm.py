@@ -67,7 +67,10 @@ def run_sfm(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *, intrins
     seed
         Seeds COLMAP's RANSAC and mapper.
     num_threads
-        CPU threads for extraction, matching and mapping.
+        CPU threads for feature extraction (each image on its own, so the result does not depend on
+        them). Matching and mapping run on one thread: with two, COLMAP's geometric verification and
+        mapping gave different models from run to run (test study: 1,743, 1,681 and 1,686 points in
+        three runs; on one thread 1,682 every time), and the study must reproduce bit for bit.
 
     Returns
     -------
@@ -132,13 +135,13 @@ def _run(pycolmap, image_dir: Path, out_dir, names: list[str], camera_model: str
                                   reader_options=reader, extraction_options=extraction, device=pycolmap.Device.cpu)
 
         match_opts = pycolmap.FeatureMatchingOptions()
-        match_opts.num_threads = num_threads
+        match_opts.num_threads = 1  # deterministic (see num_threads)
         match_opts.use_gpu = False
         if matching == "sequential":
             pairing = pycolmap.SequentialPairingOptions()
             pairing.overlap = 10
             pairing.quadratic_overlap = True
-            pairing.num_threads = num_threads
+            pairing.num_threads = 1
             pycolmap.match_sequential(database, matching_options=match_opts, pairing_options=pairing,
                                       device=pycolmap.Device.cpu)
         else:
@@ -147,10 +150,10 @@ def _run(pycolmap, image_dir: Path, out_dir, names: list[str], camera_model: str
         keypoints = _keypoints_per_image(pycolmap, database)
 
         options = pycolmap.IncrementalPipelineOptions()
-        options.num_threads = num_threads
+        options.num_threads = 1
         options.random_seed = seed
         options.mapper.random_seed = seed
-        options.mapper.num_threads = num_threads
+        options.mapper.num_threads = 1
         options.triangulation.random_seed = seed
         if camera_params is not None:
             # Known intrinsics stay fixed: no refinement in bundle adjustment or pose estimation.

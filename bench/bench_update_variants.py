@@ -1,0 +1,100 @@
+"""Benchmark (ablation): the update rule's variants on the study's own reconstructions.
+
+Takes the registered reconstructions `make study` produced (results/register/) and redoes only the
+update and the evaluation, in a scratch folder, for each variant of the rule against the study's
+configuration: the paper's single-origin rays instead of the occlusion-aware camera rays, every
+interval from the pCT instead of the sequential chain, and 0.5 mm of M_rec dilation. Each variant is
+scored as the study is (each side's ROI is its own M_rec dilated by 3 mm, so ROIs differ between
+variants); the static pCT in the same ROIs is the baseline. Usage:
+``python bench/bench_update_variants.py [SPECIMEN ...]`` (default: every specimen with results; the
+results folder is $VICT_RESULTS, default results/).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).parents[1]))
+
+from common import row, timer, write  # noqa: E402
+
+from vict.evaluate import evaluate_files  # noqa: E402
+from vict.update import update_ct_files  # noqa: E402
+
+RESULTS = Path(os.environ.get("VICT_RESULTS", "results"))
+INTERVALS = ("maxillary", "ethmoid", "complete")
+
+
+def _run(spec: str, options: dict, chain: str, scratch: Path) -> list[dict]:
+    """Update + evaluate every interval and side of one specimen; the metrics dicts."""
+    root = RESULTS / "specimens" / spec
+    out, prev = [], None
+    for interval in INTERVALS:
+        regs = [RESULTS / "register" / spec / f"{interval}_{side}" for side in "LR"]
+        if not all((r / "registered.stl").exists() for r in regs):
+            continue
+        src = prev if (chain == "sequential" and prev is not None) else root / "pct"
+        case = scratch / spec / interval
+        (case / "mrec_sides").mkdir(parents=True, exist_ok=True)
+        update_ct_files(src, case / "vict", meshes=[r / "registered.stl" for r in regs],
+                        cameras=[r / "registered_cameras.fcsv" for r in regs], mrec_path=case / "mrec.nrrd",
+                        removed_path=case / "removed.nrrd",
+                        side_mrec_paths=[case / "mrec_sides" / f"mrec_{s}.nrrd" for s in "LR"], **options)
+        prev = case / "vict"
+        for side in "LR":
+            m = evaluate_files(case / "vict", root / f"ct_{interval}", root / "pct",
+                               case / "mrec_sides" / f"mrec_{side}.nrrd", case / f"metrics_{side}.json",
+                               specimen=spec, interval=interval, side=side,
+                               rescan_truth_json=root / "truth" / f"rescan_{interval}.json", threads=2)
+            out.append(m)
+    return out
+
+
+def _summary(ms: list[dict], key: str, method: str) -> tuple[float, float]:
+    v = np.array([m[method][key] for m in ms if m[method][key] is not None], float)
+    return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0
+
+
+def main(specimens: list[str]) -> int:
+    cfg = yaml.safe_load(Path("config/config.yaml").read_text())
+    base = {k: v for k, v in cfg["update"].items() if k != "chain"}
+    base["occlusion_pixels"] = tuple(base["occlusion_pixels"])
+    specimens = specimens or sorted(p.name for p in (RESULTS / "register").iterdir() if p.is_dir())
+    variants = {
+        "study config": (base, cfg["update"]["chain"]),
+        "paper mode (one origin, rays to every vertex)": ({**base, "mode": "paper"}, cfg["update"]["chain"]),
+        "every interval from the pCT": (base, "from_pct" if cfg["update"]["chain"] == "sequential" else "sequential"),
+        "dilation 0.5 mm": ({**base, "dilation_mm": 0.5}, cfg["update"]["chain"]),
+    }
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, (options, chain) in variants.items():
+            with timer() as t:
+                ms = [m for spec in specimens for m in _run(spec, options, chain, Path(tmp) / name[:12])]
+            if not ms:
+                print("no registered reconstructions under results/register: run the study first", file=sys.stderr)
+                return 2
+            d, ds = _summary(ms, "dsc", "viCT")
+            sd, sds = _summary(ms, "dsc", "static_pCT")
+            h, hs = _summary(ms, "hd95_mm", "viCT")
+            sh, _ = _summary(ms, "hd95_mm", "static_pCT")
+            better = sum(m["viCT"]["dsc"] > m["static_pCT"]["dsc"] for m in ms)
+            rows.append(row(f"{name}: DSC (chain {chain}, mode {options['mode']})", round(d, 4), "",
+                            note=f"± {ds:.3f}; static pCT in the same ROIs {sd:.4f} ± {sds:.3f}; viCT better in "
+                                 f"{better}/{len(ms)} cases; HD95 {h:.2f} ± {hs:.2f} mm (static {sh:.2f}); "
+                                 f"{len(ms)} cases of {', '.join(specimens)}; {t():.0f} s"))
+    write("update_variants", rows)
+    print(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
