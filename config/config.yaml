@@ -83,9 +83,11 @@ register:
   mode: similarity
   # Refine the landmark registration by ICP against the pCT's surface: similarity ICP at each correspondence
   # distance in turn (mm, coarse to fine), then point-to-plane at the last, on the mesh vertices within
-  # icp_near_factor x the median vertex-to-camera distance (null: all vertices). On synth01 complete (sparse-
-  # supervised NeRF, 3 placement seeds a side) the true TRE went from 1.77 mm (landmarks alone) to 0.99 mm.
-  icp: true
+  # icp_near_factor x the median vertex-to-camera distance (null: all vertices). Off by default: it halved the
+  # true TRE on synth01's complete interval (1.77 -> 0.99 mm, 3 placement seeds a side) but drifted on the
+  # maxillary interval of synth02 and synth04 (1.6 -> 4.0 mm; `python bench/bench_registration.py`), where the
+  # video sees mostly the opened sinus and the pCT's surface there is the one that changed.
+  icp: false
   icp_max_distance_mm: [2.0, 1.0]
   icp_near_factor: 1.5
 

@@ -26,7 +26,7 @@ place_landmarks:
   noise_mm: 0.5
 register:
   mode: similarity
-  icp: true
+  icp: false
 update:
   mode: occlusion
   chain: sequential

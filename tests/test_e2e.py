@@ -108,6 +108,29 @@ def test_provenance_records_the_config_and_versions(study):
     assert prov["config"]["specimens"] and "torch" in prov["packages"] and "snakemake" in prov["packages"]
 
 
+def test_a_new_specimen_reruns_only_its_jobs_and_the_aggregates(study):
+    """A second row in the sheet: the dry run lists that specimen's jobs and the study-level ones, and
+    nothing of the first specimen."""
+    import re
+
+    work, cmd = study
+    sheet = (REPO / "config/specimens_test.tsv").read_text().rstrip("\n").splitlines()
+    row = sheet[1].split("\t")
+    row[0], row[2] = "tiny02", "8"
+    (work / "specimens2.tsv").write_text("\n".join([*sheet, "\t".join(row)]) + "\n")
+    res = subprocess.run([*cmd, "-n", "--config", f"specimens={work / 'specimens2.tsv'}"], capture_output=True,
+                         text=True, timeout=300)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    blocks = re.split(r"\n(?=(?:local)?rule \w+:)", res.stdout)
+    jobs = [(re.match(r"(?:local)?rule (\w+):", b).group(1), b) for b in blocks if re.match(r"(?:local)?rule \w+:", b)]
+    assert any(rule == "nerf" for rule, _ in jobs)
+    for rule, block in jobs:
+        if "wildcards:" in block:
+            assert "tiny02" in block and "tiny01" not in block.split("wildcards:")[1].split("\n")[0], block
+        else:
+            assert rule in {"all", "aggregate_metrics", "runtime_table", "study_figures", "provenance"}, block
+
+
 def test_rerun_has_nothing_to_do(study):
     work, cmd = study
     res = subprocess.run([*cmd, "-n", "all", METRICS], capture_output=True, text=True, timeout=120)
@@ -123,7 +146,7 @@ def _hashes(root):
 
 
 def test_killed_run_resumes_to_the_same_results_and_never_touches_inputs(study, tmp_path_factory):
-    """`kill -9` of the whole run while the NeRF trains, then the same command again: the resumed run
+    """`kill -9` of the whole run while the NeRF trains, `--unlock`, then the same command: the resumed run
     finishes with a metrics.csv identical to the uninterrupted one's (which also shows two runs from
     scratch agree, seeded on the CPU), and no stage after `simulate` changed a byte of the
     specimen's files (pCT, interval CTs, videos, landmarks, truth)."""
@@ -147,6 +170,8 @@ def test_killed_run_resumes_to_the_same_results_and_never_touches_inputs(study, 
     assert not (work2 / METRICS).exists()
     inputs = work2 / "results/specimens/tiny01"
     before = _hashes(inputs)
+    # A killed Snakemake leaves its lock; --unlock is the documented way out, then the same command.
+    assert subprocess.run([*cmd2, "--unlock"], capture_output=True, timeout=300).returncode == 0
     res = subprocess.run([*cmd2, "all", METRICS], capture_output=True, text=True, timeout=1200)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     assert "nerf" in res.stdout + res.stderr  # the interrupted job ran again

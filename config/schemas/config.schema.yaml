@@ -87,7 +87,7 @@ properties:
     default: {}
     properties:
       mode: {type: string, enum: [similarity, rigid], default: similarity}
-      icp: {type: boolean, default: true}
+      icp: {type: boolean, default: false}
       icp_max_distance_mm:
         type: array
         items: {type: number, exclusiveMinimum: 0}
