@@ -33,7 +33,8 @@ rule sfm:
         f"{RESULTS}/logs/sfm/{{specimen}}_{{interval}}_{{side}}.log",
     benchmark:
         f"{RESULTS}/benchmarks/sfm/{{specimen}}_{{interval}}_{{side}}.tsv"
-    threads: 2
+    # COLMAP runs on one thread: on two its model differed from run to run (vict.recon.sfm).
+    threads: 1
     resources:
         mem_mb=4000,
         runtime=30,

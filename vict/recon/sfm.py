@@ -67,10 +67,10 @@ def run_sfm(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *, intrins
     seed
         Seeds COLMAP's RANSAC and mapper.
     num_threads
-        CPU threads for feature extraction (each image on its own, so the result does not depend on
-        them). Matching and mapping run on one thread: with two, COLMAP's geometric verification and
-        mapping gave different models from run to run (test study: 1,743, 1,681 and 1,686 points in
-        three runs; on one thread 1,682 every time), and the study must reproduce bit for bit.
+        Ignored: extraction, matching and mapping all run on one thread. With two, COLMAP gave a
+        different model from run to run (test study: 1,743, 1,681 and 1,686 points in three runs;
+        with matching and mapping alone on one thread the reprojection error still differed in the
+        7th digit, enough to change the NeRF downstream), and the study must reproduce bit for bit.
 
     Returns
     -------
@@ -127,7 +127,7 @@ def _run(pycolmap, image_dir: Path, out_dir, names: list[str], camera_model: str
         if camera_params is not None:
             reader.camera_params = ",".join(f"{v:.10g}" for v in camera_params)
         extraction = pycolmap.FeatureExtractionOptions()
-        extraction.num_threads = num_threads
+        extraction.num_threads = 1  # deterministic (see num_threads)
         extraction.use_gpu = False
         if max_image_size is not None:
             extraction.max_image_size = int(max_image_size)
