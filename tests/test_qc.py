@@ -9,7 +9,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from vict.io import Markups, write_fcsv
-from vict.qc import backproject, recon_qc, rotation_errors_deg
+from vict.geometry import backproject
+from vict.qc import recon_qc, rotation_errors_deg
 
 W, H, Z = 64, 48, 10.0  # image size and the wall's distance, mm
 K = np.array([[32.0, 0, W / 2], [0, 32.0, H / 2], [0, 0, 1]])  # a pixel: 0.31 mm on the wall

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["umeyama", "similarity_align", "camera_centres"]
+__all__ = ["umeyama", "similarity_align", "camera_centres", "backproject"]
 
 
 def umeyama(src: np.ndarray, dst: np.ndarray, *, with_scale: bool = True) -> tuple[float, np.ndarray, np.ndarray]:
@@ -59,3 +59,19 @@ def camera_centres(cam_from_world: np.ndarray) -> np.ndarray:
     """World positions (N, 3) of cameras given as cam_from_world [N, 4, 4] (or [N, 3, 4]): c = -R^T t."""
     T = np.asarray(cam_from_world, dtype=np.float64)
     return -np.einsum("nji,nj->ni", T[:, :3, :3], T[:, :3, 3])
+
+
+def backproject(depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, *, step: int = 1,
+                mask: np.ndarray | None = None) -> np.ndarray:
+    """World points (M, 3) of one z-depth map [H, W]: its finite, positive pixels (and ``mask``),
+    every ``step``-th row and column, pixel centres at u + 0.5 as in COLMAP."""
+    depth = np.asarray(depth)
+    h, w = depth.shape
+    v, u = np.mgrid[0:h:step, 0:w:step]
+    z = depth[v, u]
+    ok = np.isfinite(z) & (z > 0)
+    if mask is not None:
+        ok &= np.asarray(mask, bool)[v, u]
+    x_cam = np.stack([(u[ok] + 0.5 - K[0, 2]) / K[0, 0] * z[ok], (v[ok] + 0.5 - K[1, 2]) / K[1, 1] * z[ok], z[ok]], 1)
+    R, t = np.asarray(cam_from_world)[:3, :3], np.asarray(cam_from_world)[:3, 3]
+    return (x_cam - t) @ R  # world = R^T (x_cam - t)

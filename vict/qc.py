@@ -30,9 +30,9 @@ from typing import Any
 import numpy as np
 
 from vict.errors import VictError
-from vict.geometry import camera_centres, similarity_align
+from vict.geometry import backproject, camera_centres, similarity_align
 
-__all__ = ["recon_qc", "recon_qc_files", "rotation_errors_deg", "backproject"]
+__all__ = ["recon_qc", "recon_qc_files", "rotation_errors_deg"]
 
 
 def rotation_errors_deg(R_est: np.ndarray, R_true: np.ndarray, R_align: np.ndarray) -> np.ndarray:
@@ -45,18 +45,6 @@ def rotation_errors_deg(R_est: np.ndarray, R_true: np.ndarray, R_align: np.ndarr
     rel = np.einsum("nij,kj,nlk->nil", R_est, R_align, R_true)  # (R_est R_align^T) R_true^T
     cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
     return np.degrees(np.arccos(cos))
-
-
-def backproject(depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, *, step: int = 1) -> np.ndarray:
-    """World points (M, 3) of the finite pixels of one z-depth map [H, W] (pixel centres at u + 0.5)."""
-    h, w = depth.shape
-    v, u = np.mgrid[0:h:step, 0:w:step]
-    z = depth[v, u]
-    ok = np.isfinite(z) & (z > 0)
-    pix = np.stack([u[ok] + 0.5, v[ok] + 0.5, np.ones(ok.sum())], 1)
-    cam = (pix @ np.linalg.inv(K).T) * z[ok][:, None]
-    R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
-    return (cam - t) @ R
 
 
 def _stem(name: str) -> str:

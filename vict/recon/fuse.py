@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from vict.errors import VictError
-from vict.geometry import camera_centres
+from vict.geometry import backproject, camera_centres
 from vict.fsutil import atomic_dir
 
 __all__ = ["fuse_depth", "camera_origin"]
@@ -107,13 +107,7 @@ def _auto_voxel_size(depth: np.ndarray, ok: np.ndarray, K: np.ndarray, poses: li
     """Largest side of the robust (1st-99th percentile) box of the back-projected points / voxels_across."""
     h, w = depth.shape[1:]
     step = max(1, int(np.sqrt(h * w / 4000)))  # about 4000 points a map is plenty for percentiles
-    v, u = np.mgrid[0:h:step, 0:w:step]
-    pts = []
-    for d, m, T in zip(depth[:, ::step, ::step], ok[:, ::step, ::step], poses):
-        z = d[m]
-        x_cam = np.stack([(u[m] + 0.5 - K[0, 2]) / K[0, 0] * z, (v[m] + 0.5 - K[1, 2]) / K[1, 1] * z, z], 1)
-        pts.append((x_cam - T[:3, 3]) @ T[:3, :3])  # world = R^T (x_cam - t)
-    pts = np.concatenate(pts)
+    pts = np.concatenate([backproject(d, K, T, step=step, mask=m) for d, m, T in zip(depth, ok, poses)])
     lo, hi = np.percentile(pts, [1, 99], axis=0)
     extent = float((hi - lo).max())
     if not extent > 0:
