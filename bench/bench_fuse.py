@@ -53,7 +53,7 @@ def main() -> None:
 
     tube = tube_cavity(spacing_mm=0.5, seed=0)
     video = render_video(tube.air_fraction, tube.origin_lps, tube.spacing_mm, tube.waypoints_lps,
-                         tube.targets_lps, width=WIDTH, height=HEIGHT, n_frames=N_FRAMES, seed=0)
+                         tube.targets_lps, width=WIDTH, height=HEIGHT, n_frames=N_FRAMES, seed=0, look="textured")
     verts_zyx, faces, _, _ = marching_cubes(tube.air_fraction, 0.5, spacing=(tube.spacing_mm,) * 3)
     truth = _raycaster(verts_zyx[:, ::-1] + tube.origin_lps, faces)
     seen = _seen_points(video).astype(np.float32)

@@ -46,7 +46,7 @@ def make_scene(root: Path, *, seed: int, spacing_mm: float, width: int, height: 
     ph = make_phantom(seed, spacing_mm=spacing_mm)
     video = render_video(ph.air_fraction(stage), ph.origin_lps, ph.spacing_mm, ph.scope_waypoints(stage, side),
                          ph.view_targets(stage, side), width=width, height=height, n_frames=n_frames,
-                         fov_deg=90.0, clearance_mm=2.0, seed=seed * 100, texture_seed=seed)
+                         fov_deg=90.0, look="textured", clearance_mm=2.0, seed=seed * 100, texture_seed=seed)
     depth = np.where(np.isfinite(video.depth), video.depth, np.nan).astype(np.float32)
     rng = np.random.default_rng(0)
     u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)

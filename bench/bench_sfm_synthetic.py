@@ -1,6 +1,6 @@
 """Benchmark: is the rendered endoscopic video good enough for structure from motion?
 
-Renders a default-size video (320 x 240, 80 frames) of the synthetic phantom (stage
+Renders a default-preset video (its size and look, 80 frames) of the synthetic phantom (stage
 ``complete``, side ``L``, 0.5 mm; the package's tube cavity if the phantom cannot be made),
 writes the frames as PNG, runs :func:`vict.recon.sfm.run_sfm` with the true intrinsics and
 compares the recovered camera centres with the truth after a similarity alignment.

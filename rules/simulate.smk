@@ -17,6 +17,7 @@ rule simulate:
     params:
         seed=lambda wc: SPECIMENS[wc.synthetic].seed,
         preset=lambda wc: SPECIMENS[wc.synthetic].preset,
+        look=config["simulate"]["look"],
     log:
         f"{RESULTS}/logs/simulate/{{synthetic}}.log",
     benchmark:

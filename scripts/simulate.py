@@ -9,4 +9,4 @@ from vict.simulate.specimen import simulate_specimen  # noqa: E402
 
 out = Path(snakemake.output.pct).parent  # noqa: F821
 simulate_specimen(out, seed=snakemake.params.seed, preset=snakemake.params.preset, specimen_id=out.name,  # noqa: F821
-                  workers=snakemake.threads)  # noqa: F821
+                  workers=snakemake.threads, look=snakemake.params.look)  # noqa: F821

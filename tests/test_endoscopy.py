@@ -1,4 +1,7 @@
-"""Tests of the endoscopic video renderer: conventions, camera path, determinism, image content, mp4."""
+"""Tests of the endoscopic video renderer: conventions, camera path, determinism, image content, mp4.
+
+``tube_video`` has the textured look (the earlier one), ``real_video`` the realistic default.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +10,8 @@ import pytest
 
 from vict.errors import VictError
 from vict.geometry import camera_centres
-from vict.simulate.endoscopy import intrinsics_matrix, read_mp4, render_video, tube_cavity, write_mp4
+from vict.simulate.endoscopy import (field_stop_radius, intrinsics_matrix, read_mp4, render_video, scope_intrinsics,
+                                     tube_cavity, write_mp4)
 
 SPACING = 1.0
 PLANE_Y = 30.0  # mm: the wall of the plane scene
@@ -21,7 +25,19 @@ def tube():
 @pytest.fixture(scope="module")
 def tube_video(tube):
     return render_video(tube.air_fraction, tube.origin_lps, tube.spacing_mm, tube.waypoints_lps[:4],
-                        tube.targets_lps, width=160, height=120, n_frames=12, seed=1, texture_seed=2)
+                        tube.targets_lps, width=160, height=120, n_frames=12, seed=1, texture_seed=2, look="textured")
+
+
+@pytest.fixture(scope="module")
+def real_video(tube):
+    return render_video(tube.air_fraction, tube.origin_lps, tube.spacing_mm, tube.waypoints_lps, tube.targets_lps,
+                        width=320, height=180, n_frames=12, seed=1, texture_seed=2)
+
+
+def outside_stop(width, height):
+    """Pixels whose centre lies outside the realistic look's field stop."""
+    u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    return np.hypot(u - width / 2, v - height / 2) > field_stop_radius(height)
 
 
 def plane_scene():
@@ -38,11 +54,16 @@ def test_intrinsics_matrix_pixel_centres():
     np.testing.assert_allclose(K, [[160.0, 0.0, 160.0], [0.0, 160.0, 120.0], [0.0, 0.0, 1.0]])
 
 
-def test_plane_depth_and_projection_match_pose_and_K():
+@pytest.mark.parametrize("look", ["realistic", "textured"])
+def test_plane_depth_and_projection_match_pose_and_K(look):
     air, origin = plane_scene()
     waypoints = np.array([[0.0, 8.0, 0.0], [0.0, 12.0, 0.0]])
-    video = render_video(air, origin, SPACING, waypoints, np.zeros((0, 3)), width=64, height=48, n_frames=5,
-                         seed=4)
+    video = render_video(air, origin, SPACING, waypoints, np.zeros((0, 3)), width=64, height=36, n_frames=5,
+                         seed=4, look=look)
+    np.testing.assert_array_equal(video.K, scope_intrinsics(64, 36, None, look))
+    # Truth where tissue is seen: everywhere but beyond the realistic field stop.
+    seen = ~outside_stop(64, 36) if look == "realistic" else np.ones((36, 64), bool)
+    assert np.array_equal(np.isfinite(video.depth), np.broadcast_to(seen, video.depth.shape))
     K, T = video.K, video.cam_from_world
     h, w = video.depth.shape[1:]
     u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
@@ -52,7 +73,7 @@ def test_plane_depth_and_projection_match_pose_and_K():
         c = -R.T @ t
         # z-depth of the plane y = PLANE_Y along each pixel's ray, from the pose and K alone.
         expected = (PLANE_Y - c[1]) / (rays_cam @ R)[..., 1]
-        np.testing.assert_allclose(video.depth[i], expected, atol=0.02)
+        np.testing.assert_allclose(video.depth[i][seen], expected[seen], atol=0.02)
         # A point on the plane projects to the pixel whose depth says it is there.
         p_world = np.array([1.5, PLANE_Y, -2.0])
         p_cam = R @ p_world + t
@@ -99,12 +120,19 @@ def test_consecutive_views_overlap(tube_video):
 
 def test_render_is_deterministic(tube, tube_video):
     again = render_video(tube.air_fraction, tube.origin_lps, tube.spacing_mm, tube.waypoints_lps[:4],
-                         tube.targets_lps, width=160, height=120, n_frames=12, seed=1, texture_seed=2)
+                         tube.targets_lps, width=160, height=120, n_frames=12, seed=1, texture_seed=2, look="textured")
     np.testing.assert_array_equal(again.frames, tube_video.frames)
     np.testing.assert_array_equal(again.cam_from_world, tube_video.cam_from_world)
     other = render_video(tube.air_fraction, tube.origin_lps, tube.spacing_mm, tube.waypoints_lps[:4],
-                         tube.targets_lps, width=160, height=120, n_frames=12, seed=2, texture_seed=2)
+                         tube.targets_lps, width=160, height=120, n_frames=12, seed=2, texture_seed=2, look="textured")
     assert np.abs(other.cam_from_world - tube_video.cam_from_world).max() > 1e-3
+
+
+def test_realistic_render_is_deterministic(tube, real_video):
+    again = render_video(tube.air_fraction, tube.origin_lps, tube.spacing_mm, tube.waypoints_lps, tube.targets_lps,
+                         width=320, height=180, n_frames=12, seed=1, texture_seed=2)
+    np.testing.assert_array_equal(again.frames, real_video.frames)
+    np.testing.assert_array_equal(again.depth, real_video.depth)
 
 
 def test_texture_is_fixed_in_the_world(tube, tube_video):
@@ -114,14 +142,15 @@ def test_texture_is_fixed_in_the_world(tube, tube_video):
     y = tube.origin_lps[1] + np.arange(air.shape[1]) * tube.spacing_mm
     air[:, y > 55.0] = 0.0  # "resect" backwards: the far end of the tube closes earlier
     changed = render_video(air, tube.origin_lps, tube.spacing_mm, tube.waypoints_lps[:4], tube.targets_lps,
-                           width=160, height=120, n_frames=12, seed=1, texture_seed=2)
+                           width=160, height=120, n_frames=12, seed=1, texture_seed=2, look="textured")
     np.testing.assert_array_equal(changed.cam_from_world, tube_video.cam_from_world)
     same = np.all(changed.frames == tube_video.frames, axis=-1)
     assert 0.6 < same.mean() < 1.0  # the far end differs, the near walls are identical
     near = tube_video.depth < 15.0
     assert same[near].mean() > 0.99
     retextured = render_video(tube.air_fraction, tube.origin_lps, tube.spacing_mm, tube.waypoints_lps[:4],
-                              tube.targets_lps, width=160, height=120, n_frames=12, seed=1, texture_seed=3)
+                              tube.targets_lps, width=160, height=120, n_frames=12, seed=1, texture_seed=3,
+                              look="textured")
     assert np.abs(retextured.frames.astype(float) - tube_video.frames).mean() > 8.0
 
 
@@ -138,6 +167,49 @@ def test_frames_look_like_mucosa(tube_video):
     kps = [len(sift.detect(cv2.cvtColor(fr, cv2.COLOR_RGB2GRAY), None)) for fr in f[::4]]
     assert min(kps) > 50  # a blur of sigma 2 px leaves about 4
     assert np.isfinite(tube_video.depth).all() and tube_video.depth.dtype == np.float32
+    assert (f.max(axis=-1) > 0).mean() > 0.99  # the full rectangle is image: no field stop
+    np.testing.assert_allclose(tube_video.K, intrinsics_matrix(160, 120, 90.0))
+
+
+def test_realistic_frames_have_a_field_stop(real_video):
+    f = real_video.frames
+    assert f.shape == (12, 180, 320, 3)  # 16:9
+    out = outside_stop(320, 180)
+    assert out[:, 0].all() and out[:, -1].all()  # black left and right of the circle
+    assert not out[0, 160] and not out[-1, 160]  # the circle is clipped by the sensor's top and bottom
+    assert f[:, out].max() == 0
+    assert np.isinf(real_video.depth[:, out]).all() and np.isfinite(real_video.depth[:, ~out]).all()
+    lit = f[:, ~out].astype(float)
+    assert 40 < lit.mean() < 160
+    r, g, b = (lit[..., k].mean() for k in range(3))
+    assert r > g + 20 and r > b + 20  # pink-red
+
+
+def test_realistic_look_is_as_hard_for_sift_as_real_video(real_video, tube_video):
+    """SIFT finds about 0.5 keypoints per visible kilopixel in real sinus video at 320 px width
+    (bench/bench_sim_realism.py); the realistic look must stay near that, the textured one far above."""
+    import cv2
+
+    sift = cv2.SIFT_create()
+    inside = (~outside_stop(320, 180)).astype(np.uint8)
+    inside = cv2.erode(inside, np.ones((5, 5), np.uint8))
+
+    def density(frames, mask):
+        n = sum(len(sift.detect(cv2.cvtColor(fr, cv2.COLOR_RGB2GRAY), mask)) for fr in frames)
+        return n / (len(frames) * mask.sum() / 1000.0)
+
+    realistic = density(real_video.frames, inside)
+    textured = density(tube_video.frames, np.ones(tube_video.frames.shape[1:3], np.uint8))
+    assert 0.1 < realistic < 2.0
+    assert textured > 3.0 * realistic
+
+
+def test_frames_stage_finds_the_circular_stop(real_video, tmp_path):
+    from vict.recon.frames import extract_frames
+
+    write_mp4(real_video.frames, tmp_path / "v.mp4", fps=10)
+    report = extract_frames(tmp_path / "v.mp4", tmp_path / "frames", working_width=320, min_frames=4)
+    assert report["border"] == "circle"
 
 
 def test_path_outside_air_is_an_error(tube):

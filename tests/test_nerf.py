@@ -159,7 +159,7 @@ def test_stage_on_small_tube_writes_finite_depth_and_qc(tmp_path):
 
     scene = tube_cavity(spacing_mm=0.5, seed=0)
     video = render_video(scene.air_fraction, scene.origin_lps, scene.spacing_mm, scene.waypoints_lps,
-                         scene.targets_lps, width=64, height=48, n_frames=10, seed=1)
+                         scene.targets_lps, width=64, height=48, n_frames=10, seed=1, look="textured")
     (tmp_path / "frames" / "images").mkdir(parents=True)
     (tmp_path / "sfm").mkdir()
     frames = []
@@ -178,7 +178,7 @@ def test_stage_on_small_tube_writes_finite_depth_and_qc(tmp_path):
     (tmp_path / "sfm" / "cameras.json").write_text(json.dumps(
         {"width": 64, "height": 48, "K": video.K.tolist(), "units": "mm", "frames": frames,
          "points": np.concatenate(pts).tolist()}))
-    cfg = dataclasses.replace(preset("tiny"), image_scale=0.5, iterations=60, iterations_refine=20)
+    cfg = dataclasses.replace(preset("tiny"), render_width=32, iterations=60, iterations_refine=20)
     report = run_nerf_stage(tmp_path / "frames", tmp_path / "sfm", tmp_path / "out", config=cfg, truth_depth=truth)
     out = np.load(tmp_path / "out" / "depth.npz")
     assert list(out["names"]) == [f"f{i:03d}" for i in range(10)]

@@ -59,7 +59,7 @@ def test_camera_centres_are_in_air_and_depths_match_poses(specimen):
     cams = json.loads((out / "truth/cameras_complete_L.json").read_text())
     assert cams["units"] == "mm" and len(cams["frames"]) == 40
     depth = np.load(out / "truth/depth_complete_L.npz")["depth_mm"]
-    assert depth.shape == (40, 180, 240)
+    assert depth.shape == (40, 180, 320)
     finite = depth[np.isfinite(depth)]
     assert finite.size > 0.9 * depth.size and 0.5 < np.median(finite) < 40
     for frame in cams["frames"]:
@@ -67,6 +67,33 @@ def test_camera_centres_are_in_air_and_depths_match_poses(specimen):
         centre = -T[:3, :3].T @ T[:3, 3]
         ijk = np.linalg.solve(np.diag(air.spacing), centre - np.asarray(air.origin))
         assert air.hu[tuple(np.round(ijk[::-1]).astype(int))] == 255  # fully air where the scope is
+
+
+def test_intrinsics_json_is_the_rendered_camera(specimen):
+    out, summary = specimen
+    intr = json.loads((out / "intrinsics.json").read_text())
+    cams = json.loads((out / "truth/cameras_complete_L.json").read_text())
+    assert (intr["width"], intr["height"]) == (cams["width"], cams["height"]) == (320, 180)  # 16:9
+    K = np.array(cams["K"])
+    assert np.allclose([intr["fx"], intr["fy"], intr["cx"], intr["cy"]], [K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+    assert np.allclose([intr["cx"], intr["cy"]], [160.0, 90.0])  # pixel centres at u + 0.5
+    assert summary["look"] == "textured"  # the tiny preset's look (see presets.py)
+
+
+def test_intrinsics_for_each_look_match_the_renderer():
+    from vict.simulate.endoscopy import scope_intrinsics
+    from vict.simulate.presets import get_preset
+    from vict.simulate.specimen import intrinsics_for
+
+    p = get_preset("default")
+    assert (p.video_width, p.video_height, p.look) == (960, 540, "realistic")
+    for look, fov in (("realistic", 80.0), ("textured", 90.0)):
+        intr = intrinsics_for(p.video_width, p.video_height, p.fov_deg, look)
+        K = scope_intrinsics(p.video_width, p.video_height, p.fov_deg, look)
+        assert np.allclose([intr["fx"], intr["cx"], intr["cy"]], [K[0, 0], 480.0, 270.0])
+        # The stated field of view: across the field stop (realistic) or the width (textured).
+        half = 0.54 * 540 if look == "realistic" else 480.0
+        assert np.isclose(np.degrees(2 * np.arctan(half / intr["fx"])), fov)
 
 
 def test_landmarks_file(specimen):

@@ -4,9 +4,17 @@ The air/tissue surface of a fractional air volume is extracted by marching cubes
 scope's camera follows a smoothed path through the air that keeps a clearance from the
 walls, and each frame is ray cast with Open3D and shaded as an endoscope sees mucosa:
 a light at the scope tip (inverse-square falloff, Lambertian and Blinn-Phong specular
-terms), a solid mucosa texture defined in world coordinates (so every view of a point
+terms) and a solid mucosa texture defined in world coordinates (so every view of a point
 agrees, and the same ``texture_seed`` gives the same texture in every interval of a
-specimen), vignetting and a little sensor noise.
+specimen). Two looks:
+
+- ``realistic`` (default), calibrated against real in-vivo sinus endoscopy
+  (``bench/bench_sim_realism.py``): a round field stop slightly clipped by the 16:9 sensor,
+  smooth moist mucosa with sparse vessels, highlights broken up by the liquid film,
+  auto-exposure that lags and drifts, motion blur, soft optics, shot and read noise.
+- ``textured``: the earlier look, a full rectangular field of dense vessel and cell-like
+  texture under one fixed exposure, vignetting and a little noise. SIFT finds about six times
+  more keypoints in it than in real video.
 
 Conventions (DESIGN §5): world = LPS mm; volumes indexed [z, y, x] with identity
 direction, voxel [0, 0, 0] at ``origin_lps``; cameras are OpenCV / COLMAP pinholes
@@ -20,6 +28,7 @@ import functools
 import logging
 import os
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import scipy.fft
@@ -30,7 +39,7 @@ from vict.errors import VictError
 from vict.fsutil import atomic_file
 
 __all__ = ["Video", "TubeScene", "render_video", "write_mp4", "read_mp4", "tube_cavity",
-           "intrinsics_matrix"]
+           "intrinsics_matrix", "scope_intrinsics", "field_stop_radius", "Look", "LOOKS", "LOOK_FOV_DEG"]
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +48,38 @@ log = logging.getLogger(__name__)
 _VIEW_MARGIN_MM = 45.0
 # Side of the periodic noise volume (voxels) that every texture octave samples.
 _NOISE_SIZE = 128  # a power of two (see _sample_periodic)
+
+Look = Literal["realistic", "textured"]
+#: The looks :func:`render_video` can give, the default first.
+LOOKS: tuple[str, ...] = ("realistic", "textured")
+#: Each look's field of view (degrees) when none is given: across the field stop's diameter
+#: (realistic; real sinus scopes see 70-90 degrees) or across the image width (textured).
+LOOK_FOV_DEG = {"realistic": 80.0, "textured": 90.0}
+#: Radius of the realistic field stop / image height: a little over half, so the 16:9 sensor
+#: clips the circle's top and bottom, as on real endoscopy video.
+STOP_RADIUS = 0.54
+
+# The realistic look's constants, tuned so that the frames stage's output matches real sinus
+# endoscopy in SIFT density, gray level and gradient statistics (bench/bench_sim_realism.py).
+_PALE = np.array([0.92, 0.40, 0.31], dtype=np.float32)  # mucosa albedo, linear RGB
+_DEEP = np.array([0.80, 0.26, 0.20], dtype=np.float32)
+_VESSEL_RGB = np.array([0.50, 0.08, 0.08], dtype=np.float32)
+_VESSEL = 0.45  # darkening at a vessel's centre line
+_CAPILLARY = 0.2
+_VESSEL_PATCH = 1.0  # noise level (unit variance) above which vessels show: a sixth of the surface
+_GRAIN = 0.03  # relative albedo variation of the mucosa's fine grain
+_SPECULAR = 1.0  # highlight strength relative to a white Lambertian wall
+_SHININESS = 300.0
+_WET_TILT = 0.006  # ripple of the liquid film, as a change of the highlight's cosine
+_EXPOSURE_TARGET = 0.22  # mean linear sensor level the auto-exposure aims at
+_EXPOSURE_RATE = 0.35  # fraction of the gap to its target the exposure closes each frame
+_EXPOSURE_DRIFT = 0.08  # standard deviation of the slow exposure drift, in log gain
+_SHUTTER = 0.35  # exposure time / frame interval: the length of the motion blur
+_OPTICS_BLUR = 0.0025  # Gaussian sigma of the optics / field stop radius
+_SHOT_NOISE = 1.0 / 400.0  # 1 / full-well electrons at the gain used
+_READ_NOISE = 0.004  # of full scale
+_GAMMA = 2.2
+_BLACK = 0.01  # sensor level shown as black: the toe of the camera's tone curve
 
 
 @dataclass
@@ -82,9 +123,43 @@ def intrinsics_matrix(width: int, height: int, fov_deg: float) -> np.ndarray:
     return np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
 
 
+def field_stop_radius(height: int) -> float:
+    """Radius in pixels of the realistic look's round field stop, centred on the image of ``height`` rows."""
+    return STOP_RADIUS * height
+
+
+def scope_intrinsics(width: int, height: int, fov_deg: float | None = None, look: Look = "realistic") -> np.ndarray:
+    """The pinhole K that :func:`render_video` uses for ``look``.
+
+    Parameters
+    ----------
+    width, height
+        Image size in pixels.
+    fov_deg
+        Field of view that is seen: across the round field stop's diameter (``realistic``) or
+        across the image width (``textured``, no stop). None: the look's own (:data:`LOOK_FOV_DEG`).
+    look
+        ``"realistic"`` or ``"textured"``.
+
+    Returns
+    -------
+    np.ndarray
+        3x3 K, square pixels, principal point at the image centre (pixel centres at u + 0.5).
+    """
+    if look not in LOOK_FOV_DEG:
+        raise ValueError(f"look must be one of {', '.join(LOOK_FOV_DEG)}, got {look!r}")
+    fov = LOOK_FOV_DEG[look] if fov_deg is None else float(fov_deg)
+    if look == "textured":
+        return intrinsics_matrix(width, height, fov)
+    if not 0.0 < fov < 180.0:
+        raise ValueError(f"fov_deg must be in (0, 180), got {fov}")
+    f = field_stop_radius(height) / np.tan(np.radians(fov) / 2.0)
+    return intrinsics_matrix(width, height, float(np.degrees(2.0 * np.arctan(0.5 * width / f))))
+
+
 def render_video(air_fraction: np.ndarray, origin_lps, spacing_mm: float, waypoints_lps, targets_lps, *,
-                 width: int, height: int, n_frames: int, fov_deg: float = 90.0, clearance_mm: float = 2.0,
-                 seed: int = 0, texture_seed: int = 0) -> Video:
+                 width: int, height: int, n_frames: int, fov_deg: float | None = None, look: Look = "realistic",
+                 clearance_mm: float = 2.0, seed: int = 0, texture_seed: int = 0) -> Video:
     """Render an endoscopic video along a scope path through the air of ``air_fraction``.
 
     Parameters
@@ -105,18 +180,26 @@ def render_video(air_fraction: np.ndarray, origin_lps, spacing_mm: float, waypoi
     width, height, n_frames
         Video size.
     fov_deg
-        Horizontal field of view of the pinhole.
+        Field of view that is seen (see :func:`scope_intrinsics`); None: the look's own.
+    look
+        ``"realistic"`` (default): a round field stop slightly clipped by the sensor, smooth
+        moist mucosa with sparse vessels, wet specular highlights, auto-exposure that lags and
+        drifts, motion blur, soft optics and shot plus read noise, calibrated against real sinus
+        endoscopy (``bench/bench_sim_realism.py``). ``"textured"``: the earlier look, a full
+        rectangular field of dense vessel and cell texture under one fixed exposure, which SIFT
+        finds far easier than real video.
     clearance_mm
         Minimum distance of every camera centre from tissue (half the scope diameter).
     seed
-        Seeds the path's oscillation and roll, and the sensor noise.
+        Seeds the path's oscillation and roll, the exposure's drift and the sensor noise.
     texture_seed
         Seeds the mucosa texture; keep it fixed across the intervals of one specimen.
 
     Returns
     -------
     Video
-        Frames, intrinsics, poses and z-depth. Same inputs give identical output.
+        Frames, intrinsics, poses and z-depth (np.inf also outside the field stop, where no
+        tissue is seen). Same inputs give identical output.
     """
     import open3d as o3d
     from skimage.measure import marching_cubes
@@ -125,6 +208,7 @@ def render_video(air_fraction: np.ndarray, origin_lps, spacing_mm: float, waypoi
     origin = np.asarray(origin_lps, dtype=np.float64).reshape(3)
     waypoints = np.asarray(waypoints_lps, dtype=np.float64).reshape(-1, 3)
     targets = np.asarray(targets_lps, dtype=np.float64).reshape(-1, 3)
+    K = scope_intrinsics(width, height, fov_deg, look)
     if air.ndim != 3:
         raise ValueError(f"air_fraction must be 3-D [z, y, x], got shape {air.shape}")
     if len(waypoints) < 2:
@@ -143,16 +227,19 @@ def render_video(air_fraction: np.ndarray, origin_lps, spacing_mm: float, waypoi
     sub_origin = origin + (np.array(lo[::-1]) - 1) * spacing_mm
     verts = (verts_zyx[:, ::-1] + sub_origin).astype(np.float32)
     vnormals = np.ascontiguousarray(normals_zyx[:, ::-1], dtype=np.float32)
-    texture = _texture(texture_seed)
+    if look == "realistic":
+        # Marching cubes leaves faint voxel terraces in the normals; smooth mucosa under a sharp
+        # highlight would show them as stripes.
+        vnormals = _smooth_normals(vnormals, faces, n_iter=3)
+    texture = _texture(texture_seed, look)
     # Per-vertex attributes, interpolated barycentrically at every hit: the normal and the
     # texture's smooth octaves (wavelengths of 5 mm and more vary little over a 0.5 mm triangle,
     # so sampling them once per vertex instead of once per pixel costs nothing visible).
-    vattr = np.concatenate([vnormals, _sample_group(verts.astype(np.float64), texture, 0)], 1)
+    vattr = np.concatenate([vnormals, _sample_group(verts.astype(np.float64), texture[0])], 1)
     faces = faces.astype(np.uint32)
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(verts), o3d.core.Tensor(faces))
 
-    K = intrinsics_matrix(width, height, fov_deg)
     u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
     # Camera-frame rays with z = 1, so the hit parameter t is the z-depth.
     rays_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
@@ -187,6 +274,31 @@ def render_video(air_fraction: np.ndarray, origin_lps, spacing_mm: float, waypoi
         pts = centres[i] + t[:, None].astype(np.float64) * dirs
         light = (vignette[sel] if every else vignette[sel][ok]) / (dist * dist + 1.0)
         return t_all, ok, t, cos, pts, light, attr[:, 3:]
+
+    shade = _shade_textured if look == "textured" else _shade_realistic
+    frames, depth = shade(cast, texture, rng, width=width, height=height, n_frames=n_frames, K=K,
+                          footprint=footprint, centres=centres, cam_rot=cam_rot)
+
+    cam_from_world = np.tile(np.eye(4), (n_frames, 1, 1))
+    cam_from_world[:, :3, :3] = cam_rot
+    cam_from_world[:, :3, 3] = -np.einsum("nij,nj->ni", cam_rot, centres)
+    return Video(frames=frames, K=K, cam_from_world=cam_from_world,
+                 depth=depth.reshape(n_frames, height, width))
+
+
+def _smooth_normals(normals: np.ndarray, faces: np.ndarray, *, n_iter: int) -> np.ndarray:
+    """Vertex normals (V, 3) averaged ``n_iter`` times over the vertices of their faces, unit length."""
+    n = normals.astype(np.float64)
+    idx = faces.ravel()
+    for _ in range(n_iter):
+        face_sum = n[faces].sum(axis=1)  # (F, 3)
+        n = np.stack([np.bincount(idx, weights=np.repeat(face_sum[:, k], 3), minlength=len(n)) for k in range(3)], 1)
+        n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-12
+    return n.astype(np.float32)
+
+
+def _shade_textured(cast, texture, rng, *, width, height, n_frames, K, footprint, centres, cam_rot):
+    """The ``textured`` look: frames uint8 [N, H, W, 3] and z-depth [N, H * W] of every pixel."""
 
     def tip_light(albedo, cos, light):
         # Light at the tip: the half vector equals the view direction, so Blinn-Phong is
@@ -225,13 +337,122 @@ def render_video(air_fraction: np.ndarray, origin_lps, spacing_mm: float, waypoi
         img *= 255.0
         np.clip(img, 0.0, 255.0, out=img)
         frames[i, ok] = np.rint(img).astype(np.uint8)
-    frames = frames.reshape(n_frames, height, width, 3)
+    return frames.reshape(n_frames, height, width, 3), depth
 
-    cam_from_world = np.tile(np.eye(4), (n_frames, 1, 1))
-    cam_from_world[:, :3, :3] = cam_rot
-    cam_from_world[:, :3, 3] = -np.einsum("nij,nj->ni", cam_rot, centres)
-    return Video(frames=frames, K=K, cam_from_world=cam_from_world,
-                 depth=depth.reshape(n_frames, height, width))
+
+def _shade_realistic(cast, texture, rng, *, width, height, n_frames, K, footprint, centres, cam_rot):
+    """The ``realistic`` look: frames uint8 [N, H, W, 3] and z-depth [N, H * W] (inf outside the stop).
+
+    Radiance of the tip light on wet mucosa, scaled by an auto-exposure gain, is blurred along
+    each pixel's image motion (the shutter is open for part of the frame interval) and by the
+    optics, gets shot and read noise, clips at the sensor's full well and goes through a
+    display gamma; the field stop then blacks out everything beyond its circle.
+    """
+    import cv2
+
+    n_pix = width * height
+    radius = field_stop_radius(height)
+    dist_c = np.hypot(np.arange(width)[None, :] + 0.5 - width / 2.0,
+                      np.arange(height)[:, None] + 0.5 - height / 2.0).ravel()
+    inside = np.flatnonzero(dist_c <= radius)  # pixels whose centre the stop lets through
+    # Edge pixels are partly covered by the stop; the depth of a pixel is that of its centre ray.
+    coverage = np.where(dist_c <= radius, np.clip(radius - dist_c + 0.5, 0.0, 1.0), 0.0)
+    coverage = coverage.astype(np.float32).reshape(height, width, 1)
+
+    def tip_light(albedo, cos, light, wet):
+        # Lambertian mucosa and a white highlight of the liquid film on it: the half vector is the
+        # view direction (light at the tip), and the film's ripples (``wet``) tilt it a little,
+        # which breaks the highlight of a wall facing the scope into patches and spots.
+        spec = np.clip(cos + _WET_TILT * wet, 0.0, 1.0) ** _SHININESS
+        return (albedo * cos[:, None] + (_SPECULAR * spec)[:, None]) * light[:, None]
+
+    # Auto-exposure: each frame's meter reading (mean luminance over the stop, from a sparse
+    # pre-pass with the mean albedo) sets the gain it wants; the camera follows with a lag of a
+    # few frames and a slow drift, so exposure changes smoothly but visibly as walls come near.
+    step = max(1, int(round(np.sqrt(len(inside) / 1500.0))))
+    sparse = inside[::step * step]
+    want = np.empty(n_frames)
+    for i in range(n_frames):
+        _, _, _, cos, _, light, _ = cast(i, sparse)
+        lum = tip_light(np.full((len(cos), 1), 0.5, np.float32), cos, light, np.zeros_like(cos))[:, 0]
+        want[i] = np.log(_EXPOSURE_TARGET / max(float(lum.mean()) if len(lum) else 0.0, 1e-12))
+    # Smoothed white noise, scaled by the filter's gain on unit noise (1 / sqrt(2 sqrt(pi) sigma)).
+    sigma = 4.0
+    drift = ndimage.gaussian_filter1d(rng.standard_normal(n_frames), sigma=sigma, mode="reflect")
+    drift *= _EXPOSURE_DRIFT * np.sqrt(2.0 * np.sqrt(np.pi) * sigma)
+    log_gain = np.empty(n_frames)
+    log_gain[0] = want[0]
+    for i in range(1, n_frames):
+        log_gain[i] = log_gain[i - 1] + _EXPOSURE_RATE * (want[i] - log_gain[i - 1])
+    gains = np.exp(log_gain + drift).astype(np.float32)
+
+    blur_px = _OPTICS_BLUR * radius
+    jj, ii = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
+    frames = np.zeros((n_frames, height, width, 3), dtype=np.uint8)
+    depth = np.full((n_frames, n_pix), np.inf, dtype=np.float32)
+    for i in range(n_frames):
+        t_all, ok, t, cos, pts, light, smooth = cast(i, inside)
+        depth[i, inside] = t_all
+        if not len(t):
+            continue
+        hits = inside[ok]
+        albedo, wet = _mucosa_albedo_realistic(pts, texture, smooth=smooth, pixel_mm=t * footprint[hits])
+        lin = np.zeros((n_pix, 3), dtype=np.float32)
+        lin[hits] = tip_light(albedo, cos, light, wet) * gains[i]
+        flow = np.zeros((n_pix, 2), dtype=np.float32)
+        flow[hits] = _image_motion(pts, i, K, centres, cam_rot) * np.float32(_SHUTTER)
+        img = _motion_blur(lin.reshape(height, width, 3), flow.reshape(height, width, 2), jj, ii)
+        if blur_px > 0.3:
+            img = cv2.GaussianBlur(img, (0, 0), blur_px)
+        img += np.sqrt(np.maximum(img, 0.0) * np.float32(_SHOT_NOISE) + np.float32(_READ_NOISE ** 2)) \
+            * rng.standard_normal(img.shape, dtype=np.float32)
+        img -= np.float32(_BLACK)
+        img *= np.float32(1.0 / (1.0 - _BLACK))
+        np.clip(img, 0.0, 1.0, out=img)
+        img **= np.float32(1.0 / _GAMMA)
+        img *= coverage * np.float32(255.0)
+        frames[i] = np.rint(img).astype(np.uint8)
+    return frames, depth
+
+
+def _image_motion(pts: np.ndarray, i: int, K: np.ndarray, centres: np.ndarray, cam_rot: np.ndarray) -> np.ndarray:
+    """Pixel motion (P, 2) per frame interval of world points ``pts`` seen in frame i.
+
+    The central difference of their projections in the neighbouring frames (one-sided at the
+    ends); points behind or very close to a neighbouring camera do not move (no valid projection).
+    """
+    n = len(centres)
+    prev, nxt = max(i - 1, 0), min(i + 1, n - 1)
+    uv, good = [], np.ones(len(pts), bool)
+    for j in (prev, nxt):
+        cam = _affine_t(pts - centres[j], cam_rot[j], np.zeros(3))
+        z = cam[2]
+        good &= z > 0.1
+        zs = np.where(z > 0.1, z, 1.0)
+        uv.append(np.stack([K[0, 0] * cam[0] / zs + K[0, 2], K[1, 1] * cam[1] / zs + K[1, 2]], 1))
+    motion = (uv[1] - uv[0]) / max(nxt - prev, 1)
+    motion[~good] = 0.0
+    return motion.astype(np.float32)
+
+
+def _motion_blur(img: np.ndarray, flow: np.ndarray, jj: np.ndarray, ii: np.ndarray) -> np.ndarray:
+    """Average of ``img`` [H, W, 3] over each pixel's motion segment ``flow`` [H, W, 2] (centred on it).
+
+    Taps are spaced at most two pixels apart along the longest segments (99th percentile), up to
+    8: finer steps cost remaps and the optics blur hides them.
+    """
+    import cv2
+
+    length = np.hypot(flow[..., 0], flow[..., 1])
+    n_taps = int(np.clip(np.ceil(np.percentile(length, 99) / 2.0), 1, 8))
+    if n_taps == 1:
+        return img
+    out = np.zeros_like(img)
+    for s in np.linspace(-0.5, 0.5, n_taps, dtype=np.float32):
+        out += cv2.remap(img, jj + s * flow[..., 0], ii + s * flow[..., 1], cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE)
+    out *= np.float32(1.0 / n_taps)
+    return out
 
 
 def _crop_box(shape, origin, spacing_mm, pts_lps, margin_mm):
@@ -371,18 +592,24 @@ def _push_to_clearance(centres, clear_at, uphill_at, clearance_mm, spacing_mm, *
     return pts
 
 
-# The texture's octaves, in two groups: each group is one periodic noise volume with a
+# Each look's texture octaves, in two groups: each group is one periodic noise volume with a
 # channel per octave, sampled at the group's voxel size (so one set of trilinear weights
 # serves all its channels). Values are (voxel size mm, {octave: wavelength mm}); the
-# periods (128 voxels: 32 mm and 6.4 mm) are well above the wavelengths. Octaves down to
-# 0.2 mm keep detail in view when the scope is 2 mm from a wall.
-_GROUPS = ((0.25, {"blotch": 9.0, "vessel": 5.0}),
-           (0.05, {"capillary": 1.8, "mid": 0.9, "high": 0.4, "fine": 0.2}))
+# periods (128 voxels: 32 mm and 6.4 mm) are well above the wavelengths. The first group is
+# sampled per mesh vertex, the second per pixel. Textured: octaves down to 0.2 mm keep
+# detail in view when the scope is 2 mm from a wall. Realistic: colour tone, a vessel network
+# the patches where vessels show and the liquid film's ripples; capillaries and a faint grain.
+_LOOK_GROUPS = {
+    "textured": ((0.25, {"blotch": 9.0, "vessel": 5.0}),
+                 (0.05, {"capillary": 1.8, "mid": 0.9, "high": 0.4, "fine": 0.2})),
+    "realistic": ((0.25, {"tone": 9.0, "vessel": 5.0, "patch": 12.0, "wet": 3.0}),
+                  (0.05, {"capillary": 1.8, "grain": 0.4})),
+}
 
 
 @functools.lru_cache(maxsize=4)
-def _texture(texture_seed: int):
-    """Per group: (noise [n^3, C] float32, rotation 3x3, offset (3,)) for ``texture_seed``.
+def _texture(texture_seed: int, look: str = "textured"):
+    """Per group of ``look``: (noise [n^3, C] float32, rotation 3x3, offset (3,), voxel mm) for ``texture_seed``.
 
     Each channel is white noise band-passed in the Fourier domain around its octave's
     wavelength (so it tiles seamlessly) and scaled to unit variance; a random rotation and
@@ -394,7 +621,7 @@ def _texture(texture_seed: int):
     fr = np.fft.rfftfreq(n).astype(np.float32)
     rad = np.sqrt(f[:, None, None] ** 2 + f[None, :, None] ** 2 + fr[None, None, :] ** 2)
     groups = []
-    for voxel_mm, octaves in _GROUPS:
+    for voxel_mm, octaves in _LOOK_GROUPS[look]:
         chans = []
         for wavelength in octaves.values():
             f0 = voxel_mm / wavelength  # cycles per voxel
@@ -408,7 +635,7 @@ def _texture(texture_seed: int):
                         [2 * (b * c + a * d), a * a - b * b + c * c - d * d, 2 * (c * d - a * b)],
                         [2 * (b * d - a * c), 2 * (c * d + a * b), a * a - b * b - c * c + d * d]])
         flat = np.ascontiguousarray(np.stack(chans, -1).reshape(n ** 3, len(chans)))
-        groups.append((flat, rot, rng.uniform(0, n, 3)))
+        groups.append((flat, rot, rng.uniform(0, n, 3), voxel_mm))
     return tuple(groups)
 
 
@@ -447,10 +674,9 @@ def _affine_t(pts: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack([A[k, 0] * x + A[k, 1] * y + A[k, 2] * z + b[k] for k in range(3)])
 
 
-def _sample_group(pts_lps: np.ndarray, texture, group: int) -> np.ndarray:
-    """The octaves of texture group ``group`` at world points (P, 3), LPS mm; returns (P, C) float32."""
-    voxel_mm, _ = _GROUPS[group]
-    flat, rot, offset = texture[group]
+def _sample_group(pts_lps: np.ndarray, group) -> np.ndarray:
+    """The octaves of one texture group (an item of :func:`_texture`) at world points (P, 3), LPS mm; (P, C) float32."""
+    flat, rot, offset, voxel_mm = group
     return _sample_periodic(flat, _affine_t(pts_lps, rot / voxel_mm, offset))
 
 
@@ -461,18 +687,10 @@ def _mucosa_albedo(pts_lps: np.ndarray, texture, *, smooth: np.ndarray, pixel_mm
     around the zero set of band-limited noise, which cuts any surface in curves), and sharp
     cell-like mid/high-frequency detail (noise through a steep tanh) that SIFT can key on.
     ``smooth`` (P, 2) holds the first group's octaves (blotch, vessel) at the points, already
-    interpolated from the mesh vertices; the fine group is sampled here. Octaves finer than
-    about four pixels (``pixel_mm``: the footprint of a pixel at each point, mm) fade out, a
-    cheap mip-map that stops far walls from aliasing into flicker.
+    interpolated from the mesh vertices; the fine group is sampled here. ``pixel_mm`` (the
+    footprint of a pixel at each point, mm) fades octaves finer than about four pixels.
     """
-    fine = _sample_group(pts_lps, texture, 1)
-    val = {name: smooth[:, k] for k, name in enumerate(_GROUPS[0][1])}
-    val.update({name: fine[:, k] for k, name in enumerate(_GROUPS[1][1])})
-    wavelengths = {name: w for _, octaves in _GROUPS for name, w in octaves.items()}
-
-    def lod(name):
-        return np.clip(wavelengths[name] / (4.0 * pixel_mm) - 0.5, 0.0, 1.0).astype(np.float32)
-
+    val, lod = _octaves(pts_lps, texture, smooth, pixel_mm, "textured")
     pale = np.array([0.92, 0.52, 0.46], dtype=np.float32)
     deep = np.array([0.78, 0.27, 0.25], dtype=np.float32)
     vessel_rgb = np.array([0.45, 0.05, 0.08], dtype=np.float32)
@@ -485,6 +703,46 @@ def _mucosa_albedo(pts_lps: np.ndarray, texture, *, smooth: np.ndarray, pixel_mm
               + 0.35 * np.tanh(2.5 * val["fine"]) * lod("fine"))
     albedo *= (1.0 + 0.35 * detail)[:, None]
     return np.clip(albedo, 0.0, 1.0)
+
+
+def _octaves(pts_lps, texture, smooth, pixel_mm, look):
+    """Every octave of ``look`` at the points by name, and ``lod(name)``: its weight in [0, 1].
+
+    Octaves finer than about four pixels (``pixel_mm``: the footprint of a pixel at each
+    point, mm) fade out, a cheap mip-map that stops far walls from aliasing into flicker.
+    """
+    groups = _LOOK_GROUPS[look]
+    fine = _sample_group(pts_lps, texture[1])
+    val = {name: smooth[:, k] for k, name in enumerate(groups[0][1])}
+    val.update({name: fine[:, k] for k, name in enumerate(groups[1][1])})
+    wavelengths = {name: w for _, octaves in groups for name, w in octaves.items()}
+
+    def lod(name):
+        return np.clip(wavelengths[name] / (4.0 * pixel_mm) - 0.5, 0.0, 1.0).astype(np.float32)
+
+    return val, lod
+
+
+def _mucosa_albedo_realistic(pts_lps: np.ndarray, texture, *, smooth: np.ndarray,
+                             pixel_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Realistic mucosa albedo (P, 3) float32 in [0, 1] and the liquid film's ripple (P,) at world points.
+
+    Smooth pink mucosa whose tone varies over centimetres; a vessel network (thin bands
+    around the zero set of band-limited noise) that shows only in scattered patches, as
+    submucosal vessels do, with fainter capillaries in the same patches; and a faint grain.
+    ``smooth`` (P, 4) holds the first group's octaves (tone, vessel, patch, wet) interpolated from
+    the mesh vertices; ``pixel_mm`` fades octaves finer than about four pixels.
+    """
+    val, lod = _octaves(pts_lps, texture, smooth, pixel_mm, "realistic")
+    m = 1.0 / (1.0 + np.exp(-1.5 * val["tone"]))
+    albedo = _PALE * (1.0 - m[:, None]) + _DEEP * m[:, None]
+    show = 1.0 / (1.0 + np.exp(-4.0 * (val["patch"] - _VESSEL_PATCH)))
+    vessel = _VESSEL * np.exp(-(val["vessel"] / 0.12) ** 2)
+    vessel = np.maximum(vessel, _CAPILLARY * np.exp(-(val["capillary"] / 0.15) ** 2) * lod("capillary"))
+    vessel *= show
+    albedo = albedo * (1.0 - vessel[:, None]) + _VESSEL_RGB * vessel[:, None]
+    albedo *= (1.0 + _GRAIN * np.tanh(2.0 * val["grain"]) * lod("grain"))[:, None]
+    return np.clip(albedo, 0.0, 1.0), val["wet"] * lod("wet")
 
 
 def write_mp4(frames: np.ndarray, path: str | os.PathLike, *, fps: float, crf: int = 14) -> None:

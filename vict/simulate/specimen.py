@@ -39,11 +39,14 @@ INTERVALS = ("maxillary", "ethmoid", "complete")
 SIDES = ("L", "R")
 
 
-def intrinsics_for(width: int, height: int, fov_deg: float) -> dict:
-    """intrinsics.json of the rendered videos (the renderer's pinhole K; COLMAP pixel-centre convention)."""
-    from vict.simulate.endoscopy import intrinsics_matrix
+def intrinsics_for(width: int, height: int, fov_deg: float | None = None, look: str = "realistic") -> dict:
+    """intrinsics.json of the rendered videos (the renderer's pinhole K; COLMAP pixel-centre convention).
 
-    K = intrinsics_matrix(width, height, fov_deg)
+    ``fov_deg`` and ``look`` as :func:`vict.simulate.endoscopy.scope_intrinsics` takes them.
+    """
+    from vict.simulate.endoscopy import scope_intrinsics
+
+    K = scope_intrinsics(width, height, fov_deg, look)
     return {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
             "width": int(width), "height": int(height), "dist": [0.0, 0.0, 0.0, 0.0], "model": "PINHOLE"}
 
@@ -78,21 +81,27 @@ def _film(job: dict) -> tuple[str, dict]:
 
 
 def simulate_specimen(out: str | Path, *, seed: int, preset: str = "default", specimen_id: str | None = None,
-                      workers: int = 2) -> dict:
+                      workers: int = 2, look: str | None = None) -> dict:
     """Make a synthetic specimen in ``out``; return the summary written to ``out/simulate.json``.
 
     The six videos render in ``workers`` processes while this one writes the CTs;
     each video has its own seed, so the output does not depend on ``workers``.
+    ``look`` (``realistic`` or ``textured``) overrides the preset's look of the videos.
     """
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
+    from vict.errors import VictError
     from vict.io import CT, Markups, write_ct_dicom, write_ct_nrrd, write_fcsv
+    from vict.simulate.endoscopy import LOOKS
     from vict.simulate.phantom import make_phantom
     from vict.simulate.presets import get_preset
 
     out = Path(out)
     spec = get_preset(preset)
+    look = spec.look if look is None else look
+    if look not in LOOKS:
+        raise VictError(f"unknown look {look!r}; choose one of {', '.join(LOOKS)}")
     specimen_id = specimen_id or out.name
     identity = {"PatientName": f"VICT^SYNTHETIC^{specimen_id}", "PatientID": f"VICT-{specimen_id}"}
     timings: dict[str, float] = {}
@@ -104,7 +113,7 @@ def simulate_specimen(out: str | Path, *, seed: int, preset: str = "default", sp
     def ct_of(hu: np.ndarray) -> CT:
         return CT(hu=np.round(hu).astype(np.int16), spacing=spacing, origin=origin, direction=np.eye(3), meta={})
 
-    intr = intrinsics_for(spec.video_width, spec.video_height, spec.fov_deg)
+    intr = intrinsics_for(spec.video_width, spec.video_height, spec.fov_deg, look)
     with atomic_dir(out) as tmp:
         truth = tmp / "truth"
         truth.mkdir()
@@ -117,7 +126,7 @@ def simulate_specimen(out: str | Path, *, seed: int, preset: str = "default", sp
                     "waypoints": phantom.scope_waypoints(interval, side),
                     "targets": phantom.view_targets(interval, side),
                     "render": {"width": spec.video_width, "height": spec.video_height, "n_frames": spec.n_frames,
-                               "fov_deg": spec.fov_deg, "clearance_mm": spec.scope_diameter_mm / 2,
+                               "fov_deg": spec.fov_deg, "look": look, "clearance_mm": spec.scope_diameter_mm / 2,
                                "seed": seed * 100 + i_int * 10 + i_side, "texture_seed": seed},
                 })
         timings["phantom_s"] = time.perf_counter() - t0
@@ -164,10 +173,11 @@ def simulate_specimen(out: str | Path, *, seed: int, preset: str = "default", sp
         timings["videos_done_s"] = time.perf_counter() - t
         timings["total_s"] = time.perf_counter() - t0
         summary = {
-            "specimen": specimen_id, "seed": seed, "preset": preset, "spacing_mm": spec.spacing_mm,
+            "specimen": specimen_id, "seed": seed, "preset": preset, "look": look, "spacing_mm": spec.spacing_mm,
             "ct_shape_zyx": list(phantom.shape_zyx), "removed_ml": anatomy["removed_ml"],
             "landmarks": len(pre_landmarks), "videos": videos, "timings": {k: round(v, 2) for k, v in timings.items()},
         }
         _json(tmp / "simulate.json", summary)
-    log.info("simulated %s (seed %d, preset %s) in %.1f s", specimen_id, seed, preset, timings["total_s"])
+    log.info("simulated %s (seed %d, preset %s, look %s) in %.1f s", specimen_id, seed, preset, look,
+             timings["total_s"])
     return summary
