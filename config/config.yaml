@@ -21,27 +21,41 @@ ct:
 
 # Synthetic specimens (`vict simulate`).
 simulate:
-  # Size preset of rows that leave `preset` empty: default (0.5 mm CT, 320x240 video)
-  # or tiny (1 mm CT, 240x180 video; seconds, for tests).
+  # Size preset of rows that leave `preset` empty: default (0.5 mm CT, 960x540 video)
+  # or tiny (1 mm CT, 320x180 video; seconds, for tests).
   preset: default
+  # Video appearance: realistic (round field stop, sparse vessels, auto-exposure, motion
+  # blur, noise; calibrated against real sinus endoscopy) or textured (the earlier dense,
+  # full-frame texture, far easier for SIFT than real video).
+  look: realistic
 
 # Frames stage: which video frames reconstruction uses.
 frames:
   # Keep every n-th frame of the video (1 = all).
   every_n: 1
-  # Working width in pixels; frames are downscaled to it (never upscaled), e.g. 1920x1080 endoscope video.
-  working_width: 320
+  # Working width in pixels; frames are downscaled to it (never upscaled). auto = the source's width
+  # up to 640 (a 1080p endoscope video is worked at 640x360: optical-flow SfM on real sinus video
+  # was 1-2% of the path off at 640 px, 3.5% at 480; SIFT at 320 registered 7 of 92 frames).
+  working_width: auto
   # Drop a frame whose sharpness (variance of the Laplacian) is below this fraction of the video's median.
   blur_rel_threshold: 0.35
   # Fewest frames to keep; fewer stops the stage with a clear error.
   min_frames: 8
 
-# Structure from motion (COLMAP through pycolmap, SIFT on the CPU).
+# Structure from motion (COLMAP through pycolmap; vict.recon.sfm.SfmConfig). Keys left null take
+# SfmConfig's value, which `vict sfm` uses too.
 sfm:
-  # sequential (video: each frame with its neighbours) or exhaustive (every pair; slow).
+  # flow: corners followed by optical flow on contrast-equalised frames, imported into COLMAP as
+  # matches (works on real, low-texture mucosa: 381/381 real frames); sift: COLMAP's own SIFT
+  # (needs textured tissue: 110/381 on the same frames).
+  features: flow
+  # sift only: sequential (video: each frame with its neighbours) or exhaustive (every pair; slow).
   matching: sequential
   # Fewest registered frames, as a fraction of the kept frames, before the stage fails.
   min_registered_fraction: 0.5
+  # flow only: corners tracked a frame, and the frame gaps matched through shared tracks.
+  max_features: null
+  pair_gaps: null
 
 # NeRF stage: hash-grid NeRF with virtual-stereo depth supervision (vict.recon.nerf_stage.NerfConfig).
 # Keys left null take the preset's value.

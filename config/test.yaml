@@ -7,9 +7,12 @@ ct:
   series_uid: null
 simulate:
   preset: tiny
+  # The tiny preset's look (vict/simulate/presets.py): SfM on a 40-frame 320x180 realistic video
+  # registers most frames but 7.6% of the path off the truth.
+  look: textured
 frames:
   every_n: 1
-  working_width: 240
+  working_width: 320
   blur_rel_threshold: 0.35
   min_frames: 8
 sfm:

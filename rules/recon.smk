@@ -28,7 +28,7 @@ rule sfm:
     output:
         directory(f"{RECON}/sfm"),
     params:
-        **config["sfm"],
+        sfm=config["sfm"],
     log:
         f"{RESULTS}/logs/sfm/{{specimen}}_{{interval}}_{{side}}.log",
     benchmark:

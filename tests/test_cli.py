@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from conftest import BIN, REPO
@@ -52,3 +53,14 @@ def test_start_up_imports_no_heavy_library():
             "print(sorted(heavy & set(sys.modules)))")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert res.stdout.strip() == "[]"
+
+
+def test_closed_pipe_ends_quietly(tmp_path):
+    """`vict info ... | head` closes the pipe early: exit without a BrokenPipeError traceback."""
+    from vict.io import Markups, write_fcsv
+
+    path = tmp_path / "many.fcsv"
+    write_fcsv(Markups([f"p{i}" for i in range(20000)], np.zeros((20000, 3))), path)
+    proc = subprocess.run(f"{sys.executable} -m vict.cli info {path} | head -n 1", shell=True,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.stdout.strip() and "Traceback" not in proc.stderr and "BrokenPipe" not in proc.stderr

@@ -90,3 +90,45 @@ def test_rotation_error_and_backprojection():
     pts = backproject(d, np.array([[1.0, 0, 1.5], [0, 1.0, 1.0], [0, 0, 1]]), P)
     assert np.allclose(pts[:, 2], 4.0) and pts.shape == (6, 3)
     assert np.allclose(pts[0], [(0.5 - 1.5) * 4, (0.5 - 1.0) * 4, 4])
+
+
+def test_depth_against_points_fits_the_scale_and_finds_bad_frames():
+    from vict.qc import depth_against_points
+
+    # A wall at z = 10 (reference units) seen by 3 cameras looking along +z; the reconstruction's
+    # units are 4x smaller, and its third frame is 30% too far.
+    K = np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(-6, 6, 4000), rng.uniform(-4, 4, 4000), np.full(4000, 10.0)])
+    poses = np.tile(np.eye(4), (3, 1, 1))
+    poses[:, 0, 3] = [0.0, -0.5, 0.5]
+    depth = np.full((3, 48, 64), 10.0 / 4)
+    depth[2] *= 1.3
+    depth[0, :, :8] = np.nan  # invalid pixels are skipped
+    out = depth_against_points(depth, K, poses, pts)
+    assert out["scale"] == pytest.approx(4.0)
+    assert out["per_frame"][0] == pytest.approx(0.0, abs=1e-9) and out["per_frame"][1] == pytest.approx(0.0, abs=1e-9)
+    assert out["per_frame"][2] == pytest.approx(0.3, rel=1e-6)
+    assert out["usable_fraction"] == pytest.approx(2 / 3)
+    assert out["median_rel_error"] == pytest.approx(0.0, abs=1e-9)
+    # Points hidden behind the wall (z = 14, same pixels) are not compared: the nearest per cell wins.
+    hidden = pts.copy()
+    hidden[:, 2] = 14.0
+    again = depth_against_points(depth, K, poses, np.concatenate([pts, hidden]))
+    assert again["scale"] == pytest.approx(4.0) and again["per_frame"][0] == pytest.approx(0.0, abs=1e-9)
+    with pytest.raises(ValueError, match="reference poses"):
+        depth_against_points(depth, K, poses[:2], pts)
+
+
+def test_resample_depth_to_the_working_grid():
+    from vict.qc import resample_depth
+
+    truth = np.arange(2 * 4 * 6, dtype=np.float32).reshape(2, 4, 6)
+    half = resample_depth(truth, (2, 3))
+    assert half.shape == (2, 2, 3)
+    assert half[0, 0, 0] == pytest.approx(np.median([0, 1, 6, 7]))
+    truth[0, :2, :2] = np.inf  # beyond the field stop: inf where the whole block is beyond it
+    assert np.isinf(resample_depth(truth, (2, 3))[0, 0, 0])
+    assert resample_depth(truth, (4, 4)) is None  # another aspect ratio
+    third = resample_depth(np.ones((1, 9, 12), np.float32), (6, 8))  # 1.5x: the pixel under each centre
+    assert third.shape == (1, 6, 8) and np.all(third == 1)

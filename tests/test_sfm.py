@@ -25,16 +25,20 @@ def _write_frames(frames, folder):
 def video():
     tube = tube_cavity(spacing_mm=0.5, seed=0)
     return render_video(tube.air_fraction, tube.origin_lps, tube.spacing_mm, tube.waypoints_lps[:4],
-                        tube.targets_lps, width=160, height=120, n_frames=25, seed=0, texture_seed=0)
+                        tube.targets_lps, width=160, height=120, n_frames=25, seed=0, texture_seed=0, look="textured")
 
 
-def test_sfm_recovers_the_rendered_camera_path(video, tmp_path):
+@pytest.mark.parametrize("features", ["flow", "sift"])
+def test_sfm_recovers_the_rendered_camera_path(video, tmp_path, features):
     _write_frames(video.frames, tmp_path / "frames")
     K = video.K
     intrinsics = {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "width": 160, "height": 120,
                   "dist": [0, 0, 0, 0]}
     out = tmp_path / "sfm"
-    report = run_sfm(tmp_path / "frames", out, intrinsics=intrinsics, seed=0)
+    report = run_sfm(tmp_path / "frames", out, intrinsics=intrinsics, seed=0, features=features)
+    assert report["features"] == features and report["camera"] == "given"
+    assert set(report["stage_s"]) == ({"tracks", "verification", "mapping"} if features == "flow"
+                                      else {"features_and_matching", "mapping"})
 
     assert report["total"] == 25
     assert report["registered"] >= 23
@@ -104,3 +108,39 @@ def test_umeyama_recovers_a_similarity():
     assert np.linalg.det(R_m) == pytest.approx(1.0) and res.max() > 0.1
     with pytest.raises(ValueError, match="collinear"):
         umeyama(np.outer(np.arange(4), [1, 2, 3]), np.outer(np.arange(4), [3, 2, 1]))
+
+
+def test_flow_sfm_is_reproducible(video, tmp_path):
+    _write_frames(video.frames[:12], tmp_path / "frames")
+    a = run_sfm(tmp_path / "frames", tmp_path / "a", seed=0)
+    b = run_sfm(tmp_path / "frames", tmp_path / "b", seed=0)
+    assert a["camera"] == "estimated" and a["camera_model"] == "SIMPLE_RADIAL"
+    assert (tmp_path / "a" / "cameras.json").read_bytes() == (tmp_path / "b" / "cameras.json").read_bytes()
+    assert json.loads((tmp_path / "a" / "sfm_report.json").read_text())["camera"] == "estimated"
+
+
+@pytest.mark.parametrize("content, message", [
+    ('{"f_x": 100, "fy": 100, "cx": 80, "cy": 60, "width": 160, "height": 120}',
+     r"intrinsics\.json: intrinsics lack fx \(it has unknown key\(s\) f_x\)"),
+    ('{"fx": -1, "fy": 100, "cx": 80, "cy": 60, "width": 160, "height": 120}', r"key 'fx' must be a positive number"),
+    ('{"fx": 100, "fy": 100, "cx": 80, "cy": 60, "width": 160, "height": 120, "dist": [0, 0]}',
+     r"key 'dist' must be four numbers"),
+    ("{fx: 1}", r"intrinsics\.json: cannot read intrinsics"),
+])
+def test_intrinsics_file_errors_name_the_file_and_key(tmp_path, content, message):
+    from vict.recon.sfm import read_intrinsics
+
+    path = tmp_path / "intrinsics.json"
+    path.write_text(content)
+    with pytest.raises(VictError, match=message):
+        read_intrinsics(path)
+
+
+def test_sfm_config_rejects_unknown_options():
+    from vict.recon.sfm import SfmConfig
+
+    with pytest.raises(VictError, match="unknown SfM option"):
+        SfmConfig.from_options(featurez="flow")
+    with pytest.raises(ValueError, match="features must be"):
+        SfmConfig(features="orb")
+    assert SfmConfig.from_options(pair_gaps=[1, 2], max_features=None).pair_gaps == (1, 2)

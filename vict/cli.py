@@ -45,7 +45,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from vict.simulate.specimen import simulate_specimen
 
     summary = simulate_specimen(args.out, seed=args.seed, preset=args.preset, specimen_id=args.id,
-                                workers=args.workers)
+                                workers=args.workers, look=args.look)
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -53,8 +53,15 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_sfm(args: argparse.Namespace) -> int:
     from vict.recon.sfm import run_sfm_on_frames
 
-    _print_json(run_sfm_on_frames(args.frames, args.out, intrinsics_path=args.intrinsics, matching=args.matching))
+    _print_json(run_sfm_on_frames(args.frames, args.out, intrinsics_path=args.intrinsics, features=args.features,
+                                  matching=args.matching, max_features=args.max_features,
+                                  min_registered_fraction=args.min_registered_fraction))
     return 0
+
+
+def _width(text: str) -> int | str:
+    """argparse type of --width: a pixel count or ``auto``."""
+    return text if text == "auto" else int(text)
 
 
 def _print_json(obj) -> None:
@@ -146,7 +153,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", metavar="OUT", help="folder to create (replaced atomically when complete)")
     p.add_argument("--seed", type=int, default=0, help="seed of anatomy, surgery and video (default 0)")
     p.add_argument("--preset", default="default", choices=["default", "tiny"],
-                   help="size: default (0.5 mm CT, 320x240 video) or tiny (1 mm, 240x180; for tests)")
+                   help="size: default (0.5 mm CT, 1280x720 video) or tiny (1 mm, 320x180; for tests)")
+    p.add_argument("--look", default=None, choices=["realistic", "textured"],
+                   help="video appearance: realistic (field stop, sparse vessels, auto-exposure, motion blur, "
+                        "noise; as hard as real endoscopy) or textured (the earlier dense full-frame texture); "
+                        "default: the preset's (realistic)")
     p.add_argument("--id", default=None, help="specimen id written into the DICOM identity (default: OUT's name)")
     p.add_argument("--workers", type=int, default=2, help="processes that render the videos (default 2)")
 
@@ -155,13 +166,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", metavar="OUT")
     p.add_argument("--intrinsics", metavar="FILE",
                    help="intrinsics.json of the source video (fx, fy, cx, cy, width, height, dist); scaled to the frames")
-    p.add_argument("--matching", choices=["sequential", "exhaustive"], default="sequential")
+    from vict.recon.sfm import SfmConfig
+
+    sfm_defaults = SfmConfig()
+    p.add_argument("--features", choices=["flow", "sift"], default=sfm_defaults.features,
+                   help="flow: optical-flow tracks (low-texture mucosa, real video); sift: COLMAP's SIFT "
+                        f"(default {sfm_defaults.features}, as the study)")
+    p.add_argument("--matching", choices=["sequential", "exhaustive"], default=sfm_defaults.matching,
+                   help=f"SIFT pairs: video neighbours or all pairs (default {sfm_defaults.matching})")
+    p.add_argument("--max-features", type=int, default=sfm_defaults.max_features,
+                   help=f"flow: corners tracked a frame (default {sfm_defaults.max_features})")
+    p.add_argument("--min-registered-fraction", type=float, default=sfm_defaults.min_registered_fraction,
+                   help=f"fail below this fraction of registered frames (default {sfm_defaults.min_registered_fraction})")
 
     p = _add(sub, "frames", _cmd_frames, "keep sharp frames of a video (or image folder), mask highlights and border")
     p.add_argument("source", metavar="VIDEO_OR_DIR")
     p.add_argument("out", metavar="OUT", help="folder for images/, masks/ and frames.json")
     p.add_argument("--every-n", type=int, default=1, help="keep every n-th frame (default 1)")
-    p.add_argument("--width", type=int, default=320, help="working width in pixels; never upscaled (default 320)")
+    p.add_argument("--width", type=_width, default="auto",
+                   help="working width in pixels, never upscaled; auto = the source's up to 640 (default auto)")
     p.add_argument("--blur", type=float, default=0.35,
                    help="drop frames sharper than this fraction of the median sharpness only (default 0.35)")
     p.add_argument("--min-frames", type=int, default=8, help="fewest frames to keep (default 8)")
@@ -246,6 +269,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         sys.stderr.write("vict: interrupted\n")
         return 130
+    except BrokenPipeError:
+        # The reader (`vict info ... | head`) went away: nothing more to say, and flushing the
+        # rest at exit would raise again, so stdout is pointed at the null device.
+        import os
+
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ import numpy as np
 from vict.errors import VictError
 from vict.geometry import backproject, camera_centres, similarity_align
 
-__all__ = ["recon_qc", "recon_qc_files", "rotation_errors_deg"]
+__all__ = ["recon_qc", "recon_qc_files", "rotation_errors_deg", "depth_against_points", "resample_depth"]
 
 
 def rotation_errors_deg(R_est: np.ndarray, R_true: np.ndarray, R_align: np.ndarray) -> np.ndarray:
@@ -45,6 +45,27 @@ def rotation_errors_deg(R_est: np.ndarray, R_true: np.ndarray, R_align: np.ndarr
     rel = np.einsum("nij,kj,nlk->nil", R_est, R_align, R_true)  # (R_est R_align^T) R_true^T
     cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
     return np.degrees(np.arccos(cos))
+
+
+def resample_depth(truth: np.ndarray, shape: tuple[int, int]) -> np.ndarray | None:
+    """[N, H, W] true z-depth brought to the depth maps' [h, w] grid (same field of view).
+
+    When the video is an integer multiple f of the working frames, each working pixel covers an
+    f x f block of video pixels and gets the block's median (depth edges stay sharp, an inf from
+    beyond the field stop wins only where most of the block is beyond it). Otherwise each
+    working pixel takes the video pixel under its centre. None when the aspect ratios differ.
+    """
+    n, H, W = truth.shape
+    h, w = shape
+    if abs(H / W - h / w) > 0.02:
+        return None
+    if H % h == 0 and W % w == 0 and H // h == W // w:
+        f = H // h
+        blocks = truth.reshape(n, h, f, w, f).transpose(0, 1, 3, 2, 4).reshape(n, h, w, f * f)
+        return np.median(blocks, axis=-1).astype(truth.dtype)
+    rows = np.minimum(((np.arange(h) + 0.5) * H / h).astype(int), H - 1)
+    cols = np.minimum(((np.arange(w) + 0.5) * W / w).astype(int), W - 1)
+    return truth[:, rows][:, :, cols]
 
 
 def _stem(name: str) -> str:
@@ -85,7 +106,8 @@ def recon_qc(sfm_dir: str | os.PathLike, nerf_dir: str | os.PathLike, fuse_dir: 
         Optional: the register stage's folder (rec_to_ct.json) and the pCT landmarks
         (landmarks_ct.fcsv) for the registration's true errors.
     surface_step
-        Pixel stride of the true depth maps sampled for the true visible surface.
+        Pixel stride, in pixels of a 320-wide frame, of the true depth maps sampled for the true
+        visible surface.
     """
     import trimesh
     from scipy.spatial import cKDTree
@@ -137,7 +159,9 @@ def recon_qc(sfm_dir: str | os.PathLike, nerf_dir: str | os.PathLike, fuse_dir: 
     truth = td[ti]
     depth_report: dict[str, Any] = {"frames": len(idx)}
     if truth.shape[1:] != maps["depth"].shape[1:]:
-        depth_report["note"] = f"depth maps {maps['depth'].shape[1:]} vs truth {truth.shape[1:]}: not compared"
+        truth = resample_depth(truth, maps["depth"].shape[1:])
+    if truth is None:
+        depth_report["note"] = f"depth maps {maps['depth'].shape[1:]} vs truth {td.shape[1:]}: not compared"
     else:
         mask = valid[ei].astype(bool) if valid is not None else np.ones(truth.shape, bool)
         mask &= np.isfinite(truth)
@@ -160,7 +184,9 @@ def recon_qc(sfm_dir: str | os.PathLike, nerf_dir: str | os.PathLike, fuse_dir: 
         mesh = trimesh.load(stl, force="mesh")
         v = np.asarray(mesh.vertices, float) * s @ R.T + t
         K = np.asarray(true["K"], float)
-        pts = np.concatenate([backproject(truth_depth["depth_mm"][j], K, true_by[n], step=surface_step)
+        # The stride is in pixels of a 320-wide frame, so the truth sampled is the same at any video size.
+        step = max(1, round(surface_step * td.shape[2] / 320))
+        pts = np.concatenate([backproject(truth_depth["depth_mm"][j], K, true_by[n], step=step)
                               for n, j in tdepth.items() if n in true_by])
         d_acc, _ = cKDTree(pts).query(v)
         d_com, _ = cKDTree(v).query(pts)
@@ -210,3 +236,76 @@ def recon_qc_files(out_json: str | os.PathLike, *args: Any, **kwargs: Any) -> di
     with atomic_file(out_json) as tmp:
         Path(tmp).write_text(json.dumps(report, indent=2))
     return report
+
+
+def depth_against_points(depth: np.ndarray, K: np.ndarray, cam_from_world_ref: np.ndarray, points_ref: np.ndarray,
+                         *, cell_px: int = 8, usable_rel_error: float = 0.1, min_points: int = 20
+                         ) -> dict[str, Any]:
+    """Depth maps of a reconstruction against a reference's sparse points, after one scale fit.
+
+    Where a real video has no CT, a published SfM is the reference: its points, projected with
+    its own poses into each frame, give a z-depth at some pixels; the same pixels of the
+    reconstruction's depth map see the same surface, in other units. One global scale
+    ``s = median(z_ref / z_rec)`` maps the reconstruction's units onto the reference's.
+
+    Parameters
+    ----------
+    depth
+        [N, H, W] z-depth of the reconstruction (NaN where invalid), frames in the order of
+        ``cam_from_world_ref``.
+    K
+        3x3 intrinsics of the depth maps' pixel grid (pixel centres at u + 0.5).
+    cam_from_world_ref
+        [N, 4, 4] the reference's poses of the same frames.
+    points_ref
+        [P, 3] the reference's sparse points, in its world frame.
+    cell_px
+        The nearest reference point in each ``cell_px`` square of a frame is kept: points further
+        behind it are most likely hidden from that view.
+    usable_rel_error, min_points
+        A frame's depth map is usable when the median relative error of its at least ``min_points``
+        compared points is at most ``usable_rel_error``.
+
+    Returns
+    -------
+    dict
+        ``scale``, ``median_rel_error``, ``p90_rel_error`` (over all compared points),
+        ``usable_fraction`` (of frames), ``compared_points``, ``frames``, ``per_frame`` (median
+        relative error of each frame, None with fewer than ``min_points`` points).
+    """
+    depth = np.asarray(depth, float)
+    n, h, w = depth.shape
+    if len(cam_from_world_ref) != n:
+        raise ValueError(f"{n} depth maps but {len(cam_from_world_ref)} reference poses")
+    z_ref_all, z_rec_all, frame_of = [], [], []
+    pts = np.asarray(points_ref, float)
+    for i in range(n):
+        cam = pts @ cam_from_world_ref[i, :3, :3].T + cam_from_world_ref[i, :3, 3]
+        cam = cam[cam[:, 2] > 0]
+        uv = cam @ np.asarray(K, float).T
+        col, row = np.floor(uv[:, 0] / uv[:, 2]).astype(np.int64), np.floor(uv[:, 1] / uv[:, 2]).astype(np.int64)
+        ok = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        col, row, z = col[ok], row[ok], cam[ok, 2]
+        cell = (row // cell_px) * (w // cell_px + 1) + col // cell_px
+        order = np.lexsort((z, cell))  # nearest point first in every cell
+        first = np.ones(len(order), bool)
+        first[1:] = cell[order][1:] != cell[order][:-1]
+        keep = order[first]
+        z_rec = depth[i, row[keep], col[keep]]
+        good = np.isfinite(z_rec) & (z_rec > 0)
+        z_ref_all.append(z[keep][good])
+        z_rec_all.append(z_rec[good])
+        frame_of.append(np.full(int(good.sum()), i))
+    z_ref, z_rec, frame_of = (np.concatenate(a) for a in (z_ref_all, z_rec_all, frame_of))
+    if len(z_ref) == 0:
+        raise ValueError("no reference point falls on a valid depth pixel")
+    scale = float(np.median(z_ref / z_rec))
+    rel = np.abs(scale * z_rec - z_ref) / z_ref
+    per_frame = []
+    for i in range(n):
+        r = rel[frame_of == i]
+        per_frame.append(float(np.median(r)) if len(r) >= min_points else None)
+    usable = [p is not None and p <= usable_rel_error for p in per_frame]
+    return {"scale": scale, "median_rel_error": float(np.median(rel)), "p90_rel_error": float(np.percentile(rel, 90)),
+            "usable_fraction": float(np.mean(usable)), "compared_points": int(len(rel)), "frames": n,
+            "per_frame": per_frame}

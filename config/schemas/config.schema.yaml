@@ -38,13 +38,22 @@ properties:
         type: string
         enum: [default, tiny]
         default: default
+      look:
+        type: string
+        enum: [realistic, textured]
+        default: realistic
+        description: appearance of the synthetic videos (vict.simulate.endoscopy.render_video)
   frames:
     type: object
     additionalProperties: false
     default: {}
     properties:
       every_n: {type: integer, minimum: 1, default: 1}
-      working_width: {type: integer, minimum: 32, default: 320}
+      working_width:
+        oneOf:
+          - {type: integer, minimum: 32}
+          - {type: string, enum: [auto]}
+        default: auto
       blur_rel_threshold: {type: number, minimum: 0, maximum: 1, default: 0.35}
       min_frames: {type: integer, minimum: 3, default: 8}
   sfm:
@@ -52,8 +61,11 @@ properties:
     additionalProperties: false
     default: {}
     properties:
+      features: {type: string, enum: [flow, sift], default: flow}
       matching: {type: string, enum: [sequential, exhaustive], default: sequential}
       min_registered_fraction: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
+      max_features: {type: [integer, "null"], minimum: 50, default: null}
+      pair_gaps: {type: [array, "null"], items: {type: integer, minimum: 1}, minItems: 1, default: null}
   nerf:
     type: object
     additionalProperties: false

@@ -47,9 +47,14 @@ import numpy as np
 from vict.errors import VictError
 from vict.fsutil import atomic_dir
 
-__all__ = ["extract_frames", "scale_intrinsics", "IMAGE_SUFFIXES"]
+__all__ = ["extract_frames", "scale_intrinsics", "IMAGE_SUFFIXES", "AUTO_MAX_WIDTH"]
 
 log = logging.getLogger(__name__)
+
+#: ``working_width="auto"``: the source's width, but at most this. On real sinus endoscopy
+#: (960x540, jhu_sinus_seq01) optical-flow SfM at 640 px put the cameras 1-2% of the path from the
+#: published trajectory, at 480 px 3.5% (max 26%); at 320 px SIFT registered 7 of 92 frames.
+AUTO_MAX_WIDTH = 640
 
 #: Image files read from a frame folder (case-insensitive).
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
@@ -225,7 +230,7 @@ def _sharpness(gray: np.ndarray, valid: np.ndarray) -> float:
 
 
 def extract_frames(source: str | os.PathLike, out_dir: str | os.PathLike, *, every_n: int = 1,
-                   working_width: int = 320, blur_rel_threshold: float = 0.35, specular_threshold: float = 0.94,
+                   working_width: int | str = "auto", blur_rel_threshold: float = 0.35, specular_threshold: float = 0.94,
                    specular_max_saturation: float = 0.25, specular_dilate_px: int = 2,
                    border_threshold: float = 0.08, border_margin_px: int = 2, min_frames: int = 8,
                    max_frames: int | None = None) -> dict:
@@ -242,6 +247,8 @@ def extract_frames(source: str | os.PathLike, out_dir: str | os.PathLike, *, eve
         Keep source frames whose index is a multiple of ``every_n``.
     working_width
         Width of the written frames; aspect is kept, frames narrower are not upscaled.
+        ``"auto"``: the source's width up to :data:`AUTO_MAX_WIDTH` (so a 1080p video is
+        worked at 640 x 360, not cut to 320).
     blur_rel_threshold
         A frame is blurred when its sharpness < this x the median sharpness of the
         every-n-th frames.
@@ -281,8 +288,10 @@ def extract_frames(source: str | os.PathLike, out_dir: str | os.PathLike, *, eve
     src = Path(source)
     if every_n < 1:
         raise VictError(f"every_n must be >= 1, got {every_n}")
-    if working_width < 8:
-        raise VictError(f"working_width must be >= 8 pixels, got {working_width}")
+    if working_width == "auto":
+        working_width = AUTO_MAX_WIDTH
+    elif isinstance(working_width, str) or working_width < 8:
+        raise VictError(f"working_width must be 'auto' or >= 8 pixels, got {working_width!r}")
     if max_frames is not None and max_frames < 1:
         raise VictError(f"max_frames must be >= 1 or None, got {max_frames}")
     if not src.exists():

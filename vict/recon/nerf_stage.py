@@ -8,7 +8,7 @@ each training view gets a virtual-stereo depth map (:mod:`vict.recon.stereo`) at
 grows by ``baseline_growth`` per round, and the next round trains with the depth term on.
 The stage's depth maps are the field's (dense) depth after the last round; ``depth_nerf`` keeps
 round 0's and ``depth_stereo`` the last stereo maps, so the refinement can be judged.
-Training and rendering run at ``image_scale`` of the frames' resolution (K scaled to match);
+Training and rendering run at ``render_width`` (or ``image_scale`` of the frames' resolution; K scaled to match);
 every map in depth.npz is written at the frames' resolution (nearest-neighbour upsampling).
 
 Inputs: FRAMES/images/<name>.png (RGB), optional FRAMES/masks/<name>.png (255 = valid), and
@@ -108,8 +108,13 @@ class NerfConfig:
     """torch.compile the field. Off by default: on 2 shared CPU cores it was not faster (see the bench)
     and its first step costs about a minute."""
     image_scale: float = 0.25
-    """Train and render at this fraction of the frames' resolution (K scaled to match); the depth
-    maps are written at the frames' resolution (nearest-neighbour upsampling)."""
+    """Train and render at this fraction of the frames' resolution (K scaled to match) when
+    ``render_width`` is None; the depth maps are written at the frames' resolution
+    (nearest-neighbour upsampling)."""
+    render_width: int | None = 80
+    """Train and render at this width (aspect kept, never above the frames'), whatever the frames'
+    size: the stage's time goes with the render size, and the frames stage now works 16:9 video
+    at 640 x 360 for the SfM's sake (80 x 45 here, as the 80 x 60 of the earlier 320 x 240 frames)."""
     stereo_every: int = 2
     """Virtual-stereo depth for every k-th training view only (the others train on colour alone)."""
     max_depth_spread: float = float("inf")
@@ -297,6 +302,8 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     cfg = config or NerfConfig()
     if not 0.0 < cfg.image_scale <= 1.0:
         raise ValueError(f"image_scale must be in (0, 1], got {cfg.image_scale}")
+    if cfg.render_width is not None and cfg.render_width < 8:
+        raise ValueError(f"render_width must be >= 8 or None, got {cfg.render_width}")
     t_start = time.perf_counter()
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
@@ -306,7 +313,8 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     n, h_full, w_full = images_full.shape[:3]
     if truth_depth is not None and np.shape(truth_depth) != (n, h_full, w_full):
         raise ValueError(f"truth_depth must be [N, H, W] = {(n, h_full, w_full)}, got {np.shape(truth_depth)}")
-    w, h = max(int(round(w_full * cfg.image_scale)), 8), max(int(round(h_full * cfg.image_scale)), 8)
+    scale = cfg.image_scale if cfg.render_width is None else min(1.0, cfg.render_width / w_full)
+    w, h = max(int(round(w_full * scale)), 8), max(int(round(h_full * scale)), 8)
     # Pixel coordinates (corner at 0, centres at u + 0.5) scale with the image: K' = diag(sx, sy, 1) K.
     K = np.diag([w / w_full, h / h_full, 1.0]) @ K_full
     if (w, h) == (w_full, h_full):

@@ -1,10 +1,26 @@
 """Structure from motion on endoscopic frames with COLMAP (pycolmap 4.x).
 
-SIFT features on the CPU, sequential matching (video: each frame against its next
-neighbours, the default) or exhaustive matching, then COLMAP's incremental mapper. With
-known intrinsics the camera is fixed (PINHOLE when there is no distortion, else OPENCV)
-and bundle adjustment does not refine it; without them one SIMPLE_RADIAL camera is
-shared by all frames and refined.
+Two front ends feed COLMAP's incremental mapper:
+
+- ``features="flow"`` (the default): corners followed from frame to frame by forward-backward
+  checked optical flow on contrast-equalised frames (:mod:`vict.recon.tracks`), imported into
+  COLMAP's database as keypoints and matches between frames 1, 2, 3, 5 and 8 apart, then
+  geometrically verified by COLMAP. On real sinus endoscopy (jhu_sinus_seq01, 381 frames at
+  640 x 360) this registered 381 of 381 frames with camera centres 0.65% of the path from the
+  published trajectory, where SIFT registered 110 (``python bench/bench_sfm_real.py``).
+- ``features="sift"``: COLMAP's SIFT on the CPU with sequential (video) or exhaustive matching,
+  as COLMAP's own pipeline does; it needs textured tissue.
+
+With known intrinsics the camera is fixed (PINHOLE when there is no distortion, else OPENCV)
+and bundle adjustment does not refine it; without them one SIMPLE_RADIAL camera is shared by
+all frames and refined, and the report says ``"camera": "estimated"``. Global bundle
+adjustment runs when the model has grown by ``ba_global_ratio`` (COLMAP: 1.1) and refines once
+(COLMAP: five times): on the real sequence that cut the mapper from over 10 minutes to 2 with
+the same registered frames.
+
+Everything runs on one thread with seeded RANSAC: on two threads COLMAP gave a different model
+from run to run (test study: 1,743, 1,681 and 1,686 points in three runs), and the study must
+reproduce bit for bit.
 
 Outputs, in ``out_dir`` (written to a temporary folder and renamed at the end, so a failed
 run leaves nothing behind):
@@ -27,6 +43,7 @@ import math
 import os
 import tempfile
 import time
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Literal
 
@@ -35,16 +52,69 @@ import numpy as np
 from vict.errors import VictError
 from vict.fsutil import atomic_dir
 
-__all__ = ["run_sfm", "run_sfm_on_frames", "IMAGE_SUFFIXES"]
+__all__ = ["SfmConfig", "run_sfm", "run_sfm_on_frames", "read_intrinsics", "INTRINSICS_KEYS", "IMAGE_SUFFIXES"]
 
 log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 
 
+
+@dataclass(frozen=True)
+class SfmConfig:
+    """Settings of :func:`run_sfm`; the study's config key ``sfm`` and ``vict sfm`` set the same fields."""
+
+    features: Literal["flow", "sift"] = "flow"
+    """Optical-flow tracks (low-texture mucosa, real endoscopy) or COLMAP's SIFT."""
+    matching: Literal["sequential", "exhaustive"] = "sequential"
+    """SIFT only: each frame against its next neighbours (video) or all pairs (slow)."""
+    pair_gaps: tuple[int, ...] = (1, 2, 3, 5, 8)
+    """Flow only: frames this many apart are matched through their shared tracks."""
+    max_features: int = 500
+    """Flow only: corners tracked a frame. 500 registered all 381 real frames at 0.65% of the path;
+    1,200 was no more accurate and tripled bundle adjustment's time."""
+    clahe_clip: float = 2.0
+    """Flow only: CLAHE clip limit before tracking (0 = off)."""
+    fb_max_px: float = 0.7
+    """Flow only: largest forward-backward round-trip error of a tracked point."""
+    min_registered_fraction: float = 0.5
+    """Fail unless at least this fraction of the frames is registered."""
+    max_image_size: int | None = None
+    """SIFT only: downscale frames for extraction to at most this many pixels on the long side."""
+    ba_global_ratio: float = 1.4
+    """Global bundle adjustment when the registered frames or points grew by this factor."""
+    ba_global_max_iterations: int = 20
+    """Iterations of each global bundle adjustment."""
+    seed: int = 0
+    """Seeds RANSAC and the mapper."""
+
+    def __post_init__(self) -> None:
+        if self.features not in ("flow", "sift"):
+            raise ValueError(f"features must be 'flow' or 'sift', got {self.features!r}")
+        if self.matching not in ("sequential", "exhaustive"):
+            raise ValueError(f"matching must be 'sequential' or 'exhaustive', got {self.matching!r}")
+        if not 0.0 <= self.min_registered_fraction <= 1.0:
+            raise ValueError(f"min_registered_fraction must be in [0, 1], got {self.min_registered_fraction}")
+        if not self.pair_gaps or min(self.pair_gaps) < 1:
+            raise ValueError(f"pair_gaps must be positive frame gaps, got {self.pair_gaps}")
+        if self.ba_global_ratio <= 1.0:
+            raise ValueError(f"ba_global_ratio must be > 1, got {self.ba_global_ratio}")
+
+    @classmethod
+    def from_options(cls, **options) -> SfmConfig:
+        """A config from keyword options (config.yaml's ``sfm`` block); None keeps the default."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise VictError(f"unknown SfM option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        values = {k: v for k, v in options.items() if v is not None}
+        if "pair_gaps" in values:
+            values["pair_gaps"] = tuple(int(g) for g in values["pair_gaps"])
+        return replace(cls(), **values)
+
+
 def run_sfm(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *, intrinsics: dict | None = None,
-            matching: Literal["sequential", "exhaustive"] = "sequential", min_registered_fraction: float = 0.5,
-            max_image_size: int | None = None, seed: int = 0, num_threads: int = 2) -> dict:
+            mask_dir: str | os.PathLike | None = None, config: SfmConfig | None = None, **options) -> dict:
     """Reconstruct camera poses and sparse points from the frames in ``image_dir``.
 
     Parameters
@@ -56,28 +126,19 @@ def run_sfm(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *, intrins
     intrinsics
         Optional known camera: ``{"fx", "fy", "cx", "cy", "width", "height", "dist": [k1, k2, p1, p2]}``
         (pixel centres at u + 0.5). Its width and height must match the frames.
-    matching
-        ``"sequential"`` for video (each frame against the next 10, quadratic overlap);
-        ``"exhaustive"`` for unordered images (all pairs; slow beyond a few hundred).
-    min_registered_fraction
-        Fail unless at least this fraction of the frames is registered.
-    max_image_size
-        Downscale frames for feature extraction to at most this many pixels on the long
-        side (keypoints are reported at full resolution); None keeps full size.
-    seed
-        Seeds COLMAP's RANSAC and mapper.
-    num_threads
-        Ignored: extraction, matching and mapping all run on one thread. With two, COLMAP gave a
-        different model from run to run (test study: 1,743, 1,681 and 1,686 points in three runs;
-        with matching and mapping alone on one thread the reprojection error still differed in the
-        7th digit, enough to change the NeRF downstream), and the study must reproduce bit for bit.
+    mask_dir
+        Optional folder of masks named as the frames (PNG, 255 = tissue): flow tracks stay inside.
+    config
+        Settings (:class:`SfmConfig`); ``options`` override single fields of it.
 
     Returns
     -------
     dict
         ``registered``, ``total``, ``fraction``, ``mean_reprojection_error_px``,
         ``mean_keypoints_per_frame``, ``points3D``, ``mean_track_length``, ``camera_model``,
-        ``matching``, ``num_reconstructions``, ``unregistered`` (names), ``wall_s``.
+        ``camera`` (``"given"`` or ``"estimated"``), ``features``, ``matching``,
+        ``num_reconstructions``, ``unregistered`` (names), ``wall_s``, ``stage_s`` (seconds of
+        features, matching and mapping), ``settings``.
 
     Raises
     ------
@@ -86,6 +147,7 @@ def run_sfm(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *, intrins
     """
     import pycolmap
 
+    cfg = replace(config or SfmConfig(), **options) if options else (config or SfmConfig())
     start = time.perf_counter()
     image_dir = Path(image_dir)
     if not image_dir.is_dir():
@@ -94,119 +156,217 @@ def run_sfm(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *, intrins
     if len(names) < 2:
         raise VictError(f"{image_dir}: found {len(names)} image(s) ({', '.join(IMAGE_SUFFIXES)}); "
                         "SfM needs a sequence of frames: run `vict frames VIDEO OUT` first")
-    if matching not in ("sequential", "exhaustive"):
-        raise ValueError(f"matching must be 'sequential' or 'exhaustive', got {matching!r}")
-    if not 0.0 <= min_registered_fraction <= 1.0:
-        raise ValueError(f"min_registered_fraction must be in [0, 1], got {min_registered_fraction}")
     width, height = _image_size(image_dir / names[0])
     camera_model, camera_params = _camera_from_intrinsics(intrinsics, width, height, image_dir / names[0])
+    if camera_params is None:
+        log.warning("%s: no intrinsics given; COLMAP estimates one %s camera for all frames (give the "
+                    "video's intrinsics.json for a fixed, calibrated camera)", image_dir, camera_model)
 
-    pycolmap.set_random_seed(seed)
+    pycolmap.set_random_seed(cfg.seed)
     # COLMAP logs every registration step through glog at INFO; keep that for --debug runs.
     glog_level = pycolmap.logging.minloglevel
     pycolmap.logging.minloglevel = 0 if log.isEnabledFor(logging.DEBUG) else 1
     try:
-        report = _run(pycolmap, image_dir, out_dir, names, camera_model, camera_params, matching=matching,
-                      min_registered_fraction=min_registered_fraction, max_image_size=max_image_size, seed=seed,
-                      num_threads=num_threads, start=start)
+        with tempfile.TemporaryDirectory(prefix="vict-sfm-") as scratch, atomic_dir(out_dir) as tmp_out:
+            database = Path(scratch) / "database.db"
+            stage_s = {}
+            t0 = time.perf_counter()
+            if cfg.features == "flow":
+                stats = _flow_database(pycolmap, database, image_dir, names, camera_model, camera_params,
+                                       mask_dir=None if mask_dir is None else Path(mask_dir), cfg=cfg)
+                stage_s["tracks"] = round(time.perf_counter() - t0, 3)
+                t0 = time.perf_counter()
+                _verify(pycolmap, database, Path(scratch) / "pairs.txt", stats.pop("pairs"), cfg.seed)
+                stage_s["verification"] = round(time.perf_counter() - t0, 3)
+            else:
+                stats = _sift_database(pycolmap, database, image_dir, names, camera_model, camera_params, cfg=cfg)
+                stage_s["features_and_matching"] = round(time.perf_counter() - t0, 3)
+            t0 = time.perf_counter()
+            reconstructions = _map(pycolmap, database, image_dir, Path(scratch) / "sparse",
+                                   fixed_camera=camera_params is not None, cfg=cfg)
+            stage_s["mapping"] = round(time.perf_counter() - t0, 3)
+            report = _write_model(reconstructions, names, tmp_out, image_dir=image_dir, cfg=cfg, stats=stats)
+            report.update(camera="given" if camera_params is not None else "estimated", stage_s=stage_s,
+                          wall_s=round(time.perf_counter() - start, 3), settings=_settings(cfg))
+            (tmp_out / "sfm_report.json").write_text(json.dumps(report, indent=1))
     finally:
         pycolmap.logging.minloglevel = glog_level
-    log.info("SfM %s: registered %d of %d frames, %.2f px mean reprojection error, %d points, %.1f s",
-             image_dir, report["registered"], report["total"], report["mean_reprojection_error_px"],
+    if report["unregistered"]:
+        shown = report["unregistered"][:20]
+        log.warning("%s: %d frame(s) not registered: %s%s", image_dir, len(report["unregistered"]),
+                    ", ".join(shown), " ..." if len(report["unregistered"]) > len(shown) else "")
+    log.info("SfM %s (%s): registered %d of %d frames, %.2f px mean reprojection error, %d points, %.1f s",
+             image_dir, cfg.features, report["registered"], report["total"], report["mean_reprojection_error_px"],
              report["points3D"], report["wall_s"])
     return report
 
 
-def _run(pycolmap, image_dir: Path, out_dir, names: list[str], camera_model: str, camera_params, *, matching,
-         min_registered_fraction, max_image_size, seed, num_threads, start: float) -> dict:
-    """Extraction, matching and mapping in a scratch folder; the outputs into ``out_dir`` atomically."""
-    with tempfile.TemporaryDirectory(prefix="vict-sfm-") as scratch, atomic_dir(out_dir) as tmp_out:
-        database = Path(scratch) / "database.db"
-        reader = pycolmap.ImageReaderOptions()
-        reader.camera_model = camera_model
-        if camera_params is not None:
-            reader.camera_params = ",".join(f"{v:.10g}" for v in camera_params)
-        extraction = pycolmap.FeatureExtractionOptions()
-        extraction.num_threads = 1  # deterministic (see num_threads)
-        extraction.use_gpu = False
-        if max_image_size is not None:
-            extraction.max_image_size = int(max_image_size)
-        pycolmap.extract_features(database, image_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
-                                  reader_options=reader, extraction_options=extraction, device=pycolmap.Device.cpu)
+def _settings(cfg: SfmConfig) -> dict:
+    out = asdict(cfg)
+    out["pair_gaps"] = list(cfg.pair_gaps)
+    return out
 
-        match_opts = pycolmap.FeatureMatchingOptions()
-        match_opts.num_threads = 1  # deterministic (see num_threads)
-        match_opts.use_gpu = False
-        if matching == "sequential":
-            pairing = pycolmap.SequentialPairingOptions()
-            pairing.overlap = 10
-            pairing.quadratic_overlap = True
-            pairing.num_threads = 1
-            pycolmap.match_sequential(database, matching_options=match_opts, pairing_options=pairing,
-                                      device=pycolmap.Device.cpu)
-        else:
-            pycolmap.match_exhaustive(database, matching_options=match_opts, device=pycolmap.Device.cpu)
 
-        keypoints = _keypoints_per_image(pycolmap, database)
+def _reader_options(pycolmap, camera_model: str, camera_params):
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = camera_model
+    if camera_params is not None:
+        reader.camera_params = ",".join(f"{v:.10g}" for v in camera_params)
+    return reader
 
-        options = pycolmap.IncrementalPipelineOptions()
-        options.num_threads = 1
-        options.random_seed = seed
-        options.mapper.random_seed = seed
-        options.mapper.num_threads = 1
-        options.triangulation.random_seed = seed
-        if camera_params is not None:
-            # Known intrinsics stay fixed: no refinement in bundle adjustment or pose estimation.
-            options.ba_refine_focal_length = False
-            options.ba_refine_principal_point = False
-            options.ba_refine_extra_params = False
-            options.mapper.abs_pose_refine_focal_length = False
-            options.mapper.abs_pose_refine_extra_params = False
-        mapper_dir = Path(scratch) / "sparse"
-        mapper_dir.mkdir()
-        reconstructions = pycolmap.incremental_mapping(database, image_dir, mapper_dir, options=options)
 
-        rec = max(reconstructions.values(), key=lambda r: r.num_reg_images(), default=None)
-        registered = rec.num_reg_images() if rec is not None else 0
-        need = max(2, math.ceil(min_registered_fraction * len(names)))
-        if registered < need:
-            raise VictError(
-                f"{image_dir}: SfM registered {registered} of {len(names)} frames; need at least {need} "
-                f"(min_registered_fraction={min_registered_fraction}); mean {_mean(keypoints.values()):.0f} "
-                "SIFT keypoints a frame. Remedy: keep more overlapping frames (a smaller step in `vict frames`), "
-                "give the camera with --intrinsics, or check that the frames show sharp, textured tissue")
+def _flow_database(pycolmap, database: Path, image_dir: Path, names: list[str], camera_model: str, camera_params,
+                   *, mask_dir: Path | None, cfg: SfmConfig) -> dict:
+    """Optical-flow tracks of the frames written into a new COLMAP database as keypoints and matches."""
+    import cv2
 
-        sparse = tmp_out / "sparse"
-        sparse.mkdir()
-        rec.write(sparse)
-        camera = next(iter(rec.cameras.values()))
-        images = sorted((rec.image(i) for i in rec.reg_image_ids()), key=lambda im: im.name)
-        frames = []
-        for im in images:
-            T = np.eye(4)
-            T[:3, :] = im.cam_from_world().matrix()
-            frames.append({"name": im.name, "cam_from_world": T.tolist()})
-        cameras = {"width": int(camera.width), "height": int(camera.height),
-                   "K": np.asarray(camera.calibration_matrix()).tolist(), "units": "colmap",
-                   "camera_model": camera.model_name, "camera_params": [float(p) for p in camera.params],
-                   "frames": frames}
-        reg_names = {im.name for im in images}
-        report = {
-            "registered": registered,
-            "total": len(names),
-            "fraction": registered / len(names),
-            "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
-            "mean_keypoints_per_frame": _mean(keypoints.values()),
-            "points3D": int(rec.num_points3D()),
-            "mean_track_length": float(rec.compute_mean_track_length()),
-            "camera_model": camera.model_name,
-            "matching": matching,
-            "num_reconstructions": len(reconstructions),
-            "unregistered": [n for n in names if n not in reg_names],
-            "wall_s": round(time.perf_counter() - start, 3),
-        }
-        (tmp_out / "cameras.json").write_text(json.dumps(cameras, indent=1))
-        (tmp_out / "sfm_report.json").write_text(json.dumps(report, indent=1))
+    from vict.recon.tracks import TrackerConfig, pair_matches, track_features
+
+    images, masks = [], []
+    for name in names:
+        img = cv2.imread(str(image_dir / name), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise VictError(f"{image_dir / name}: cannot read this image; replace or remove it")
+        images.append(img)
+        mask = None
+        if mask_dir is not None:
+            path = mask_dir / f"{Path(name).stem}.png"
+            mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
+        masks.append(np.ones(img.shape, bool) if mask is None else mask > 127)
+    tracks = track_features(images, masks, config=TrackerConfig(max_features=cfg.max_features,
+                                                                clahe_clip=cfg.clahe_clip, fb_max_px=cfg.fb_max_px))
+    pycolmap.Database.open(database).close()  # import_images wants the file to exist
+    pycolmap.import_images(database, image_dir, camera_mode=pycolmap.CameraMode.SINGLE, image_names=names,
+                           options=_reader_options(pycolmap, camera_model, camera_params))
+    db = pycolmap.Database.open(database)
+    pairs = []
+    try:
+        ids = {im.name: im.image_id for im in db.read_all_images()}
+        for k, name in enumerate(names):
+            db.write_keypoints(ids[name], tracks.keypoints[k])
+        for i in range(len(names)):
+            for gap in cfg.pair_gaps:
+                j = i + gap
+                if j >= len(names):
+                    continue
+                matches = pair_matches(tracks, i, j)
+                if len(matches) >= _MIN_PAIR_MATCHES:
+                    db.write_matches(ids[names[i]], ids[names[j]], matches)
+                    pairs.append((names[i], names[j]))
+    finally:
+        db.close()
+    return {"keypoints": {n: len(k) for n, k in zip(names, tracks.keypoints)}, "pairs": pairs,
+            "tracks": tracks.num_tracks, "flow_track_length": round(tracks.mean_track_length(), 3)}
+
+
+#: Fewest shared tracks for a pair of frames to be matched (COLMAP's own verification minimum).
+_MIN_PAIR_MATCHES = 15
+
+
+def _verify(pycolmap, database: Path, pairs_path: Path, pairs: list[tuple[str, str]], seed: int) -> None:
+    """COLMAP's geometric verification (essential / fundamental / homography RANSAC) of the pairs."""
+    pairs_path.write_text("\n".join(f"{a} {b}" for a, b in pairs) + "\n")
+    options = pycolmap.TwoViewGeometryOptions()
+    options.ransac.random_seed = seed
+    options.ransac.num_threads = 1
+    pycolmap.verify_matches(database, pairs_path, options)
+
+
+def _sift_database(pycolmap, database: Path, image_dir: Path, names: list[str], camera_model: str, camera_params,
+                   *, cfg: SfmConfig) -> dict:
+    """COLMAP's SIFT extraction and matching into a new database."""
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.num_threads = 1  # deterministic (module docstring)
+    extraction.use_gpu = False
+    if cfg.max_image_size is not None:
+        extraction.max_image_size = int(cfg.max_image_size)
+    pycolmap.extract_features(database, image_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
+                              reader_options=_reader_options(pycolmap, camera_model, camera_params),
+                              extraction_options=extraction, device=pycolmap.Device.cpu)
+    match_opts = pycolmap.FeatureMatchingOptions()
+    match_opts.num_threads = 1
+    match_opts.use_gpu = False
+    if cfg.matching == "sequential":
+        pairing = pycolmap.SequentialPairingOptions()
+        pairing.overlap = 10
+        pairing.quadratic_overlap = True
+        pairing.num_threads = 1
+        pycolmap.match_sequential(database, matching_options=match_opts, pairing_options=pairing,
+                                  device=pycolmap.Device.cpu)
+    else:
+        pycolmap.match_exhaustive(database, matching_options=match_opts, device=pycolmap.Device.cpu)
+    return {"keypoints": _keypoints_per_image(pycolmap, database)}
+
+
+def _map(pycolmap, database: Path, image_dir: Path, mapper_dir: Path, *, fixed_camera: bool, cfg: SfmConfig) -> dict:
+    """COLMAP's incremental mapper on one thread, seeded; the camera fixed when it is known."""
+    options = pycolmap.IncrementalPipelineOptions()
+    options.num_threads = 1
+    options.random_seed = cfg.seed
+    options.mapper.random_seed = cfg.seed
+    options.mapper.num_threads = 1
+    options.triangulation.random_seed = cfg.seed
+    options.ba_global_frames_ratio = cfg.ba_global_ratio
+    options.ba_global_points_ratio = cfg.ba_global_ratio
+    options.ba_global_max_num_iterations = cfg.ba_global_max_iterations
+    options.ba_global_max_refinements = 1
+    options.ba_local_max_refinements = 1
+    if fixed_camera:
+        # Known intrinsics stay fixed: no refinement in bundle adjustment or pose estimation.
+        options.ba_refine_focal_length = False
+        options.ba_refine_principal_point = False
+        options.ba_refine_extra_params = False
+        options.mapper.abs_pose_refine_focal_length = False
+        options.mapper.abs_pose_refine_extra_params = False
+    mapper_dir.mkdir()
+    return pycolmap.incremental_mapping(database, image_dir, mapper_dir, options=options)
+
+
+def _write_model(reconstructions: dict, names: list[str], tmp_out: Path, *, image_dir: Path, cfg: SfmConfig,
+                 stats: dict) -> dict:
+    """The largest model as sparse/ and cameras.json; the report's counts (fails when too few registered)."""
+    keypoints = stats["keypoints"]
+    rec = max(reconstructions.values(), key=lambda r: r.num_reg_images(), default=None)
+    registered = rec.num_reg_images() if rec is not None else 0
+    need = max(2, math.ceil(cfg.min_registered_fraction * len(names)))
+    if registered < need:
+        raise VictError(
+            f"{image_dir}: SfM registered {registered} of {len(names)} frames; need at least {need} "
+            f"(min_registered_fraction={cfg.min_registered_fraction}); mean {_mean(keypoints.values()):.0f} "
+            f"{'tracked corners' if cfg.features == 'flow' else 'SIFT keypoints'} a frame. Remedy: keep more "
+            "overlapping frames (a smaller step in `vict frames`), give the camera with --intrinsics, or check "
+            "that the frames show sharp tissue")
+    sparse = tmp_out / "sparse"
+    sparse.mkdir()
+    rec.write(sparse)
+    camera = next(iter(rec.cameras.values()))
+    images = sorted((rec.image(i) for i in rec.reg_image_ids()), key=lambda im: im.name)
+    frames = []
+    for im in images:
+        T = np.eye(4)
+        T[:3, :] = im.cam_from_world().matrix()
+        frames.append({"name": im.name, "cam_from_world": T.tolist()})
+    cameras = {"width": int(camera.width), "height": int(camera.height),
+               "K": np.asarray(camera.calibration_matrix()).tolist(), "units": "colmap",
+               "camera_model": camera.model_name, "camera_params": [float(p) for p in camera.params],
+               "frames": frames}
+    (tmp_out / "cameras.json").write_text(json.dumps(cameras, indent=1))
+    reg_names = {im.name for im in images}
+    report = {
+        "registered": registered,
+        "total": len(names),
+        "fraction": registered / len(names),
+        "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
+        "mean_keypoints_per_frame": _mean(keypoints.values()),
+        "points3D": int(rec.num_points3D()),
+        "mean_track_length": float(rec.compute_mean_track_length()),
+        "camera_model": camera.model_name,
+        "features": cfg.features,
+        "matching": cfg.matching if cfg.features == "sift" else "tracks",
+        "num_reconstructions": len(reconstructions),
+        "unregistered": [n for n in names if n not in reg_names],
+    }
+    report.update({k: v for k, v in stats.items() if k != "keypoints"})
     return report
 
 
@@ -258,24 +418,63 @@ def run_sfm_on_frames(frames_dir: str | os.PathLike, out_dir: str | os.PathLike,
                       intrinsics_path: str | os.PathLike | None = None, **options) -> dict:
     """:func:`run_sfm` on the output of the frames stage (or any folder of images).
 
-    ``frames_dir/images/`` is used when present. Intrinsics of the source video
-    (``intrinsics.json``) are scaled to the working frames with the scale recorded
-    in ``frames_dir/frames.json``, so COLMAP sees the intrinsics of the images it reads.
+    ``frames_dir/images/`` is used when present, and ``frames_dir/masks/`` keeps flow tracks on
+    tissue. Intrinsics of the source video (``intrinsics.json``) are scaled to the working frames
+    with the scale recorded in ``frames_dir/frames.json``, so COLMAP sees the intrinsics of the
+    images it reads. ``options`` are :class:`SfmConfig` fields (None keeps the default).
     """
     from vict.recon.frames import scale_intrinsics
 
+    cfg = SfmConfig.from_options(**options)
     frames_dir = Path(frames_dir)
     image_dir = frames_dir / "images" if (frames_dir / "images").is_dir() else frames_dir
+    mask_dir = frames_dir / "masks" if (frames_dir / "masks").is_dir() else None
     intrinsics = None
     if intrinsics_path:
-        try:
-            intrinsics = json.loads(Path(intrinsics_path).read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise VictError(f"{intrinsics_path}: cannot read intrinsics ({exc}); expected JSON with "
-                            "fx, fy, cx, cy, width, height, dist") from None
+        intrinsics = read_intrinsics(intrinsics_path)
         frames_json = frames_dir / "frames.json"
         if frames_json.is_file():
             scale = json.loads(frames_json.read_text()).get("scale", 1.0)
             if scale != 1.0:
                 intrinsics = scale_intrinsics(intrinsics, scale)
-    return run_sfm(image_dir, out_dir, intrinsics=intrinsics, **options)
+    return run_sfm(image_dir, out_dir, intrinsics=intrinsics, mask_dir=mask_dir, config=cfg)
+
+
+#: Keys of intrinsics.json; ``dist`` is optional.
+INTRINSICS_KEYS = ("fx", "fy", "cx", "cy", "width", "height")
+
+
+def read_intrinsics(path: str | os.PathLike) -> dict:
+    """Read and check an intrinsics.json; errors name the file and the key.
+
+    Raises
+    ------
+    VictError
+        Unreadable JSON, a missing or unknown key, a value that is not a positive number, or a
+        ``dist`` that is not four numbers.
+    """
+    path = Path(path)
+    try:
+        intr = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise VictError(f"{path}: cannot read intrinsics ({exc}); expected JSON with "
+                        "fx, fy, cx, cy, width, height and optionally dist [k1, k2, p1, p2]") from None
+    if not isinstance(intr, dict):
+        raise VictError(f"{path}: intrinsics must be a JSON object with fx, fy, cx, cy, width, height")
+    missing = [k for k in INTRINSICS_KEYS if k not in intr]
+    unknown = sorted(set(intr) - set(INTRINSICS_KEYS) - {"dist", "model"})
+    if missing:
+        extra = f" (it has unknown key(s) {', '.join(unknown)})" if unknown else ""
+        raise VictError(f"{path}: intrinsics lack {', '.join(missing)}{extra}; give fx, fy, cx, cy, "
+                        "width, height (pixels, COLMAP convention) and optionally dist [k1, k2, p1, p2]")
+    if unknown:
+        log.warning("%s: ignoring unknown intrinsics key(s) %s", path, ", ".join(unknown))
+    for k in INTRINSICS_KEYS:
+        v = intr[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            raise VictError(f"{path}: intrinsics key {k!r} must be a positive number, got {v!r}")
+    dist = intr.get("dist")
+    if dist is not None and (not isinstance(dist, list) or len(dist) != 4
+                             or not all(isinstance(d, (int, float)) and not isinstance(d, bool) for d in dist)):
+        raise VictError(f"{path}: intrinsics key 'dist' must be four numbers [k1, k2, p1, p2], got {dist!r}")
+    return intr

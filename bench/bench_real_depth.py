@@ -1,0 +1,146 @@
+"""Benchmark: NeRF depth and fusion on real sinus endoscopy, against the published sparse points.
+
+A real video has no CT to compare with, so the reference is the published SfM of
+``../shared/reference/endoscopy/jhu_sinus_seq01`` (Liu et al., CVPR 2020): its sparse points
+(structure.ply), projected with its own poses into each frame, give a z-depth at some pixels, and
+the same pixels of vict's depth maps see the same surface in other units. One global scale fit
+(median ratio) maps the units, then :func:`vict.qc.depth_against_points` gives the median
+relative depth error over all compared points and the fraction of frames whose depth map is
+usable (median relative error at most 10% over at least 20 points).
+
+The chain is the study's, with its defaults (config/config.yaml): frames, SfM with the
+sequence's intrinsics, NeRF on every ``--step``-th registered frame (the study's videos have 80
+frames; all 381 would take five times as long), fusion. The fused surface is drawn into
+bench/results/real_fused_surface.png (and docs/images/ with ``--docs``).
+
+Target (issue 11): median relative depth error under 3%.
+
+Usage: ``python bench/bench_real_depth.py [--step 4] [--docs]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from bench_sfm_real import SEQ, run, study_defaults  # noqa: E402
+from common import RESULTS, row, timer, write  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def subset_sfm(sfm: Path, out: Path, step: int) -> int:
+    """An SfM folder holding every ``step``-th registered frame of ``sfm`` (sparse/ linked)."""
+    cams = json.loads((sfm / "cameras.json").read_text())
+    cams["frames"] = cams["frames"][::step]
+    out.mkdir()
+    (out / "cameras.json").write_text(json.dumps(cams))
+    (out / "sparse").symlink_to((sfm / "sparse").resolve())
+    return len(cams["frames"])
+
+
+def draw_surface(stl: Path, png: Path, title: str) -> None:
+    """The fused mesh seen from its mean camera direction, shaded by the surface normal."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import trimesh
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    mesh = trimesh.load(stl, force="mesh")
+    faces = mesh.faces
+    if len(faces) > 60000:  # matplotlib draws every polygon: keep the figure quick
+        faces = faces[np.random.default_rng(0).choice(len(faces), 60000, replace=False)]
+    tris = mesh.vertices[faces]
+    normal = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True) + 1e-12
+    light = np.array([0.3, -0.5, -0.8])
+    shade = 0.25 + 0.75 * np.abs(normal @ (light / np.linalg.norm(light)))
+    fig = plt.figure(figsize=(6, 5))
+    ax = fig.add_subplot(projection="3d")
+    ax.add_collection3d(Poly3DCollection(tris, facecolors=plt.cm.copper(shade), linewidths=0))
+    lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
+    c, r = (lo + hi) / 2, (hi - lo).max() / 2
+    ax.set(xlim=(c[0] - r, c[0] + r), ylim=(c[1] - r, c[1] + r), zlim=(c[2] - r, c[2] + r))
+    ax.view_init(elev=-70, azim=-90)
+    ax.set_axis_off()
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(png, dpi=130)
+    plt.close(fig)
+
+
+def main() -> None:
+    import yaml
+
+    from vict.config import validate_config
+    from vict.io.published_sfm import read_published_sfm
+    from vict.qc import depth_against_points
+    from vict.recon.fuse import fuse_depth
+    from vict.recon.nerf_stage import run_nerf_stage
+    from vict.workflow import nerf_config
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--step", type=int, default=4, help="NeRF on every step-th registered frame")
+    parser.add_argument("--docs", action="store_true", help="also write docs/images/real_fused_surface.png")
+    args = parser.parse_args()
+    if not SEQ.is_dir():
+        sys.exit(f"bench_real_depth: {SEQ} is absent; this benchmark needs ../shared/reference")
+    cfg = validate_config(yaml.safe_load((ROOT / "config" / "config.yaml").read_text()),
+                          ROOT / "config" / "schemas" / "config.schema.yaml")
+    published = read_published_sfm(SEQ)
+    frames_opts, sfm_opts = study_defaults()
+    with tempfile.TemporaryDirectory(prefix="vict-bench-real-depth-") as tmp:
+        tmp = Path(tmp)
+        frames, sfm_report, t_frames, t_sfm = run(tmp, frames_opts, sfm_opts, "default")
+        n_sub = subset_sfm(tmp / "sfm_default", tmp / "sfm_sub", args.step)
+        with timer() as t_nerf:
+            nerf = run_nerf_stage(tmp / "frames_default", tmp / "sfm_sub", tmp / "nerf", config=nerf_config(cfg["nerf"]))
+        with timer() as t_fuse:
+            fuse = fuse_depth(tmp / "nerf" / "depth.npz", tmp / "sfm_sub" / "cameras.json", tmp / "fuse",
+                              **cfg["fuse"])
+        depth = np.load(tmp / "nerf" / "depth.npz")
+        cams = json.loads((tmp / "sfm_sub" / "cameras.json").read_text())
+        by_index = {int(i): k for k, i in enumerate(published.frame_indices)}
+        ref_poses = np.stack([published.cam_from_world[by_index[int(Path(str(nm)).stem)]] for nm in depth["names"]])
+        K = np.asarray(cams["K"])
+        final = depth_against_points(depth["depth"], K, ref_poses, published.points)
+        nerf_only = depth_against_points(depth["depth_nerf"], K, ref_poses, published.points)
+        png = RESULTS / "real_fused_surface.png"
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        draw_surface(tmp / "fuse" / "recon.stl", png,
+                     f"jhu_sinus_seq01: fused surface of {n_sub} real frames (vict defaults)")
+        if args.docs:
+            shutil.copy(png, ROOT / "docs" / "images" / "real_fused_surface.png")
+    rounds = nerf["rounds"]
+    rows = [
+        row("frames for the NeRF", n_sub, f"of {sfm_report['registered']} registered",
+            note=f"every {args.step}th; {frames['width']}x{frames['height']} frames, NeRF at "
+                 f"{nerf['render_width']}x{nerf['render_height']}"),
+        row("median relative depth error, final", round(100 * final["median_rel_error"], 2), "%", target=3.0,
+            note=f"p90 {100 * final['p90_rel_error']:.1f}%, {final['compared_points']} points vs published structure.ply, "
+                 "one scale fit"),
+        row("median relative depth error, NeRF only (round 0)", round(100 * nerf_only["median_rel_error"], 2), "%",
+            note=f"p90 {100 * nerf_only['p90_rel_error']:.1f}%"),
+        row("frames with a usable depth map", round(100 * final["usable_fraction"], 1), "%",
+            note="median relative error <= 10% over >= 20 points"),
+        row("NeRF rounds", len(rounds), "", note=f"last median rel. change {rounds[-1].get('median_rel_depth_change')}; "
+                                                f"held-out PSNR {rounds[-1].get('heldout_psnr_db')} dB"),
+        row("fused surface", fuse.get("vertices", 0), "vertices", note=f"{fuse.get('faces', '')} faces"),
+        row("wall: frames + SfM / NeRF / fuse", round(t_frames + t_sfm + t_nerf() + t_fuse(), 1), "s",
+            note=f"{t_frames + t_sfm:.0f} / {t_nerf():.0f} / {t_fuse():.0f} s"),
+    ]
+    write("real_depth", rows)
+
+
+if __name__ == "__main__":
+    main()

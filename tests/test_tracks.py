@@ -1,0 +1,89 @@
+"""Tests of the optical-flow tracker: sub-pixel motion, the mask, pairs of frames, determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vict.recon.tracks import TrackerConfig, pair_matches, track_features
+
+
+def _texture(h=240, w=320, seed=0):
+    """Smooth random blobs (low-texture mucosa in spirit) as uint8."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    img = cv2.GaussianBlur(rng.normal(0, 1, (h, w)).astype(np.float32), (0, 0), 2.5)
+    img = (img - img.min()) / (img.max() - img.min())
+    return (40 + 170 * img).astype(np.uint8)
+
+
+def _shifted(img, dx, dy):
+    import cv2
+
+    M = np.float32([[1, 0, dx], [0, 1, dy]])
+    return cv2.warpAffine(img, M, (img.shape[1], img.shape[0]), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+
+
+@pytest.fixture(scope="module")
+def sequence():
+    base = _texture()
+    shifts = [(1.3 * k, -0.7 * k) for k in range(6)]  # sub-pixel steps of a known motion
+    return [_shifted(base, dx, dy) for dx, dy in shifts], shifts
+
+
+def test_tracks_follow_a_known_translation(sequence):
+    images, shifts = sequence
+    tracks = track_features(images, config=TrackerConfig(max_features=300, clahe_clip=0.0))
+    assert all(200 <= len(k) <= 300 for k in tracks.keypoints)
+    m = pair_matches(tracks, 0, 5)
+    assert len(m) > 100
+    moved = tracks.keypoints[5][m[:, 1]] - tracks.keypoints[0][m[:, 0]]
+    expected = np.subtract(shifts[5], shifts[0])
+    err = np.linalg.norm(moved - expected, axis=1)
+    # Away from the reflected border, LK recovers the motion to a small fraction of a pixel.
+    inner = np.all((tracks.keypoints[0][m[:, 0]] > 30) & (tracks.keypoints[0][m[:, 0]] < [290, 210]), axis=1)
+    assert np.median(err[inner]) < 0.1
+    # Every pair index points at the same track in both frames.
+    assert np.array_equal(tracks.track_ids[0][m[:, 0]], tracks.track_ids[5][m[:, 1]])
+
+
+def test_keypoints_are_in_colmap_pixel_convention():
+    import cv2
+
+    img = np.zeros((64, 64), np.uint8)
+    cv2.rectangle(img, (20, 20), (43, 43), 255, -1)  # corners at pixel centres 20 and 43
+    tracks = track_features([img], config=TrackerConfig(max_features=10, clahe_clip=0.0, quality_level=0.1,
+                                                        border_px=0))
+    kp = tracks.keypoints[0]
+    assert len(kp) >= 4
+    # OpenCV's corner at integer pixel 20 is COLMAP's 20.5, give or take the corner response's offset.
+    assert np.all((np.abs(kp - 20.5) < 1.5) | (np.abs(kp - 43.5) < 1.5))
+
+
+def test_mask_keeps_tracks_on_tissue(sequence):
+    images, _ = sequence
+    mask = np.zeros(images[0].shape, bool)
+    mask[:, 160:] = True
+    tracks = track_features(images, [mask] * len(images), config=TrackerConfig(max_features=200, border_px=4))
+    for kp in tracks.keypoints:
+        assert len(kp) > 50
+        assert kp[:, 0].min() >= 160 + 4 - 0.5 - 2.0  # the eroded mask, plus the motion of one step
+
+
+def test_same_frames_same_tracks(sequence):
+    images, _ = sequence
+    a = track_features(images, config=TrackerConfig(max_features=150))
+    b = track_features(images, config=TrackerConfig(max_features=150))
+    assert all(np.array_equal(x, y) for x, y in zip(a.keypoints, b.keypoints))
+    assert all(np.array_equal(x, y) for x, y in zip(a.track_ids, b.track_ids))
+    assert a.mean_track_length() > 4.0  # most corners survive all six frames of a pure translation
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="at least one image"):
+        track_features([])
+    with pytest.raises(ValueError, match="one size"):
+        track_features([np.zeros((20, 20), np.uint8), np.zeros((20, 30), np.uint8)])
+    with pytest.raises(ValueError, match="masks for"):
+        track_features([np.zeros((20, 20), np.uint8)], [])

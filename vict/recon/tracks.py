@@ -1,0 +1,180 @@
+"""Feature tracks through a video from pyramidal Lucas-Kanade optical flow (OpenCV).
+
+Wet sinus mucosa has little texture: on real endoscopy COLMAP's SIFT finds about 0.6 keypoints
+per visible kilopixel at 320 px wide and registers 7 of 92 frames. Between consecutive video
+frames, though, the image moves by a few pixels, and a corner too weak for a scale-invariant
+descriptor is still followed reliably by optical flow. This module follows Shi-Tomasi corners
+(Shi and Tomasi, "Good features to track", CVPR 1994) from frame to frame with pyramidal
+Lucas-Kanade flow (Bouguet's implementation in OpenCV), keeps a point only while its
+forward-backward flow returns to within ``fb_max_px`` of where it started, and tops the frame up
+with new corners wherever the tracks have thinned out. The result is what COLMAP's matcher would
+have produced: keypoints per frame and, for every pair of frames, the keypoints that belong to
+one track (:func:`pair_matches`), which :mod:`vict.recon.sfm` imports as matches.
+
+Both images are contrast-limited histogram equalised (CLAHE; Zuiderveld, Graphics Gems IV, 1994)
+first, which lifts the faint vessels and folds of dim mucosa out of the noise. Everything runs on
+one thread with fixed parameters, so the same frames give the same tracks.
+
+Coordinates: keypoints are returned in COLMAP's convention (the image's top-left corner is (0, 0),
+the centre of pixel (i, j) at (i + 0.5, j + 0.5)); OpenCV's flow works with pixel centres at
+integers, so 0.5 is added on the way out.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Tracks", "TrackerConfig", "track_features", "pair_matches", "equalize"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Settings of :func:`track_features` (lengths in pixels of the frames given)."""
+
+    max_features: int = 1200
+    """Corners kept a frame (tracked ones first, then new ones where the tracks have thinned)."""
+    min_distance_px: float = 7.0
+    """Least distance between two corners of a frame."""
+    quality_level: float = 0.002
+    """Shi-Tomasi quality, relative to the frame's strongest corner: low, because mucosa is faint."""
+    window_px: int = 21
+    """Lucas-Kanade window side."""
+    pyramid_levels: int = 3
+    """Pyramid levels above the full image (motion of up to about 2^levels x window/2 pixels)."""
+    fb_max_px: float = 0.7
+    """Largest forward-backward round trip error of a kept point."""
+    clahe_clip: float = 2.0
+    """CLAHE clip limit (OpenCV's, per 8x8 tile grid)."""
+    border_px: int = 4
+    """Corners and tracks within this distance of the mask's edge are dropped (the stop's rim)."""
+
+
+@dataclass
+class Tracks:
+    """Keypoints of every frame and the track each belongs to."""
+
+    keypoints: list[np.ndarray]
+    """Per frame, float32 [M_i, 2] (x, y) in COLMAP pixel coordinates (pixel centres at u + 0.5)."""
+    track_ids: list[np.ndarray]
+    """Per frame, int64 [M_i]: the track of each keypoint; a track appears at most once a frame."""
+
+    @property
+    def num_tracks(self) -> int:
+        return int(max((ids.max() for ids in self.track_ids if ids.size), default=-1)) + 1
+
+    def mean_track_length(self) -> float:
+        """Mean number of frames a track spans."""
+        if not self.track_ids:
+            return 0.0
+        counts = np.bincount(np.concatenate(self.track_ids), minlength=self.num_tracks)
+        counts = counts[counts > 0]
+        return float(counts.mean()) if counts.size else 0.0
+
+
+def equalize(gray: np.ndarray, clip: float) -> np.ndarray:
+    """CLAHE of a uint8 gray image (8x8 tiles); ``clip`` <= 0 returns it unchanged."""
+    import cv2
+
+    if clip <= 0:
+        return gray
+    return cv2.createCLAHE(clipLimit=float(clip), tileGridSize=(8, 8)).apply(gray)
+
+
+def _inside(pts: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Which points (OpenCV coordinates, [P, 2]) fall on True pixels of ``valid``."""
+    h, w = valid.shape
+    col = np.floor(pts[:, 0] + 0.5).astype(np.int64)
+    row = np.floor(pts[:, 1] + 0.5).astype(np.int64)
+    ok = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    out = np.zeros(len(pts), bool)
+    out[ok] = valid[row[ok], col[ok]]
+    return out
+
+
+def track_features(images: Sequence[np.ndarray], masks: Sequence[np.ndarray] | None = None, *,
+                   config: TrackerConfig = TrackerConfig()) -> Tracks:
+    """Follow corners through ``images`` (in video order) with forward-backward checked LK flow.
+
+    Parameters
+    ----------
+    images
+        uint8 gray [H, W] frames (BGR [H, W, 3] are converted), all of one size, in video order.
+    masks
+        Optional bool [H, W] per frame, True where the image shows tissue (not the field stop, not a
+        specular highlight); corners are neither made nor followed outside it.
+    config
+        Tracker settings.
+
+    Returns
+    -------
+    Tracks
+        Keypoints and track ids of every frame.
+    """
+    import cv2
+
+    if len(images) == 0:
+        raise ValueError("track_features needs at least one image")
+    if masks is not None and len(masks) != len(images):
+        raise ValueError(f"{len(masks)} masks for {len(images)} images")
+    cv2.setNumThreads(1)
+    kernel = np.ones((2 * config.border_px + 1,) * 2, np.uint8)
+    lk = dict(winSize=(config.window_px, config.window_px), maxLevel=config.pyramid_levels,
+              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+    keypoints: list[np.ndarray] = []
+    track_ids: list[np.ndarray] = []
+    prev = None
+    pts = np.zeros((0, 2), np.float32)
+    ids = np.zeros(0, np.int64)
+    next_id = 0
+    for k, img in enumerate(images):
+        gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+        if prev is not None and gray.shape != prev.shape:
+            raise ValueError(f"frame {k} is {gray.shape[::-1]}, frame 0 {prev.shape[::-1]}: one size for all")
+        eq = equalize(gray, config.clahe_clip)
+        valid = np.ones(gray.shape, np.uint8) if masks is None else np.asarray(masks[k], np.uint8)
+        valid = cv2.erode(valid, kernel) > 0
+        if prev is not None and len(pts):
+            fwd, st1, _ = cv2.calcOpticalFlowPyrLK(prev, eq, pts.reshape(-1, 1, 2), None, **lk)
+            back, st2, _ = cv2.calcOpticalFlowPyrLK(eq, prev, fwd, None, **lk)
+            fwd, back = fwd.reshape(-1, 2), back.reshape(-1, 2)
+            fb = np.linalg.norm(back - pts, axis=1)
+            keep = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < config.fb_max_px) & _inside(fwd, valid)
+            pts, ids = fwd[keep], ids[keep]
+        else:
+            pts, ids = np.zeros((0, 2), np.float32), np.zeros(0, np.int64)
+        # Top up with new corners away from the surviving tracks.
+        need = config.max_features - len(pts)
+        if need > 0:
+            free = valid.astype(np.uint8) * 255
+            for x, y in pts:
+                cv2.circle(free, (int(round(x)), int(round(y))), int(config.min_distance_px), 0, -1)
+            new = cv2.goodFeaturesToTrack(eq, maxCorners=need, qualityLevel=config.quality_level,
+                                          minDistance=config.min_distance_px, mask=free, blockSize=5)
+            if new is not None:
+                new = new.reshape(-1, 2).astype(np.float32)
+                # Sub-pixel corners: a track starts where later flow would put it.
+                new = cv2.cornerSubPix(eq, new.reshape(-1, 1, 2), (3, 3), (-1, -1),
+                                       (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03)).reshape(-1, 2)
+                pts = np.concatenate([pts, new])
+                ids = np.concatenate([ids, np.arange(next_id, next_id + len(new))])
+                next_id += len(new)
+        keypoints.append((pts + 0.5).astype(np.float32))
+        track_ids.append(ids.copy())
+        prev = eq
+    tracks = Tracks(keypoints, track_ids)
+    log.info("tracks: %d frames, %.0f keypoints a frame, %d tracks, mean length %.1f frames", len(images),
+             np.mean([len(p) for p in keypoints]), tracks.num_tracks, tracks.mean_track_length())
+    return tracks
+
+
+def pair_matches(tracks: Tracks, i: int, j: int) -> np.ndarray:
+    """uint32 [P, 2]: indices into frame i's and frame j's keypoints of the tracks both frames hold."""
+    a, b = tracks.track_ids[i], tracks.track_ids[j]
+    common, ia, ib = np.intersect1d(a, b, assume_unique=True, return_indices=True)
+    return np.stack([ia, ib], axis=1).astype(np.uint32) if common.size else np.zeros((0, 2), np.uint32)
