@@ -1,6 +1,6 @@
 # vict: the Virtual Intraoperative CT study as a Snakemake workflow.
 # `snakemake --cores 2` reproduces the study on the embedded synthetic specimens;
-# see README.md and ../shared/DESIGN.md (docs/design.md) for the data flow.
+# see README.md and docs/design.md for the data flow.
 import os
 
 from snakemake.utils import min_version

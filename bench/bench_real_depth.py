@@ -31,7 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from bench_sfm_real import SEQ, run, study_defaults  # noqa: E402
+from bench_sfm_real import SEQ, run, study_config, study_defaults  # noqa: E402
 from common import RESULTS, row, timer, write  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -80,9 +80,6 @@ def draw_surface(stl: Path, png: Path, title: str) -> None:
 
 
 def main() -> None:
-    import yaml
-
-    from vict.config import validate_config
     from vict.io.published_sfm import read_published_sfm
     from vict.qc import depth_against_points
     from vict.recon.fuse import fuse_depth
@@ -95,8 +92,7 @@ def main() -> None:
     args = parser.parse_args()
     if not SEQ.is_dir():
         sys.exit(f"bench_real_depth: {SEQ} is absent; this benchmark needs ../shared/reference")
-    cfg = validate_config(yaml.safe_load((ROOT / "config" / "config.yaml").read_text()),
-                          ROOT / "config" / "schemas" / "config.schema.yaml")
+    cfg = study_config()
     published = read_published_sfm(SEQ)
     frames_opts, sfm_opts = study_defaults()
     with tempfile.TemporaryDirectory(prefix="vict-bench-real-depth-") as tmp:

@@ -33,14 +33,19 @@ ROOT = Path(__file__).resolve().parents[1]
 SEQ = ROOT.parent / "shared" / "reference" / "endoscopy" / "jhu_sinus_seq01"
 
 
-def study_defaults() -> tuple[dict, dict]:
-    """The ``frames`` and ``sfm`` blocks of the study's config, with the schema's defaults."""
+def study_config() -> dict:
+    """The study's config.yaml with the schema's defaults filled in."""
     import yaml
 
     from vict.config import validate_config
 
-    cfg = validate_config(yaml.safe_load((ROOT / "config" / "config.yaml").read_text()),
-                          ROOT / "config" / "schemas" / "config.schema.yaml")
+    return validate_config(yaml.safe_load((ROOT / "config" / "config.yaml").read_text()),
+                           ROOT / "config" / "schemas" / "config.schema.yaml")
+
+
+def study_defaults() -> tuple[dict, dict]:
+    """The ``frames`` and ``sfm`` blocks of the study's config."""
+    cfg = study_config()
     return dict(cfg["frames"]), dict(cfg["sfm"])
 
 

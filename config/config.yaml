@@ -105,7 +105,7 @@ register:
   icp_max_distance_mm: [2.0, 1.0]
   icp_near_factor: 1.5
 
-# The viCT update (DESIGN §6): M_viCT = M_pCT AND NOT M_rec.
+# The viCT update (docs/design.md §6): M_viCT = M_pCT AND NOT M_rec.
 update:
   # occlusion: from every camera along its pixel rays to the surface it sees; paper: the paper's rays from one
   # camera origin to every mesh vertex, which cross structures between them (on a truth surface of the tiny

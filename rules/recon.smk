@@ -1,4 +1,4 @@
-# Reconstruction of each interval x side from its video (DESIGN §6): frames, SfM, NeRF, fusion.
+# Reconstruction of each interval x side from its video (docs/design.md §6): frames, SfM, NeRF, fusion.
 
 rule frames:
     input:

@@ -1,4 +1,4 @@
-# Synthetic specimens: `vict simulate` writes the layout of a real specimen (DESIGN §4).
+# Synthetic specimens: `vict simulate` writes the layout of a real specimen (docs/design.md §4).
 
 
 rule simulate:

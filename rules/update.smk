@@ -1,4 +1,4 @@
-# Registration to the pCT, the viCT update, and evaluation against the interval CT (DESIGN §6-§7).
+# Registration to the pCT, the viCT update, and evaluation against the interval CT (docs/design.md §6-§7).
 
 
 rule place_landmarks:

@@ -1,4 +1,4 @@
-"""The `vict` command's contract (DESIGN §8): subcommands, --help, one-line errors, light start-up."""
+"""The `vict` command's contract (docs/design.md §8): subcommands, --help, one-line errors, light start-up."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The ``vict`` command: one subcommand per stage of the study (DESIGN §8).
+"""The ``vict`` command: one subcommand per stage of the study (docs/design.md §8).
 
 Each subcommand parses plain arguments and calls one library function, so the
 same code runs from Snakemake scripts, tests and the shell. Library modules are

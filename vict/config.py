@@ -22,7 +22,7 @@ __all__ = ["INTERVALS", "SIDES", "Specimen", "Study", "load_study", "validate_co
 log = logging.getLogger(__name__)
 
 INTERVALS = ("maxillary", "ethmoid", "complete")
-"""Post-operative intervals in surgical order (DESIGN §1); `pre` is the pCT."""
+"""Post-operative intervals in surgical order (docs/design.md §1); `pre` is the pCT."""
 SIDES = ("L", "R")
 
 _CT_SUFFIXES = (".nrrd", ".nii.gz", ".nii")
@@ -133,7 +133,7 @@ def _find_video(folder: Path, interval: str, side: str) -> Path | None:
 
 
 def check_data_specimen(spec: Specimen) -> None:
-    """Raise :class:`VictError` naming the first file a real specimen lacks (DESIGN §4)."""
+    """Raise :class:`VictError` naming the first file a real specimen lacks (docs/design.md §4)."""
     assert spec.path is not None
     where = f"specimen {spec.id!r} (path {spec.path})"
     if not spec.path.is_dir():

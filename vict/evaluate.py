@@ -1,4 +1,4 @@
-"""Evaluate a viCT against the registered interval CT inside one side's ROI (DESIGN §6 "Evaluate", §7).
+"""Evaluate a viCT against the registered interval CT inside one side's ROI (docs/design.md §6 "Evaluate", §7).
 
 Cavity masks are ``HU <= tau`` (air). The ROI is the side's ``M_rec`` dilated by
 ``roi_margin_mm`` with an ellipsoidal structuring element that respects
@@ -190,7 +190,7 @@ def evaluate_files(
     -------
     dict
         The JSON record: ``specimen``, ``interval``, ``side``, ``roi_voxels``, the viCT metrics at the
-        top level (DESIGN §5), ``viCT`` and ``static_pCT`` sub-records, ``ct_registration`` (``T``, its
+        top level (docs/design.md §5), ``viCT`` and ``static_pCT`` sub-records, ``ct_registration`` (``T``, its
         direction, metric, time and, with truth, ``residual_vs_truth``) and ``settings``. Infinite
         distances are ``None`` (JSON null).
     """

@@ -1,4 +1,4 @@
-"""Overlap and surface-distance metrics between two binary masks (DESIGN §7).
+"""Overlap and surface-distance metrics between two binary masks (docs/design.md §7).
 
 :func:`compare_masks` gives the study's numbers for one predicted cavity mask
 against its ground truth; :func:`surface_distances` exposes the two directed
@@ -166,7 +166,7 @@ def compare_masks(
     *,
     distance_spacing: DistanceSpacing = "exact",
 ) -> dict[str, float | int]:
-    r"""Overlap and surface-distance metrics of ``pred`` against ``gt`` (DESIGN §7).
+    r"""Overlap and surface-distance metrics of ``pred`` against ``gt`` (docs/design.md §7).
 
     With A = pred, B = gt, and ``d_AB``, ``d_BA`` the directed surface
     distances of :func:`surface_distances`:

@@ -1,6 +1,6 @@
 """Register a reconstruction to the pCT: landmarks (Umeyama), optional ICP, or automatic.
 
-Frames and directions (DESIGN §5)
+Frames and directions (docs/design.md §5)
 ---------------------------------
 The reconstruction ("rec") is in COLMAP's arbitrary units and frame; the pCT
 world ("ct") is LPS mm. Every matrix here is a 4x4 acting on column vectors of
@@ -29,7 +29,7 @@ Files that :func:`register_files` writes, and which way each maps:
     The mesh and the camera points (every camera centre and ``origin``) already
     mapped into the pCT frame (LPS mm).
 ``registered_cameras.json``
-    The reconstruction's cameras.json (DESIGN §5) with every pose mapped into
+    The reconstruction's cameras.json (docs/design.md §5) with every pose mapped into
     the pCT frame, ``"units": "mm"``: for ``rec_to_ct`` ``x_ct = s R x_rec + t``
     and a pose ``x_cam = R_c x_rec + t_c`` (rec units), the metric camera is
     ``x_cam_mm = R_c R^T (x_ct - t) + s t_c``, so ``cam_from_world`` becomes
@@ -68,7 +68,7 @@ Mode = Literal["similarity", "rigid"]
 COLLINEAR_TOL = 1e-3
 #: Two landmarks closer than this fraction of the landmark cloud's extent are duplicates.
 DUPLICATE_TOL = 1e-9
-#: Threshold of the pCT's air/tissue surface (DESIGN §6, tau).
+#: Threshold of the pCT's air/tissue surface (docs/design.md §6, tau).
 SURFACE_HU = -300.0
 #: The ICP uses at most this many points of the moving mesh (a fixed-seed random subset).
 ICP_MAX_POINTS = 20000
@@ -359,7 +359,7 @@ def ct_surface(hu: np.ndarray, origin: Any, spacing: Any, direction: Any, *, lev
     direction
         3x3, columns the LPS directions of the x, y, z index axes.
     level_hu
-        Iso-value (DESIGN §6 tau, -300 HU).
+        Iso-value (docs/design.md §6 tau, -300 HU).
     around_lps
         Optional (N, 3) LPS points (landmarks): only the box around them,
         grown by ``margin_mm``, is meshed (much faster on a whole head).
@@ -507,7 +507,7 @@ def write_itk_transform(rec_to_ct: np.ndarray, path: str | os.PathLike) -> Path:
 
 
 def cameras_to_ct(cameras: dict[str, Any], rec_to_ct: np.ndarray) -> dict[str, Any]:
-    """A cameras.json (DESIGN §5) with every ``cam_from_world`` mapped into the pCT frame, in mm.
+    """A cameras.json (docs/design.md §5) with every ``cam_from_world`` mapped into the pCT frame, in mm.
 
     The camera keeps its rotation relative to the scene and its intrinsics: with ``rec_to_ct``
     ``= [[s R, t], [0, 1]]``, ``cam_from_world_ct = [[R_c R^T, s t_c - R_c R^T t], [0, 1]]``, i.e. the

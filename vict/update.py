@@ -1,6 +1,6 @@
-"""The viCT update rule (DESIGN §6 "Update"): set tissue that the endoscope saw through to air.
+"""The viCT update rule (docs/design.md §6 "Update"): set tissue that the endoscope saw through to air.
 
-In the pCT's native grid, with the geometry of DESIGN §5
+In the pCT's native grid, with the geometry of docs/design.md §5
 (``x(i) = o + D · diag(s) · i``, arrays indexed [z, y, x]):
 
 1. ``M_pCT = [I_pCT > tau]`` (tissue; tau = -300 HU).
@@ -10,7 +10,7 @@ In the pCT's native grid, with the geometry of DESIGN §5
    form the carve mask.
 
    - ``mode="paper"``: one start per side, the camera origin ``o_c``, and a ray to every vertex.
-   - ``mode="occlusion"``: the free space each camera observed (DESIGN §6, "every camera centre and its
+   - ``mode="occlusion"``: the free space each camera observed (docs/design.md §6, "every camera centre and its
      depth map"). For each of up to ``occlusion_max_cameras`` cameras ``j`` (centre ``c_j``, pose
      ``cam_from_world``, intrinsics ``K``), a grid of pixel rays ``d = R_j^T K^-1 [u + 1/2, v + 1/2, 1]^T``
      (normalised) is cast against the mesh; a ray whose first hit is a front face gives the segment

@@ -17,7 +17,7 @@ properties:
     description: seed of a synthetic specimen
   path:
     type: [string, "null"]
-    description: folder of a real specimen (DESIGN §4 layout); relative paths start at the workflow folder
+    description: folder of a real specimen (docs/design.md §4 layout); relative paths start at the workflow folder
   preset:
     type: [string, "null"]
     enum: [default, tiny, null]

@@ -1,12 +1,12 @@
 """CT volumes: read a DICOM series, NRRD or NIfTI; write a DICOM series or NRRD.
 
-Geometry follows DICOM / ITK (DESIGN §5): the LPS position of voxel index
+Geometry follows DICOM / ITK (docs/design.md §5): the LPS position of voxel index
 ``i = (x, y, z)`` is ``origin + direction @ diag(spacing) @ i``; arrays are
 indexed ``[z, y, x]``.
 
 DICOM series are written with pydicom, one file per slice, as int16 HU with
 RescaleSlope 1 / RescaleIntercept 0: SimpleITK, pydicom and :func:`read_ct`
-read them back to the same integers and geometry (DESIGN §9: SimpleITK
+read them back to the same integers and geometry (docs/design.md §9: SimpleITK
 double-shifts values that were written pre-shifted).
 """
 

@@ -1,6 +1,6 @@
 """3D Slicer point lists (.fcsv): read every Slicer dialect, write Slicer 5 style in LPS.
 
-Dialects read (DESIGN §5):
+Dialects read (docs/design.md §5):
 
 - Slicer 3 ``# Fiducial List file``: rows ``label,x,y,z,sel,vis``, RAS.
 - Slicer 4.x ``# Markups fiducial file version = 4.x`` with ``# CoordinateSystem = 0``

@@ -1,4 +1,4 @@
-"""The NeRF stage: NeRF training and virtual-stereo depth in rounds (DESIGN §6 "NeRF", "Virtual stereo").
+"""The NeRF stage: NeRF training and virtual-stereo depth in rounds (docs/design.md §6 "NeRF", "Virtual stereo").
 
 Round 0 trains the field on colour and, where the SfM's sparse points are seen, on their depth
 (DS-NeRF's sparse depth supervision, on in every round; ``lambda_sparse`` = 0 turns it off). After every round the field renders every registered

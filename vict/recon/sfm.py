@@ -26,7 +26,7 @@ Outputs, in ``out_dir`` (written to a temporary folder and renamed at the end, s
 run leaves nothing behind):
 
 - ``sparse/``: the largest reconstruction as a COLMAP binary model;
-- ``cameras.json``: DESIGN §5, ``{"width", "height", "K", "units": "colmap", "frames":
+- ``cameras.json``: docs/design.md §5, ``{"width", "height", "K", "units": "colmap", "frames":
   [{"name", "cam_from_world"}]}`` for the registered frames in name order, plus
   ``camera_model`` and ``camera_params`` (COLMAP's parameter list for that model);
 - ``sfm_report.json``: the report that :func:`run_sfm` returns.

@@ -3,7 +3,7 @@
 Slices are shown in the radiological convention of 3D Slicer: axial and coronal views have the patient's
 left on the viewer's right (LPS +x to the right), axial views anterior at the top, coronal and sagittal
 views superior at the top, and sagittal views anterior on the left. Axes are LPS millimetres of the pCT
-frame (DESIGN §5), so anisotropic voxels are drawn to scale. Volumes whose direction matrix is not the
+frame (docs/design.md §5), so anisotropic voxels are drawn to scale. Volumes whose direction matrix is not the
 identity are first re-indexed (axes permuted and flipped) so that their index axes run along +x, +y, +z
 of LPS; an oblique direction is shown along the nearest axes.
 

@@ -11,7 +11,7 @@ Conventions, so that the numbers can be checked by hand:
 - The *range* is the between-specimen range of per-specimen means, the spread
   the paper reports across its cadavers.
 - A distance is null in ``metrics.json`` when one mask is empty (infinite
-  distance, DESIGN §7). Such a value is NaN in the tidy table and left out of
+  distance, docs/design.md §7). Such a value is NaN in the tidy table and left out of
   mean, SD and range; ``n`` counts the defined values, ``n_null`` the others.
 """
 
@@ -45,7 +45,7 @@ METRIC_LABELS = {
     "dsc": "DSC", "jaccard": "Jaccard", "hd95_mm": "HD95 (mm)", "chamfer_mm2": "Chamfer (mm²)",
     "msd_mm": "MSD (mm)", "rmsd_mm": "RMSD (mm)", "hd_mm": "HD (mm)",
 }
-#: The paper's viCT results, mean and SD over 4 cadavers x 3 intervals x 2 sides (DESIGN §1); no HD given.
+#: The paper's viCT results, mean and SD over 4 cadavers x 3 intervals x 2 sides (docs/design.md §1); no HD given.
 PAPER = {
     "dsc": (0.88, 0.05), "jaccard": (0.79, 0.07), "hd95_mm": (0.69, 0.28), "chamfer_mm2": (0.09, 0.05),
     "msd_mm": (0.11, 0.05), "rmsd_mm": (0.32, 0.10),

@@ -16,7 +16,7 @@ specimen). Two looks:
   texture under one fixed exposure, vignetting and a little noise. SIFT finds about six times
   more keypoints in it than in real video.
 
-Conventions (DESIGN §5): world = LPS mm; volumes indexed [z, y, x] with identity
+Conventions (docs/design.md §5): world = LPS mm; volumes indexed [z, y, x] with identity
 direction, voxel [0, 0, 0] at ``origin_lps``; cameras are OpenCV / COLMAP pinholes
 (x right, y down, z forward) with pixel centres at ``u + 0.5`` (the image's top-left
 corner is (0, 0)), poses stored as ``cam_from_world`` 4x4.

@@ -1,4 +1,4 @@
-"""`vict simulate`: a synthetic specimen written in exactly the layout of a real one (DESIGN §4).
+"""`vict simulate`: a synthetic specimen written in exactly the layout of a real one (docs/design.md §4).
 
 The phantom (:mod:`vict.simulate.phantom`) gives the anatomy, the CT of every
 surgical stage and the resections; the renderer (:mod:`vict.simulate.endoscopy`)
