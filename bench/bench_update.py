@@ -1,4 +1,4 @@
-"""Benchmark: the viCT update on a 512 x 512 x 300 pCT (DESIGN §10).
+"""Benchmark: the viCT update on a 512 x 512 x 300 pCT (docs/design.md §10).
 
 Targets: update compute under 0.5 s; at least 10x faster than the plain whole-volume rule
 (:func:`reference_update_volume`, also the tests' reference); under 5 s wall from DICOM in to DICOM out.
