@@ -109,6 +109,14 @@ def test_real_specimen_with_its_files_joins_the_dag(snakemake_bin, tmp_path):
     assert counts["frames"] == counts["sfm"] == counts["register"] == 2  # maxillary only, both sides
     # no interval CT: the viCT is the target, nothing to evaluate; no simulated landmark placement
     assert counts["update"] == 1 and "evaluate" not in counts and "place_landmarks" not in counts
+    # No intrinsics.json: allowed, with a warning that SfM will estimate the camera.
+    assert f"no {root / 'intrinsics.json'}; SfM will estimate one camera" in res.stdout + res.stderr
+    # A wrong key stops the dry run, naming the file and the key.
+    (root / "intrinsics.json").write_text('{"f_x": 1, "fy": 1, "cx": 1, "cy": 1, "width": 2, "height": 2}')
+    res = dry_run(snakemake_bin, "--config", f"specimens={tmp_path / 'sheet.tsv'}")
+    assert res.returncode != 0
+    assert f"{root / 'intrinsics.json'}: intrinsics lack fx (it has unknown key(s) f_x)" in res.stdout + res.stderr
+    (root / "intrinsics.json").unlink()
     # Without the video of one listed side, the run stops before any job and names the file.
     (root / "video_maxillary_R.mp4").unlink()
     res = dry_run(snakemake_bin, "--config", f"specimens={tmp_path / 'sheet.tsv'}")

@@ -147,6 +147,15 @@ def check_data_specimen(spec: Specimen) -> None:
             if _find_video(spec.path, interval, side) is None:
                 raise VictError(f"{where}: no video for {interval} {side}; expected video_{interval}_{side}.mp4 "
                                 f"or frames_{interval}_{side}/, or narrow the row's `intervals`/`sides`")
+    intrinsics = spec.path / "intrinsics.json"
+    if intrinsics.is_file():
+        from vict.recon.sfm import read_intrinsics
+
+        read_intrinsics(intrinsics)  # a wrong key fails here, before any job, naming the file and the key
+    else:
+        log.warning("%s: no %s; SfM will estimate one camera for all frames (sfm_report.json says "
+                     "\"camera\": \"estimated\"); give the endoscope's calibration for a fixed camera",
+                     where, intrinsics)
 
 
 def load_study(config: dict[str, Any], basedir: str | Path) -> Study:
