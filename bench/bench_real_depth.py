@@ -15,7 +15,13 @@ bench/results/real_fused_surface.png (and docs/images/ with ``--docs``).
 
 Target (issue 11): median relative depth error under 3%.
 
-Usage: ``python bench/bench_real_depth.py [--step 4] [--docs]``.
+Visibility: the sparse cloud covers the whole sequence, so in any one frame most of it lies behind the
+walls. The points each published camera can see are found by hidden point removal (Katz et al.,
+SIGGRAPH 2007); the nearest point in each 8-pixel cell is compared. The table gives the plain
+nearest-per-cell comparison as well.
+
+Usage: ``python bench/bench_real_depth.py [--step 4] [--docs] [--work DIR]``; with ``--work`` the stage
+outputs stay in DIR and a rerun reuses the ones already there.
 """
 
 from __future__ import annotations
@@ -47,6 +53,23 @@ def subset_sfm(sfm: Path, out: Path, step: int) -> int:
     return len(cams["frames"])
 
 
+def against_own_points(frames_dir: Path, sfm_dir: Path, depth: np.lib.npyio.NpzFile, key: str) -> float:
+    """Median relative error of depth maps ``key`` at the SfM's own points (those the NeRF's sparse
+    supervision uses: seen in 3 or more frames), in the reconstruction's units."""
+    from vict.recon.nerf_stage import load_views
+
+    views = load_views(frames_dir, sfm_dir, min_track=3)
+    maps = depth[key]
+    rel = []
+    for i, ob in enumerate(views["observations"] or []):
+        col, row = np.floor(ob[:, 0]).astype(int), np.floor(ob[:, 1]).astype(int)
+        ok = (col >= 0) & (col < maps.shape[2]) & (row >= 0) & (row < maps.shape[1])
+        z = maps[i, row[ok], col[ok]]
+        good = np.isfinite(z)
+        rel.append(np.abs(z[good] - ob[ok, 2][good]) / ob[ok, 2][good])
+    return float(np.median(np.concatenate(rel))) if rel else float("nan")
+
+
 def draw_surface(stl: Path, png: Path, title: str) -> None:
     """The fused mesh seen from its mean camera direction, shaded by the surface normal."""
     import matplotlib
@@ -68,20 +91,22 @@ def draw_surface(stl: Path, png: Path, title: str) -> None:
     fig = plt.figure(figsize=(6, 5))
     ax = fig.add_subplot(projection="3d")
     ax.add_collection3d(Poly3DCollection(tris, facecolors=plt.cm.copper(shade), linewidths=0))
-    lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
+    lo, hi = np.percentile(mesh.vertices, 2, axis=0), np.percentile(mesh.vertices, 98, axis=0)
     c, r = (lo + hi) / 2, (hi - lo).max() / 2
     ax.set(xlim=(c[0] - r, c[0] + r), ylim=(c[1] - r, c[1] + r), zlim=(c[2] - r, c[2] + r))
     ax.view_init(elev=-70, azim=-90)
+    ax.set_box_aspect((1, 1, 1), zoom=1.9)
     ax.set_axis_off()
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(png, dpi=130)
+    fig.savefig(png, dpi=130, bbox_inches="tight")
     plt.close(fig)
 
 
 def main() -> None:
     from vict.io.published_sfm import read_published_sfm
-    from vict.qc import depth_against_points
+    from vict.geometry import camera_centres, similarity_align
+    from vict.qc import depth_against_points, visible_points
     from vict.recon.fuse import fuse_depth
     from vict.recon.nerf_stage import run_nerf_stage
     from vict.workflow import nerf_config
@@ -89,28 +114,57 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--step", type=int, default=4, help="NeRF on every step-th registered frame")
     parser.add_argument("--docs", action="store_true", help="also write docs/images/real_fused_surface.png")
+    parser.add_argument("--work", default=None, help="keep the stage outputs here and reuse them (default: temporary)")
     args = parser.parse_args()
     if not SEQ.is_dir():
         sys.exit(f"bench_real_depth: {SEQ} is absent; this benchmark needs ../shared/reference")
     cfg = study_config()
     published = read_published_sfm(SEQ)
     frames_opts, sfm_opts = study_defaults()
-    with tempfile.TemporaryDirectory(prefix="vict-bench-real-depth-") as tmp:
-        tmp = Path(tmp)
-        frames, sfm_report, t_frames, t_sfm = run(tmp, frames_opts, sfm_opts, "default")
-        n_sub = subset_sfm(tmp / "sfm_default", tmp / "sfm_sub", args.step)
-        with timer() as t_nerf:
-            nerf = run_nerf_stage(tmp / "frames_default", tmp / "sfm_sub", tmp / "nerf", config=nerf_config(cfg["nerf"]))
-        with timer() as t_fuse:
-            fuse = fuse_depth(tmp / "nerf" / "depth.npz", tmp / "sfm_sub" / "cameras.json", tmp / "fuse",
-                              **cfg["fuse"])
+    with tempfile.TemporaryDirectory(prefix="vict-bench-real-depth-") as scratch:
+        tmp = Path(args.work or scratch)
+        tmp.mkdir(parents=True, exist_ok=True)
+        times = {}
+        if (tmp / "sfm_default" / "sfm_report.json").is_file():
+            frames = json.loads((tmp / "frames_default" / "frames.json").read_text())
+            sfm_report = json.loads((tmp / "sfm_default" / "sfm_report.json").read_text())
+        else:
+            frames, sfm_report, t_frames, t_sfm = run(tmp, frames_opts, sfm_opts, "default")
+            times["frames + SfM"] = t_frames + t_sfm
+        if not (tmp / "sfm_sub").is_dir():
+            subset_sfm(tmp / "sfm_default", tmp / "sfm_sub", args.step)
+        n_sub = len(json.loads((tmp / "sfm_sub" / "cameras.json").read_text())["frames"])
+        if (tmp / "nerf" / "qc.json").is_file():
+            nerf = json.loads((tmp / "nerf" / "qc.json").read_text())
+        else:
+            with timer() as t_nerf:
+                nerf = run_nerf_stage(tmp / "frames_default", tmp / "sfm_sub", tmp / "nerf",
+                                      config=nerf_config(cfg["nerf"]))
+            times["NeRF"] = t_nerf()
+        if (tmp / "fuse" / "fuse_report.json").is_file():
+            fuse = json.loads((tmp / "fuse" / "fuse_report.json").read_text())
+        else:
+            with timer() as t_fuse:
+                fuse = fuse_depth(tmp / "nerf" / "depth.npz", tmp / "sfm_sub" / "cameras.json", tmp / "fuse",
+                                  **cfg["fuse"])
+            times["fuse"] = t_fuse()
         depth = np.load(tmp / "nerf" / "depth.npz")
         cams = json.loads((tmp / "sfm_sub" / "cameras.json").read_text())
         by_index = {int(i): k for k, i in enumerate(published.frame_indices)}
-        ref_poses = np.stack([published.cam_from_world[by_index[int(Path(str(nm)).stem)]] for nm in depth["names"]])
+        ref = [by_index[int(Path(str(nm)).stem)] for nm in depth["names"]]
+        ref_poses = published.cam_from_world[ref]
+        visible = [visible_points(published.points, published.centres[k]) for k in ref]
         K = np.asarray(cams["K"])
-        final = depth_against_points(depth["depth"], K, ref_poses, published.points)
-        nerf_only = depth_against_points(depth["depth_nerf"], K, ref_poses, published.points)
+        # The camera paths' similarity gives the units' ratio without looking at depth.
+        est_centres = camera_centres(np.array([f["cam_from_world"] for f in cams["frames"]]))
+        path_scale = similarity_align(est_centres, published.centres[ref])[0]
+        final = depth_against_points(depth["depth"], K, ref_poses, published.points, visible=visible)
+        at_path_scale = depth_against_points(depth["depth"], K, ref_poses, published.points, visible=visible,
+                                             scale=path_scale)
+        nerf_only = depth_against_points(depth["depth_nerf"], K, ref_poses, published.points, visible=visible)
+        plain = depth_against_points(depth["depth"], K, ref_poses, published.points)
+        own = {k: against_own_points(tmp / "frames_default", tmp / "sfm_sub", depth, k)
+               for k in ("depth_nerf", "depth", "depth_stereo")}
         png = RESULTS / "real_fused_surface.png"
         RESULTS.mkdir(parents=True, exist_ok=True)
         draw_surface(tmp / "fuse" / "recon.stl", png,
@@ -127,13 +181,21 @@ def main() -> None:
                  "one scale fit"),
         row("median relative depth error, NeRF only (round 0)", round(100 * nerf_only["median_rel_error"], 2), "%",
             note=f"p90 {100 * nerf_only['p90_rel_error']:.1f}%"),
+        row("median relative depth error, final, at the camera paths' scale", round(100 * at_path_scale["median_rel_error"], 2),
+            "%", note=f"scale {path_scale:.4g} from the camera centres' similarity, against {final['scale']:.4g} "
+                      "fitted to the depths: the NeRF sees the walls too close"),
+        row("median relative depth error, final, without the visibility test", round(100 * plain["median_rel_error"], 2),
+            "%", note=f"{plain['compared_points']} points; scale {plain['scale']:.4g} vs {final['scale']:.4g}"),
+        row("median relative depth error at vict's own SfM points, final", round(100 * own["depth"], 2), "%",
+            note=f"NeRF only {100 * own['depth_nerf']:.1f}%, stereo maps {100 * own['depth_stereo']:.1f}% (the points "
+                 "the sparse depth loss supervises)"),
         row("frames with a usable depth map", round(100 * final["usable_fraction"], 1), "%",
             note="median relative error <= 10% over >= 20 points"),
         row("NeRF rounds", len(rounds), "", note=f"last median rel. change {rounds[-1].get('median_rel_depth_change')}; "
                                                 f"held-out PSNR {rounds[-1].get('heldout_psnr_db')} dB"),
         row("fused surface", fuse.get("vertices", 0), "vertices", note=f"{fuse.get('faces', '')} faces"),
-        row("wall: frames + SfM / NeRF / fuse", round(t_frames + t_sfm + t_nerf() + t_fuse(), 1), "s",
-            note=f"{t_frames + t_sfm:.0f} / {t_nerf():.0f} / {t_fuse():.0f} s"),
+        row("wall of the stages run", round(sum(times.values()), 1), "s",
+            note=", ".join(f"{k} {v:.0f} s" for k, v in times.items()) or "all reused from --work"),
     ]
     write("real_depth", rows)
 

@@ -132,3 +132,21 @@ def test_resample_depth_to_the_working_grid():
     assert resample_depth(truth, (4, 4)) is None  # another aspect ratio
     third = resample_depth(np.ones((1, 9, 12), np.float32), (6, 8))  # 1.5x: the pixel under each centre
     assert third.shape == (1, 6, 8) and np.all(third == 1)
+
+
+def test_depth_against_points_at_a_given_scale_and_hidden_points():
+    from vict.qc import depth_against_points, visible_points
+
+    K = np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])
+    rng = np.random.default_rng(1)
+    wall = np.column_stack([rng.uniform(-6, 6, 3000), rng.uniform(-4, 4, 3000), np.full(3000, 10.0)])
+    poses = np.eye(4)[None]
+    depth = np.full((1, 48, 64), 2.0)  # 10 / 4 would be right: at scale 4 the depth is 20% short
+    out = depth_against_points(depth, K, poses, wall, scale=4.0)
+    assert out["scale"] == 4.0 and out["median_rel_error"] == pytest.approx(0.2)
+    # Points on a sphere seen from outside: only the near cap is visible.
+    d = rng.normal(size=(4000, 3))
+    sphere = d / np.linalg.norm(d, axis=1, keepdims=True) + [0, 0, 10]
+    vis = visible_points(sphere, np.zeros(3))
+    assert 0.3 < len(vis) / len(sphere) < 0.6
+    assert np.all(sphere[vis, 2] < 10.2)  # the cap that faces the camera

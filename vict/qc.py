@@ -32,7 +32,7 @@ import numpy as np
 from vict.errors import VictError
 from vict.geometry import backproject, camera_centres, similarity_align
 
-__all__ = ["recon_qc", "recon_qc_files", "rotation_errors_deg", "depth_against_points", "resample_depth"]
+__all__ = ["recon_qc", "recon_qc_files", "rotation_errors_deg", "depth_against_points", "resample_depth", "visible_points"]
 
 
 def rotation_errors_deg(R_est: np.ndarray, R_true: np.ndarray, R_align: np.ndarray) -> np.ndarray:
@@ -238,9 +238,21 @@ def recon_qc_files(out_json: str | os.PathLike, *args: Any, **kwargs: Any) -> di
     return report
 
 
+def visible_points(points: np.ndarray, centre: np.ndarray, *, radius_factor: float = 100.0) -> np.ndarray:
+    """Indices of ``points`` [P, 3] visible from ``centre`` (Katz, Tal and Basri, "Direct visibility
+    of point sets", SIGGRAPH 2007, through Open3D's hidden_point_removal; the spherical flip's
+    radius is ``radius_factor`` x the cloud's extent, large as sparse clouds want)."""
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, float)))
+    extent = float(np.linalg.norm(np.ptp(points, axis=0)))
+    _, idx = cloud.hidden_point_removal(np.asarray(centre, float), radius_factor * extent)
+    return np.asarray(sorted(idx), np.int64)
+
+
 def depth_against_points(depth: np.ndarray, K: np.ndarray, cam_from_world_ref: np.ndarray, points_ref: np.ndarray,
-                         *, cell_px: int = 8, usable_rel_error: float = 0.1, min_points: int = 20
-                         ) -> dict[str, Any]:
+                         *, cell_px: int = 8, usable_rel_error: float = 0.1, min_points: int = 20,
+                         visible: list[np.ndarray] | None = None, scale: float | None = None) -> dict[str, Any]:
     """Depth maps of a reconstruction against a reference's sparse points, after one scale fit.
 
     Where a real video has no CT, a published SfM is the reference: its points, projected with
@@ -265,6 +277,13 @@ def depth_against_points(depth: np.ndarray, K: np.ndarray, cam_from_world_ref: n
     usable_rel_error, min_points
         A frame's depth map is usable when the median relative error of its at least ``min_points``
         compared points is at most ``usable_rel_error``.
+    visible
+        Optional, per frame, the indices of the reference points that frame can see (e.g.
+        :func:`visible_points`); a sparse cloud seen through a wall would otherwise be compared
+        wherever no visible point falls in a cell.
+    scale
+        Reference units per reconstruction unit, e.g. from aligning the two camera paths; None fits
+        it as ``median(z_ref / z_rec)``, which absorbs a uniform depth bias.
 
     Returns
     -------
@@ -280,7 +299,8 @@ def depth_against_points(depth: np.ndarray, K: np.ndarray, cam_from_world_ref: n
     z_ref_all, z_rec_all, frame_of = [], [], []
     pts = np.asarray(points_ref, float)
     for i in range(n):
-        cam = pts @ cam_from_world_ref[i, :3, :3].T + cam_from_world_ref[i, :3, 3]
+        sub = pts if visible is None else pts[visible[i]]
+        cam = sub @ cam_from_world_ref[i, :3, :3].T + cam_from_world_ref[i, :3, 3]
         cam = cam[cam[:, 2] > 0]
         uv = cam @ np.asarray(K, float).T
         col, row = np.floor(uv[:, 0] / uv[:, 2]).astype(np.int64), np.floor(uv[:, 1] / uv[:, 2]).astype(np.int64)
@@ -299,7 +319,7 @@ def depth_against_points(depth: np.ndarray, K: np.ndarray, cam_from_world_ref: n
     z_ref, z_rec, frame_of = (np.concatenate(a) for a in (z_ref_all, z_rec_all, frame_of))
     if len(z_ref) == 0:
         raise ValueError("no reference point falls on a valid depth pixel")
-    scale = float(np.median(z_ref / z_rec))
+    scale = float(np.median(z_ref / z_rec)) if scale is None else float(scale)
     rel = np.abs(scale * z_rec - z_ref) / z_ref
     per_frame = []
     for i in range(n):
