@@ -297,8 +297,6 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     import torch
 
     from vict.recon import nerf as N
-    from vict.recon.stereo import best_baseline_angle, stereo_depth_rotated, virtual_camera
-
     cfg = config or NerfConfig()
     if not 0.0 < cfg.image_scale <= 1.0:
         raise ValueError(f"image_scale must be in (0, 1], got {cfg.image_scale}")
@@ -313,16 +311,7 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     n, h_full, w_full = images_full.shape[:3]
     if truth_depth is not None and np.shape(truth_depth) != (n, h_full, w_full):
         raise ValueError(f"truth_depth must be [N, H, W] = {(n, h_full, w_full)}, got {np.shape(truth_depth)}")
-    scale = cfg.image_scale if cfg.render_width is None else min(1.0, cfg.render_width / w_full)
-    w, h = max(int(round(w_full * scale)), 8), max(int(round(h_full * scale)), 8)
-    # Pixel coordinates (corner at 0, centres at u + 0.5) scale with the image: K' = diag(sx, sy, 1) K.
-    K = np.diag([w / w_full, h / h_full, 1.0]) @ K_full
-    if (w, h) == (w_full, h_full):
-        images, masks = images_full, masks_full
-    else:
-        images = np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) for im in images_full])
-        masks = np.stack([cv2.resize(m.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
-                          for m in masks_full])
+    images, masks, K, (w, h) = _render_inputs(images_full, masks_full, K_full, cfg)
     device = N.resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -334,33 +323,10 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     log.info("NeRF stage: %d frames (%d held out), %dx%d trained at %dx%d, device %s, scene cube side %.4g units",
              n, int(held.sum()), w_full, h_full, w, h, device, 1.0 / box.scale)
 
-    rays_np = [N.pixel_rays(K, poses[i], box, w, h, near=near) for i in train]
-
-    def tensor(key):
-        return torch.as_tensor(np.concatenate([r[key] for r in rays_np])).to(device)
-
-    batch = N.RayBatch(origins=tensor("origins"), dirs=tensor("dirs"), near=tensor("near"), far=tensor("far"),
-                       z_per_t=tensor("z_per_t"),
-                       rgb=torch.as_tensor(images[train].reshape(-1, 3)).to(device),
-                       mask=torch.as_tensor(masks[train].reshape(-1)).to(device))
-    sparse_info = {"frames_with_points": 0, "pixels": 0}
-    if views["observations"] is not None and cfg.lambda_sparse > 0:
-        sparse = sparse_depth_maps(views["observations"], w, h, w_full, h_full)
-        sparse[~masks] = np.nan
-        batch.sparse_depth = torch.as_tensor(sparse[train].reshape(-1)).to(device)
-        sparse_info = {"frames_with_points": int(sum(len(o) > 0 for o in views["observations"])),
-                       "pixels": int(np.isfinite(sparse[train]).sum()),
-                       "pixel_fraction": round(float(np.isfinite(sparse[train]).mean()), 4)}
+    batch, sparse_info = _ray_batch(views["observations"], images, masks, K, poses, box, near, train, cfg,
+                                    (w_full, h_full), device)
     log.info("sparse depth supervision: %s", sparse_info)
-    field = N.NerfField(encoding=cfg.encoding, levels=cfg.levels, log2_table_size=cfg.log2_table_size,
-                        features=cfg.features, max_resolution=cfg.max_resolution, hidden=cfg.hidden,
-                        sh_degree=cfg.sh_degree).to(device)
-    model = torch.compile(field) if cfg.compile else field
-    # Cells no training ray crosses stay empty; a sparse subset of rays, dilated, finds them.
-    sub = torch.arange(0, batch.origins.shape[0], max(1, batch.origins.shape[0] // 60000), device=device)
-    visible = N.visible_cells(batch.origins[sub], batch.dirs[sub], batch.near[sub], batch.far[sub],
-                              resolution=cfg.occupancy_resolution)
-    occ = N.OccupancyGrid(resolution=cfg.occupancy_resolution, device=device, visible=visible)
+    model, occ = _field_and_grid(batch, cfg, device)
     # Low-resolution camera of the angle search.
     s_small = cfg.search_width / w
     sw, sh = cfg.search_width, max(int(round(h * s_small)), 8)
@@ -429,23 +395,8 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
         done = rnd + 1 >= cfg.max_rounds or (change is not None and change < cfg.tol)
         if not done:
             t_st = time.perf_counter()
-            med = float(np.median(depth[train][masks[train]]))
-            baseline = cfg.baseline_fraction * med * cfg.baseline_growth ** rnd
-            stereo = np.full((n, h, w), np.nan, np.float32)
-            # Search disparities up to 1.5x that of the nearest surfaces (2nd percentile depth).
-            d_max = 1.5 * K[0, 0] * baseline / max(float(np.percentile(depth[train][masks[train]], 2)), 1e-12)
-            n_disp = int(min(max(16 * math.ceil(d_max / 16), 16), 256))
-            angles = np.arange(cfg.angles) * (2.0 * math.pi / cfg.angles)
-            thetas = []
-            for i in stereo_views:
-                small = cv2.resize(images[i], (sw, sh), interpolation=cv2.INTER_AREA)
-                theta = best_baseline_angle(
-                    lambda th, i=i: render_many(K_small, [virtual_camera(poses[i], baseline, a) for a in th],
-                                                sw, sh)[0], small, angles, refine_iters=1)
-                novel = render_many(K, [virtual_camera(poses[i], baseline, theta)], w, h)[0][0]
-                stereo[i] = stereo_depth_rotated(images[i], novel, K, baseline, theta, mask=masks[i],
-                                                 num_disparities=n_disp)
-                thetas.append(theta)
+            stereo, baseline, thetas = _virtual_stereo(render_many, images, masks, K, K_small, (sw, sh), poses,
+                                                       depth, train, stereo_views, cfg, rnd)
             entry["stereo_seconds"] = round(time.perf_counter() - t_st, 2)
             entry["next_baseline"] = float(baseline)
             entry["stereo_angles_deg"] = [round(math.degrees(a), 1) for a in thetas]
@@ -457,19 +408,120 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
 
     valid = full_size((np.isfinite(depth) & (opacity > 0.5) & (spread < cfg.max_depth_spread)
                        & masks).astype(np.uint8)) > 0
-    depth, depth_nerf = full_size(depth), full_size(depth_nerf)
-    stereo = full_size(stereo) if stereo is not None else np.full_like(depth, np.nan)
+    stereo = full_size(stereo) if stereo is not None else np.full((n, h_full, w_full), np.nan, np.float32)
     report = {"frames": n, "held_out": int(held.sum()), "width": w_full, "height": h_full,
               "render_width": w, "render_height": h, "device": str(device),
               "rounds": rounds, "seconds": round(time.perf_counter() - t_start, 2), "sparse_depth": sparse_info,
               "scene_cube_side": float(1.0 / box.scale), "settings": asdict(cfg)}
-    with atomic_dir(out_dir) as tmp:
-        np.savez_compressed(tmp / "depth.npz", names=np.array(names), depth=np.where(valid, depth, np.nan),
-                            depth_nerf=depth_nerf, valid=valid, depth_stereo=stereo, spread=full_size(spread),
-                            opacity=full_size(opacity))
-        (tmp / "qc.json").write_text(json.dumps(report, indent=2))
-        _plot_qc(rounds, tmp / "qc.png")
+    _write_stage(out_dir, names, {"depth": full_size(depth), "depth_nerf": full_size(depth_nerf), "valid": valid,
+                                  "depth_stereo": stereo, "spread": full_size(spread),
+                                  "opacity": full_size(opacity)}, report)
     return report
+
+
+def _render_inputs(images_full: np.ndarray, masks_full: np.ndarray, K_full: np.ndarray, cfg: NerfConfig
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, int]]:
+    """Images, masks and K at the render size (``render_width``, or ``image_scale``), and (w, h)."""
+    import cv2
+
+    h_full, w_full = images_full.shape[1:3]
+    scale = cfg.image_scale if cfg.render_width is None else min(1.0, cfg.render_width / w_full)
+    w, h = max(int(round(w_full * scale)), 8), max(int(round(h_full * scale)), 8)
+    # Pixel coordinates (corner at 0, centres at u + 0.5) scale with the image: K' = diag(sx, sy, 1) K.
+    K = np.diag([w / w_full, h / h_full, 1.0]) @ K_full
+    if (w, h) == (w_full, h_full):
+        return images_full, masks_full, K, (w, h)
+    images = np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) for im in images_full])
+    masks = np.stack([cv2.resize(m.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
+                      for m in masks_full])
+    return images, masks, K, (w, h)
+
+
+def _ray_batch(observations, images: np.ndarray, masks: np.ndarray, K: np.ndarray, poses: np.ndarray, box, near: float,
+               train: np.ndarray, cfg: NerfConfig, full_size: tuple[int, int], device):
+    """The training views' rays, colours, masks and sparse SfM depth as one batch; the sparse depth's summary."""
+    import torch
+
+    from vict.recon import nerf as N
+
+    h, w = images.shape[1:3]
+    rays_np = [N.pixel_rays(K, poses[i], box, w, h, near=near) for i in train]
+
+    def tensor(key):
+        return torch.as_tensor(np.concatenate([r[key] for r in rays_np])).to(device)
+
+    batch = N.RayBatch(origins=tensor("origins"), dirs=tensor("dirs"), near=tensor("near"), far=tensor("far"),
+                       z_per_t=tensor("z_per_t"),
+                       rgb=torch.as_tensor(images[train].reshape(-1, 3)).to(device),
+                       mask=torch.as_tensor(masks[train].reshape(-1)).to(device))
+    sparse_info = {"frames_with_points": 0, "pixels": 0}
+    if observations is not None and cfg.lambda_sparse > 0:
+        sparse = sparse_depth_maps(observations, w, h, *full_size)
+        sparse[~masks] = np.nan
+        batch.sparse_depth = torch.as_tensor(sparse[train].reshape(-1)).to(device)
+        sparse_info = {"frames_with_points": int(sum(len(o) > 0 for o in observations)),
+                       "pixels": int(np.isfinite(sparse[train]).sum()),
+                       "pixel_fraction": round(float(np.isfinite(sparse[train]).mean()), 4)}
+    return batch, sparse_info
+
+
+def _virtual_stereo(render_many, images: np.ndarray, masks: np.ndarray, K: np.ndarray, K_small: np.ndarray,
+                    small_size: tuple[int, int], poses: np.ndarray, depth: np.ndarray, train: np.ndarray,
+                    stereo_views: np.ndarray, cfg: NerfConfig, rnd: int) -> tuple[np.ndarray, float, list[float]]:
+    """One round's virtual-stereo depth of ``stereo_views`` (NaN elsewhere), its baseline and angles."""
+    import cv2
+
+    from vict.recon.stereo import best_baseline_angle, stereo_depth_rotated, virtual_camera
+
+    n, h, w = depth.shape
+    sw, sh = small_size
+    med = float(np.median(depth[train][masks[train]]))
+    baseline = cfg.baseline_fraction * med * cfg.baseline_growth ** rnd
+    stereo = np.full((n, h, w), np.nan, np.float32)
+    # Search disparities up to 1.5x that of the nearest surfaces (2nd percentile depth).
+    d_max = 1.5 * K[0, 0] * baseline / max(float(np.percentile(depth[train][masks[train]], 2)), 1e-12)
+    n_disp = int(min(max(16 * math.ceil(d_max / 16), 16), 256))
+    angles = np.arange(cfg.angles) * (2.0 * math.pi / cfg.angles)
+    thetas = []
+    for i in stereo_views:
+        small = cv2.resize(images[i], (sw, sh), interpolation=cv2.INTER_AREA)
+        theta = best_baseline_angle(
+            lambda th, i=i: render_many(K_small, [virtual_camera(poses[i], baseline, a) for a in th],
+                                        sw, sh)[0], small, angles, refine_iters=1)
+        novel = render_many(K, [virtual_camera(poses[i], baseline, theta)], w, h)[0][0]
+        stereo[i] = stereo_depth_rotated(images[i], novel, K, baseline, theta, mask=masks[i],
+                                         num_disparities=n_disp)
+        thetas.append(theta)
+    return stereo, baseline, thetas
+
+
+def _field_and_grid(batch, cfg: NerfConfig, device):
+    """The NeRF field (compiled when asked) and its occupancy grid over the cells training rays cross."""
+    import torch
+
+    from vict.recon import nerf as N
+
+    field = N.NerfField(encoding=cfg.encoding, levels=cfg.levels, log2_table_size=cfg.log2_table_size,
+                        features=cfg.features, max_resolution=cfg.max_resolution, hidden=cfg.hidden,
+                        sh_degree=cfg.sh_degree).to(device)
+    model = torch.compile(field) if cfg.compile else field
+    # Cells no training ray crosses stay empty; a sparse subset of rays, dilated, finds them.
+    sub = torch.arange(0, batch.origins.shape[0], max(1, batch.origins.shape[0] // 60000), device=device)
+    visible = N.visible_cells(batch.origins[sub], batch.dirs[sub], batch.near[sub], batch.far[sub],
+                              resolution=cfg.occupancy_resolution)
+    occ = N.OccupancyGrid(resolution=cfg.occupancy_resolution, device=device, visible=visible)
+    return model, occ
+
+
+def _write_stage(out_dir, names: list[str], maps: dict[str, np.ndarray], report: dict) -> None:
+    """depth.npz (depth NaN where not valid), qc.json and qc.png into ``out_dir``, atomically."""
+    with atomic_dir(out_dir) as tmp:
+        np.savez_compressed(tmp / "depth.npz", names=np.array(names),
+                            depth=np.where(maps["valid"], maps["depth"], np.nan), depth_nerf=maps["depth_nerf"],
+                            valid=maps["valid"], depth_stereo=maps["depth_stereo"], spread=maps["spread"],
+                            opacity=maps["opacity"])
+        (tmp / "qc.json").write_text(json.dumps(report, indent=2))
+        _plot_qc(report["rounds"], tmp / "qc.png")
 
 
 def _rel_err(depth: np.ndarray, truth: np.ndarray) -> float | None:

@@ -389,7 +389,7 @@ def _camera_from_intrinsics(intrinsics: dict | None, width: int, height: int, ex
     """COLMAP camera model name and parameters for ``intrinsics`` (None: unknown, refined)."""
     if intrinsics is None:
         return "SIMPLE_RADIAL", None
-    missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in intrinsics]
+    missing = [k for k in INTRINSICS_KEYS if k not in intrinsics]
     if missing:
         raise VictError(f"intrinsics lack {', '.join(missing)}; give fx, fy, cx, cy, width, height "
                         "and optionally dist [k1, k2, p1, p2]")
