@@ -13,12 +13,6 @@ intervals: [maxillary, ethmoid, complete]
 # A row of the sheet may narrow this with its own `sides` column.
 sides: [L, R]
 
-# Reading CT input (real specimens).
-ct:
-  # When a pCT folder holds more than one DICOM series, the SeriesInstanceUID to use;
-  # null refuses such a folder and lists the series it found.
-  series_uid: null
-
 # Synthetic specimens (`vict simulate`).
 simulate:
   # Size preset of rows that leave `preset` empty: default (0.5 mm CT, 960x540 video)
@@ -104,6 +98,12 @@ register:
   icp: false
   icp_max_distance_mm: [2.0, 1.0]
   icp_near_factor: 1.5
+  # A data specimen's case without landmarks_rec_<interval>_<side>.fcsv (or .mrk.json): false stops that case
+  # after its reconstruction and writes results/recon/<specimen>/<interval>_<side>/landmarks_rec_template.mrk.json
+  # to place in 3D Slicer (data/README.md); true registers it without landmarks (global features + ICP), checked
+  # against the pCT and refused when the check fails. Landmark-free registration was 20 mm off on a test
+  # specimen whose fit looked fine (ICP fitness 0.86), so it runs only when asked for.
+  automatic: false
 
 # The viCT update (docs/design.md §6): M_viCT = M_pCT AND NOT M_rec.
 update:

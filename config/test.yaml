@@ -3,8 +3,6 @@
 specimens: config/specimens_test.tsv
 intervals: [complete]
 sides: [L]
-ct:
-  series_uid: null
 simulate:
   preset: tiny
   # The tiny preset's look (vict/simulate/presets.py): SfM on a 40-frame 320x180 realistic video

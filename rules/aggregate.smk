@@ -17,6 +17,7 @@ BENCHMARK_FILES = (
     + [
         rules.update.benchmark.format(specimen=s, interval=i)
         for s, i in dict.fromkeys((s, i) for s, i, _ in STUDY.cases())
+        if not awaiting_landmarks(s, i)
     ]
     + [
         rules.evaluate.benchmark.format(specimen=s, interval=i, side=side)

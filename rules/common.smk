@@ -1,7 +1,7 @@
 # Sheet, config validation, input functions and wildcard constraints.
 from pathlib import Path
 
-from vict.config import find_ct, load_study
+from vict.config import find_ct, landmarks_rec_file, load_study, template_path
 from vict.errors import VictError
 from vict.provenance import config_hash
 
@@ -97,8 +97,39 @@ def landmarks_rec(wc):
     """Landmarks on the reconstruction: placed by the simulator's stand-in, or the specimen's own file."""
     if SPECIMENS[wc.specimen].synthetic:
         return [_recon(wc, "landmarks_rec.fcsv")]
-    own = f"{specimen_root(wc.specimen)}/landmarks_rec_{wc.interval}_{wc.side}.fcsv"
-    return [own] if Path(own).is_file() else []
+    own = landmarks_rec_file(SPECIMENS[wc.specimen], wc.interval, wc.side)
+    if own is not None:
+        return [str(own)]
+    if config["register"]["automatic"]:
+        return []  # registered without landmarks (scripts/register.py)
+    # asked for anyway (a target by hand): Snakemake names the missing file
+    return [f"{specimen_root(wc.specimen)}/landmarks_rec_{wc.interval}_{wc.side}.fcsv"]
+
+
+def awaiting_landmarks(specimen, interval, side=None):
+    """Whether a case waits for landmarks to be placed; without `side`, whether the interval's update does:
+    a side of it waits, or (sequential chain) a side of an earlier interval whose viCT it updates."""
+    if side:
+        return (specimen, interval, side) in STUDY.awaiting_landmarks
+    spec = SPECIMENS[specimen]
+    k = spec.intervals.index(interval)
+    upto = spec.intervals[: k + 1] if config["update"]["chain"] == "sequential" else [interval]
+    return any((specimen, i, s) in STUDY.awaiting_landmarks for i in upto for s in spec.sides)
+
+
+def series_of(ct):
+    """A params function: the SeriesInstanceUID the sheet names for CT `ct` of the case's specimen (or None).
+
+    `ct` is "pct", "interval" (the case's interval CT) or "source" (what the update reads: the pCT, or the
+    previous viCT, which holds one series)."""
+
+    def series(wc):
+        spec = SPECIMENS[wc.specimen]
+        if ct == "source":
+            return spec.series_uid("pct") if update_source(wc) == pct(wc) else None
+        return spec.series_uid(f"ct_{wc.interval}" if ct == "interval" else ct)
+
+    return series
 
 
 def update_source(wc):
@@ -131,6 +162,12 @@ def all_targets():
         ]
     for s, i, side in STUDY.cases():
         spec = SPECIMENS[s]
+        if awaiting_landmarks(s, i, side):  # reconstruct, and write the landmarks to place (plan_landmarks)
+            targets.append(template_path(s, i, side, RESULTS))
+            continue
+        if awaiting_landmarks(s, i):  # the update needs both sides (and, sequential, the earlier viCTs)
+            targets.append(f"{RESULTS}/register/{s}/{i}_{side}")
+            continue
         has_ct = spec.synthetic or Path(_existing_ct(specimen_root(s), f"ct_{i}")).exists()
         # metrics where an interval CT exists to compare with; else the viCT itself
         targets.append(f"{RESULTS}/metrics/{s}/{i}_{side}.json" if has_ct else f"{RESULTS}/update/{s}/{i}/vict")

@@ -22,7 +22,10 @@ rule specimen_figures:
     params:
         window=config["figures"]["window"],
         montage_frames=config["figures"]["montage_frames"],
-        series_uid=config["ct"]["series_uid"],
+        pct_series=series_of("pct"),
+        ct_series=lambda wc: [
+            SPECIMENS[wc.specimen].series_uid(Path(ct).name.split(".")[0]) for ct in interval_cts(wc)
+        ],
         specimen=lambda wc: wc.specimen,
     log:
         f"{RESULTS}/logs/specimen_figures/{{specimen}}.log",

@@ -24,6 +24,27 @@ rule place_landmarks:
         "../scripts/place_landmarks.py"
 
 
+rule landmarks_template:
+    input:
+        landmarks_ct=lambda wc: f"{specimen_root(wc.specimen)}/landmarks_ct.fcsv",
+        fuse=lambda wc: _recon(wc, "fuse"),
+    output:
+        f"{RESULTS}/recon/{{specimen}}/{{interval}}_{{side}}/landmarks_rec_template.mrk.json",
+    params:
+        side=lambda wc: wc.side,
+        target=lambda wc: f"{specimen_root(wc.specimen)}/landmarks_rec_{wc.interval}_{wc.side}.fcsv",
+    log:
+        f"{RESULTS}/logs/landmarks_template/{{specimen}}_{{interval}}_{{side}}.log",
+    threads: 1
+    resources:
+        mem_mb=500,
+        runtime=5,
+    conda:
+        "../envs/vict.yaml"
+    script:
+        "../scripts/landmarks_template.py"
+
+
 rule register:
     input:
         landmarks_ct=lambda wc: f"{specimen_root(wc.specimen)}/landmarks_ct.fcsv",
@@ -35,6 +56,7 @@ rule register:
         directory(f"{RESULTS}/register/{{specimen}}/{{interval}}_{{side}}"),
     params:
         **config["register"],
+        pct_series=series_of("pct"),
     log:
         f"{RESULTS}/logs/register/{{specimen}}_{{interval}}_{{side}}.log",
     threads: 1
@@ -63,6 +85,7 @@ rule update:
     params:
         sides=lambda wc: list(SPECIMENS[wc.specimen].sides),
         options={k: v for k, v in config["update"].items() if k != "chain"},
+        series_uid=series_of("source"),
     log:
         f"{RESULTS}/logs/update/{{specimen}}_{{interval}}.log",
     benchmark:
@@ -88,6 +111,8 @@ rule evaluate:
         f"{RESULTS}/metrics/{{specimen}}/{{interval}}_{{side}}.json",
     params:
         **config["evaluate"],
+        pct_series=series_of("pct"),
+        gt_series=series_of("interval"),
     log:
         f"{RESULTS}/logs/evaluate/{{specimen}}_{{interval}}_{{side}}.log",
     benchmark:

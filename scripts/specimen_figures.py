@@ -10,5 +10,5 @@ from vict.report.figures import ct_slices_figure, resection_focus, video_montage
 inp, out, par = snakemake.input, snakemake.output, snakemake.params  # noqa: F821
 focus = resection_focus(Path(inp.pct).parent / "truth")  # synthetic specimens: through the operated side
 ct_slices_figure(inp.pct, list(inp.cts), out.slices, specimen=par.specimen, window=par.window,
-                 series_uid=par.series_uid, focus_lps=focus)
+                 pct_series_uid=par.pct_series, ct_series_uids=par.ct_series, focus_lps=focus)
 video_montage_figure(list(inp.videos), out.montage, specimen=par.specimen, n_frames=par.montage_frames)

@@ -146,19 +146,24 @@ def test_itk_file_maps_ct_to_rec(tmp_path):
     np.testing.assert_allclose(tx.GetInverse().TransformPoint(p_rec.tolist()), p_ct, atol=1e-9)
 
 
-def write_inputs(tmp_path, T_true):
+def write_inputs(tmp_path, T_true, *, anatomical=False):
+    """Landmarks, unit-sphere mesh and cameras of a reconstruction; ``anatomical``: the landmarks on the
+    sphere and the cameras just outside it, as on an airway's wall and in its air (for the pCT checks)."""
     import trimesh
 
     rng = np.random.default_rng(11)
     mesh_rec = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
     moving = rng.uniform(-2, 2, size=(6, 3))
+    cameras = [[0, 0, -3.0], [0.5, 0, -3.0], [0.2, 0, -3.5]]
+    if anatomical:
+        moving /= np.linalg.norm(moving, axis=1, keepdims=True)
+        cameras = [[0, 0, -1.3], [0.1, 0, -1.3], [0.05, 0, -1.35]]
     labels = LABELS[:6]
     write_fcsv(Markups(labels, apply_transform(T_true, moving) + rng.normal(scale=0.1, size=(6, 3))),
                tmp_path / "landmarks_ct.fcsv")
     write_fcsv(Markups(labels[::-1], moving[::-1]), tmp_path / "landmarks_rec_maxillary_L.fcsv")
     write_stl(mesh_rec, tmp_path / "recon.stl")
-    write_fcsv(Markups(["frame_0001", "frame_0002", "origin"], [[0, 0, -3.0], [0.5, 0, -3.0], [0.2, 0, -3.5]]),
-               tmp_path / "cameras.fcsv")
+    write_fcsv(Markups(["frame_0001", "frame_0002", "origin"], cameras), tmp_path / "cameras.fcsv")
     return mesh_rec
 
 
@@ -316,7 +321,7 @@ def test_register_files_with_icp(tmp_path):
     T_true = similarity(12.0, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
     ct, centre = ball_ct(np.eye(3))
     T_true[:3, 3] = centre
-    write_inputs(tmp_path, T_true)  # unit sphere: at scale 12 its radius is 12 mm, the ball's 11.6 mm
+    write_inputs(tmp_path, T_true, anatomical=True)  # unit sphere: at scale 12 its radius is 12 mm, the ball's 11.6
     report = register_files(tmp_path / "landmarks_ct.fcsv", tmp_path / "landmarks_rec_maxillary_L.fcsv",
                             tmp_path / "recon.stl", tmp_path / "cameras.fcsv", tmp_path / "reg", icp=True,
                             pct=ct, margin_mm=10.0)
@@ -324,6 +329,54 @@ def test_register_files_with_icp(tmp_path):
     radius = np.linalg.norm(read_stl(tmp_path / "reg" / "registered.stl").vertices - centre, axis=1)
     assert abs(radius.mean() - 11.6) < 0.1  # ICP corrected the landmarks' scale
     assert report["scale"] == pytest.approx(11.6, rel=0.01)
+    # checked against the pCT: landmarks on its surface, cameras in its air, the surface on its boundary
+    checks = report["checks"]
+    assert max(checks["ct_landmarks_surface_mm"].values()) < 1.5
+    assert checks["cameras"]["passed"] and checks["cameras"]["in_air_fraction"] == 1.0
+    assert checks["surface"]["median_mm"] < 1.0 and "warnings" not in report
+
+
+def _ball_case(tmp_path):
+    T_true = similarity(12.0, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    ct, centre = ball_ct(np.eye(3))
+    T_true[:3, 3] = centre
+    write_inputs(tmp_path, T_true, anatomical=True)
+    return ct, centre
+
+
+def _register(tmp_path, ct, fixed="landmarks_ct.fcsv", cameras="cameras.fcsv"):
+    return register_files(tmp_path / fixed, tmp_path / "landmarks_rec_maxillary_L.fcsv", tmp_path / "recon.stl",
+                          tmp_path / cameras, tmp_path / "reg", pct=ct)
+
+
+def test_ras_numbers_under_an_lps_header_are_refused(tmp_path):
+    """Landmarks saved as RAS numbers but read as LPS lie outside the pCT: refused, and the message says why."""
+    ct, _ = _ball_case(tmp_path)
+    assert _register(tmp_path, ct)["checks"]["cameras"]["passed"]
+    lps = read_fcsv(tmp_path / "landmarks_ct.fcsv")
+    write_fcsv(Markups(lps.labels, lps.points_lps * [-1.0, -1.0, 1.0]), tmp_path / "ras_as_lps.fcsv")
+    with pytest.raises(VictError, match=r"ras_as_lps.fcsv: 6 of 6 landmarks lie outside the pCT volume .*"
+                                        r"With x and y negated they would lie inside: .*RAS under an LPS header"):
+        _register(tmp_path, ct, fixed="ras_as_lps.fcsv")
+
+
+def test_landmarks_away_from_the_airway_wall_are_refused(tmp_path):
+    ct, centre = _ball_case(tmp_path)
+    lps = read_fcsv(tmp_path / "landmarks_ct.fcsv")
+    inner = centre + 0.3 * (lps.points_lps - centre)  # deep inside the tissue ball, 8 mm from its surface
+    write_fcsv(Markups(lps.labels, inner), tmp_path / "deep.fcsv")
+    with pytest.raises(VictError, match=r"deep.fcsv: 6 of 6 landmarks lie more than 3 mm from the pCT's "
+                                        r"air/tissue surface"):
+        _register(tmp_path, ct, fixed="deep.fcsv")
+
+
+def test_cameras_registered_into_tissue_are_refused(tmp_path):
+    ct, _ = _ball_case(tmp_path)
+    write_fcsv(Markups(["frame_0001", "frame_0002", "origin"], [[0, 0, -0.2], [0.1, 0, -0.2], [0, 0, -0.1]]),
+               tmp_path / "inside.fcsv")  # 2.4 mm from the centre, 9 mm inside the tissue (8.5 to voxel centres)
+    with pytest.raises(VictError, match=r"registration refused \(landmarks\): the registered cameras lie inside "
+                                        r"tissue \(median [89]\.\d mm from the pCT's air"):
+        _register(tmp_path, ct, cameras="inside.fcsv")
 
 
 def test_icp_schedule_ignores_a_region_that_moved_away():

@@ -94,14 +94,43 @@ def test_broken_sheet_names_the_cell(snakemake_bin, tmp_path, row, named):
     assert len(lines) == 1 and named in lines[0], res.stderr
 
 
-def test_real_specimen_with_its_files_joins_the_dag(snakemake_bin, tmp_path):
+def _tiny_series(folder, description="CT"):
+    """A 4-slice DICOM series; returns its SeriesInstanceUID."""
+    import numpy as np
+    import pydicom
+
+    from vict.io import CT, write_ct_dicom
+
+    write_ct_dicom(CT(hu=np.zeros((4, 6, 6), np.int16), spacing=(1.0, 1.0, 1.0), origin=(0.0, 0.0, 0.0)),
+                   folder, description=description)
+    return str(pydicom.dcmread(sorted(folder.iterdir())[0]).SeriesInstanceUID)
+
+
+def _data_specimen(tmp_path, *, landmarks=("L", "R"), intervals=("maxillary",)):
+    """A data specimen folder with a one-series pCT, CT landmarks, videos and landmarks_rec files."""
     root = tmp_path / "cad01"
-    (root / "pct").mkdir(parents=True)
+    _tiny_series(root / "pct")
     (root / "landmarks_ct.fcsv").write_text("# Markups fiducial file version = 5.6\n")
-    for side in "LR":
-        (root / f"video_maxillary_{side}.mp4").write_bytes(b"")
+    for interval in intervals:
+        for side in "LR":
+            (root / f"video_{interval}_{side}.mp4").write_bytes(b"")
+            if side in landmarks:
+                (root / f"landmarks_rec_{interval}_{side}.fcsv").write_text("# Markups fiducial file version = 5.6\n")
+    return root
+
+
+def _sheet(tmp_path, root, intervals="maxillary", extra_columns=None):
     header = (REPO / "config/specimens.tsv").read_text().splitlines()[0]
-    (tmp_path / "sheet.tsv").write_text(f"{header}\ncad01\tdata\t\t{root}\t\t\tmaxillary\t\n")
+    row = f"cad01\tdata\t\t{root}\t\t\t{intervals}\t"
+    for name, value in (extra_columns or {}).items():
+        header, row = f"{header}\t{name}", f"{row}\t{value}"
+    (tmp_path / "sheet.tsv").write_text(f"{header}\n{row}\n")
+    return f"specimens={tmp_path / 'sheet.tsv'}"
+
+
+def test_real_specimen_with_its_files_joins_the_dag(snakemake_bin, tmp_path):
+    root = _data_specimen(tmp_path)
+    _sheet(tmp_path, root)
     res = dry_run(snakemake_bin, "--config", f"specimens={tmp_path / 'sheet.tsv'}")
     assert res.returncode == 0, res.stderr
     counts = job_counts(res.stdout)
@@ -131,3 +160,51 @@ def test_conda_env_mirrors_requirements():
     req = {p for p in pins((REPO / "requirements.txt").read_text()) if not p.startswith("snakemake")}
     env = pins((REPO / "envs/vict.yaml").read_text())
     assert req == env
+
+
+def test_missing_landmarks_warn_per_case_and_stop_after_the_reconstruction(snakemake_bin, tmp_path):
+    root = _data_specimen(tmp_path, landmarks=("L",), intervals=("maxillary", "ethmoid"))
+    res = dry_run(snakemake_bin, "--config", _sheet(tmp_path, root, intervals="maxillary,ethmoid"))
+    assert res.returncode == 0, res.stderr
+    out = res.stdout + res.stderr
+    for interval in ("maxillary", "ethmoid"):
+        missing = root / f"landmarks_rec_{interval}_R.fcsv"
+        assert (f"specimen 'cad01', {interval} R: no {missing}; the run stops this case after its reconstruction "
+                f"and writes results/recon/cad01/{interval}_R/landmarks_rec_template.mrk.json: place its points "
+                f"on fuse/recon.stl in 3D Slicer and save them as {missing} (data/README.md), then run again; "
+                "or set `register: automatic: true`") in out
+    assert "maxillary L: no" not in out  # that case has its file
+    counts = job_counts(res.stdout)
+    # every side is reconstructed; R gets a template, L is registered; no update waits on a missing side
+    assert counts["fuse"] == 4 and counts["landmarks_template"] == 2 and counts["register"] == 2
+    assert "update" not in counts and "evaluate" not in counts
+
+    config = (REPO / "config/config.yaml").read_text()
+    assert "\n  automatic: false\n" in config
+    (tmp_path / "automatic.yaml").write_text(config.replace("\n  automatic: false\n", "\n  automatic: true\n"))
+    res = dry_run(snakemake_bin, "--configfile", str(tmp_path / "automatic.yaml"),
+                  "--config", _sheet(tmp_path, root, intervals="maxillary,ethmoid"))
+    assert res.returncode == 0, res.stderr
+    assert (f"specimen 'cad01', maxillary R: no {root / 'landmarks_rec_maxillary_R.fcsv'}; registering it "
+            "without landmarks (register: automatic is true)") in res.stdout + res.stderr
+    counts = job_counts(res.stdout)
+    assert counts["register"] == 4 and counts["update"] == 2 and "landmarks_template" not in counts
+
+
+def test_a_ct_folder_with_several_series_needs_the_sheet_to_name_one(snakemake_bin, tmp_path):
+    root = _data_specimen(tmp_path)
+    first = _tiny_series(root / "pct" / "a", "bone")  # the folder's own series moves aside: two subfolders
+    for f in (root / "pct").glob("*.dcm"):
+        f.unlink()
+    second = _tiny_series(root / "pct" / "b", "soft tissue")
+    res = dry_run(snakemake_bin, "--config", _sheet(tmp_path, root))
+    assert res.returncode != 0
+    out = res.stdout + res.stderr
+    assert f"{root / 'pct'} holds 2 DICOM series: " in out and f"{first} (bone, 4 slices)" in out
+    assert f"{second} (soft tissue, 4 slices)" in out and "Name the one to use in the sheet's `pct_series` column" in out
+
+    res = dry_run(snakemake_bin, "--config", _sheet(tmp_path, root, extra_columns={"pct_series": second}))
+    assert res.returncode == 0, res.stderr
+    res = dry_run(snakemake_bin, "--config", _sheet(tmp_path, root, extra_columns={"pct_series": "1.2.3"}))
+    assert res.returncode != 0
+    assert "`pct_series` names series 1.2.3, which" in res.stdout + res.stderr

@@ -96,7 +96,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     out_json = out / "metrics.json" if out.suffix != ".json" else out
     _print_json(evaluate_files(args.vict, args.gt, args.pct, args.roi, out_json, specimen=args.specimen,
                                interval=args.interval, side=args.side, tau_hu=args.tau_hu,
-                               roi_margin_mm=args.roi_margin_mm, register=not args.no_register))
+                               roi_margin_mm=args.roi_margin_mm, register=not args.no_register,
+                               gt_series_uid=args.gt_series, pct_series_uid=args.pct_series))
     return 0
 
 
@@ -117,7 +118,15 @@ def _cmd_register(args: argparse.Namespace) -> int:
     from vict.register import register_files
 
     _print_json(register_files(args.fixed, args.moving, args.mesh, args.cameras, args.out, mode=args.mode,
-                               icp=args.icp, pct=args.pct, automatic=args.automatic))
+                               icp=args.icp, pct=args.pct, automatic=args.automatic,
+                               pct_series_uid=args.pct_series))
+    return 0
+
+
+def _cmd_landmarks_template(args: argparse.Namespace) -> int:
+    from vict.landmarks import write_landmark_template
+
+    _print_json(write_landmark_template(args.ct_landmarks, args.out, args.side))
     return 0
 
 
@@ -210,6 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tau-hu", type=float, default=-300.0, help="cavity: HU <= tau (default -300)")
     p.add_argument("--roi-margin-mm", type=float, default=3.0, help="ROI = MASK dilated by this (default 3 mm)")
     p.add_argument("--no-register", action="store_true", help="GT is already in the viCT's grid")
+    p.add_argument("--gt-series", metavar="UID", help="SeriesInstanceUID of GT when its folder holds several")
+    p.add_argument("--pct-series", metavar="UID", help="SeriesInstanceUID of the pCT when its folder holds several")
 
     p = _add(sub, "fuse", _cmd_fuse, "TSDF fusion of depth maps into recon.stl and cameras.fcsv")
     p.add_argument("depth", metavar="DEPTH", help="depth.npz or the NeRF stage's folder holding it")
@@ -227,7 +238,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="similarity (COLMAP has no scale) or rigid for metric reconstructions")
     p.add_argument("--icp", action="store_true", help="refine by ICP against the pCT surface (needs --pct)")
     p.add_argument("--automatic", action="store_true", help="landmark-free: global features then ICP (needs --pct)")
-    p.add_argument("--pct", metavar="PCT", help="pCT for --icp / --automatic")
+    p.add_argument("--pct", metavar="PCT",
+                   help="the pCT: checks the registration against it (landmarks on its walls, cameras in its "
+                        "airway); needed for --icp / --automatic")
+    p.add_argument("--pct-series", metavar="UID", help="SeriesInstanceUID of the pCT when its folder holds several")
+
+    p = _add(sub, "landmarks-template", _cmd_landmarks_template,
+             "the CT landmarks of one side as unplaced points of a Slicer point list (.mrk.json), to place on "
+             "a reconstruction")
+    p.add_argument("ct_landmarks", metavar="CT.fcsv", help="landmarks on the pCT (.fcsv or .mrk.json)")
+    p.add_argument("out", metavar="OUT.mrk.json",
+                   help="the template; load it in Slicer beside recon.stl and place each point")
+    p.add_argument("--side", required=True, choices=["L", "R"],
+                   help="keep the landmarks of this side (label prefix L_/R_ or 'side L' in the description)")
 
     p = _add(sub, "update", _cmd_update, "set resected tissue to air: the viCT as a derived DICOM series")
     p.add_argument("pct", metavar="PCT", help="pCT: DICOM folder, .nrrd or .nii.gz (never written)")

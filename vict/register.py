@@ -544,8 +544,95 @@ def _read_cameras_json(path: Path) -> dict[str, Any]:
     return cameras
 
 
-def _load_ct(pct: Any) -> Any:
-    return read_ct(pct) if isinstance(pct, (str, os.PathLike)) else pct
+def _load_ct(pct: Any, series_uid: str | None = None) -> Any:
+    return read_ct(pct, series_uid=series_uid) if isinstance(pct, (str, os.PathLike)) else pct
+
+
+def _read_inputs(fixed_fcsv, moving_fcsv, mesh_stl, cameras_fcsv, cameras_json, automatic: bool):
+    """The landmark pairs, mesh, camera points and SfM poses of a registration, checked."""
+    from vict.io.markups_json import read_markups
+
+    fixed = read_markups(fixed_fcsv) if fixed_fcsv is not None else None
+    moving = read_markups(moving_fcsv) if moving_fcsv is not None else None
+    if not automatic and (fixed is None or moving is None):
+        raise VictError("landmark registration needs both landmarks_ct.fcsv and landmarks_rec_*.fcsv; "
+                        "place the landmarks (`vict landmarks-template`, then 3D Slicer) or use automatic "
+                        "registration (--automatic; `register: automatic: true` in the study)")
+    pairs = None
+    if fixed is not None and moving is not None:
+        pairs = pair_landmarks(fixed, moving, fixed_name=Path(fixed_fcsv).name,
+                               moving_name=Path(moving_fcsv).name)
+    cameras = read_fcsv(cameras_fcsv)
+    if "origin" not in [lab.strip() for lab in cameras.labels]:
+        log.warning("%s: no point labelled 'origin'; the update's paper mode needs it", cameras_fcsv)
+    poses_path = Path(cameras_json) if cameras_json is not None else Path(cameras_fcsv).with_name("cameras.json")
+    poses = None
+    if poses_path.is_file():
+        poses = _read_cameras_json(poses_path)
+    elif cameras_json is not None:
+        raise VictError(f"{poses_path}: cameras.json not found; pass the SfM stage's cameras.json")
+    else:
+        log.info("no %s: registered_cameras.json (camera poses for the occlusion-aware update) not written",
+                 poses_path)
+    return fixed, pairs, read_stl(mesh_stl), cameras, poses, poses_path
+
+
+def _estimate(mesh, cameras, pairs, surface, *, automatic: bool, icp: bool, mode: Mode, voxel_mm: float,
+              icp_max_distance_mm, icp_near_factor) -> tuple[np.ndarray, dict[str, Any]]:
+    """``rec_to_ct`` by the landmarks (and ICP), or automatically; with the report's method entries."""
+    report: dict[str, Any] = {}
+    if automatic:
+        rec_to_ct, fitness = register_automatic(mesh, surface, voxel_mm=voxel_mm, mode=mode)
+        report["method"] = "automatic"
+        report["automatic"] = {"fitness": fitness, "voxel_mm": voxel_mm}
+        report["warnings"] = ["automatic (landmark-free) registration: no landmarks on the reconstruction; "
+                              "check the registered mesh on the pCT in 3D Slicer"]
+        log.warning("automatic (landmark-free) registration, ICP fitness %.3f: check the result in Slicer "
+                    "or place landmarks", fitness)
+        return rec_to_ct, report
+    labels, fixed_pts, moving_pts = pairs
+    rec_to_ct, _ = estimate_transform(moving_pts, fixed_pts, mode=mode)
+    report["method"] = "landmarks"
+    report["landmarks"] = registration_report(labels, fixed_pts, moving_pts, rec_to_ct, mode=mode)
+    if icp:
+        vertices = np.asarray(mesh.vertices, dtype=float)
+        used = _near_cameras(vertices, cameras, icp_near_factor)
+        T_delta, fitness, rmse = refine_icp(apply_transform(rec_to_ct, vertices[used]), surface,
+                                            max_distance_mm=icp_max_distance_mm, mode=mode)
+        rec_to_ct = T_delta @ rec_to_ct
+        report["method"] = "landmarks+icp"
+        report["icp"] = {"fitness": fitness, "inlier_rmse_mm": rmse,
+                         "max_distance_mm": np.atleast_1d(icp_max_distance_mm).tolist(),
+                         "near_factor": icp_near_factor, "vertices_used": int(used.sum()),
+                         "delta": T_delta.tolist()}
+    return rec_to_ct, report
+
+
+def _check_against_pct(ct, registered_vertices: np.ndarray, camera_centres: np.ndarray, report: dict[str, Any],
+                       *, automatic: bool) -> dict[str, Any]:
+    """The camera and surface checks of :mod:`vict.regcheck`; raise :class:`VictError` on a registration no
+    anatomy allows."""
+    from vict.regcheck import camera_check, surface_distance
+
+    checks: dict[str, Any] = {}
+    checks["cameras"] = camera_check(camera_centres, ct)
+    checks["surface"] = surface_distance(registered_vertices, ct)
+    cam = checks["cameras"]
+    if not cam["passed"]:
+        raise VictError(f"registration refused ({report['method']}): {cam['problem']}. "
+                        + ("Landmark-free registration failed here: place landmarks on the reconstruction"
+                           if automatic else "Check the landmark files (labels, LPS/RAS) against the pCT in "
+                           "3D Slicer"))
+    if automatic and checks["surface"]["median_mm"] > 3.0:
+        raise VictError(f"automatic registration refused: the registered surface lies "
+                        f"{checks['surface']['median_mm']:.1f} mm (median) from the pCT's air/tissue surface; "
+                        "place landmarks on the reconstruction")
+    if cam["in_air_fraction"] < 0.8:
+        msg = (f"only {100 * cam['in_air_fraction']:.0f}% of the registered cameras lie in the pCT's air "
+               f"(median {cam['air_distance_mm']['median']:.1f} mm from it): check the registration in 3D Slicer")
+        log.warning(msg)
+        report.setdefault("warnings", []).append(msg)
+    return checks
 
 
 def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.PathLike | None,
@@ -553,13 +640,15 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
                    mode: Mode = "similarity", icp: bool = False, pct: Any = None, automatic: bool = False,
                    icp_max_distance_mm: float | Sequence[float] = (2.0, 1.0), voxel_mm: float = 2.0,
                    margin_mm: float = 20.0, cameras_json: str | os.PathLike | None = None,
-                   icp_near_factor: float | None = 1.5) -> dict[str, Any]:
+                   icp_near_factor: float | None = 1.5, pct_series_uid: str | None = None) -> dict[str, Any]:
     """Register a reconstruction to the pCT and write the registered files into ``out_dir``.
 
     Writes (atomically, the whole folder at once) ``registered.stl``,
     ``registered_cameras.fcsv``, ``registered_cameras.json`` (when the cameras.json is found),
     ``rec_to_ct.json``, ``rec_to_ct.tfm`` and ``register_report.json``; the module docstring says
-    which way each maps.
+    which way each maps. Given the pCT, the registration is checked against it
+    (:mod:`vict.regcheck`: landmarks inside the volume and near its air/tissue surface, cameras in
+    its airway) and refused with a :class:`VictError` when no correct registration could look so.
 
     Parameters
     ----------
@@ -577,7 +666,8 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
     icp
         Refine the landmark fit by ICP against the pCT surface (needs ``pct``).
     pct
-        The pCT (a path for :func:`vict.io.read_ct`, or a ``CT``); needed for ``icp`` and ``automatic``.
+        The pCT (a path for :func:`vict.io.read_ct`, or a ``CT``); needed for ``icp`` and ``automatic``,
+        and for the checks.
     automatic
         Landmark-free registration (:func:`register_automatic`), needs ``pct``.
     icp_max_distance_mm, voxel_mm, margin_mm
@@ -592,6 +682,8 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
         The reconstruction's cameras.json (rec units, the SfM stage's), mapped into
         ``registered_cameras.json`` for the update's occlusion mode. None: ``cameras.json`` beside
         ``cameras_fcsv``, and no ``registered_cameras.json`` when there is none.
+    pct_series_uid
+        The series to read when the pCT's DICOM folder holds several.
 
     Returns
     -------
@@ -602,64 +694,28 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
 
     if (icp or automatic) and pct is None:
         raise VictError("ICP refinement and automatic registration need the pCT; pass the pCT (--pct)")
-    fixed = read_fcsv(fixed_fcsv) if fixed_fcsv is not None else None
-    moving = read_fcsv(moving_fcsv) if moving_fcsv is not None else None
-    if not automatic and (fixed is None or moving is None):
-        raise VictError("landmark registration needs both landmarks_ct.fcsv and landmarks_rec_*.fcsv; "
-                        "place the landmarks or use automatic registration")
-    pairs = None
-    if fixed is not None and moving is not None:
-        pairs = pair_landmarks(fixed, moving, fixed_name=Path(fixed_fcsv).name,
-                               moving_name=Path(moving_fcsv).name)
-    mesh = read_stl(mesh_stl)
-    cameras = read_fcsv(cameras_fcsv)
-    if "origin" not in [lab.strip() for lab in cameras.labels]:
-        log.warning("%s: no point labelled 'origin'; the update's paper mode needs it", cameras_fcsv)
-    poses_path = Path(cameras_json) if cameras_json is not None else Path(cameras_fcsv).with_name("cameras.json")
-    poses = None
-    if poses_path.is_file():
-        poses = _read_cameras_json(poses_path)
-    elif cameras_json is not None:
-        raise VictError(f"{poses_path}: cameras.json not found; pass the SfM stage's cameras.json")
-    else:
-        log.info("no %s: registered_cameras.json (camera poses for the occlusion-aware update) not written",
-                 poses_path)
-
+    fixed, pairs, mesh, cameras, poses, poses_path = _read_inputs(fixed_fcsv, moving_fcsv, mesh_stl, cameras_fcsv,
+                                                                 cameras_json, automatic)
     inputs = {"fixed": fixed_fcsv, "moving": moving_fcsv, "mesh": mesh_stl, "cameras": cameras_fcsv,
               "cameras_json": poses_path if poses is not None else None,
               "pct": pct if isinstance(pct, (str, os.PathLike)) else None}
-    report: dict[str, Any] = {"mode": mode,
-                              "inputs": {k: None if v is None else str(v) for k, v in inputs.items()}}
+    ct = _load_ct(pct, pct_series_uid) if pct is not None else None
+    landmark_check = None
+    if ct is not None and fixed is not None:  # a RAS/LPS mix-up stops here, before any fitting
+        from vict.regcheck import check_landmarks_in_ct
+
+        landmark_check = check_landmarks_in_ct(list(fixed.labels), fixed.points_lps, ct, Path(fixed_fcsv).name)
     surface = None
     if icp or automatic:
-        ct = _load_ct(pct)
         if fixed is None:
             log.info("no pCT landmarks: meshing the whole pCT surface (slow on a whole head)")
         surface = ct_surface(ct.hu, ct.origin, ct.spacing, ct.direction,
                              around_lps=fixed.points_lps if fixed is not None else None, margin_mm=margin_mm)
-    if automatic:
-        rec_to_ct, fitness = register_automatic(mesh, surface, voxel_mm=voxel_mm, mode=mode)
-        report["method"] = "automatic"
-        report["automatic"] = {"fitness": fitness, "voxel_mm": voxel_mm}
-        if fitness < 0.5:
-            log.warning("automatic registration: only %.0f%% of the mesh lies near the pCT surface; check it "
-                        "in Slicer or place landmarks", 100 * fitness)
-    else:
-        labels, fixed_pts, moving_pts = pairs
-        rec_to_ct, _ = estimate_transform(moving_pts, fixed_pts, mode=mode)
-        report["method"] = "landmarks"
-        report["landmarks"] = registration_report(labels, fixed_pts, moving_pts, rec_to_ct, mode=mode)
-        if icp:
-            vertices = np.asarray(mesh.vertices, dtype=float)
-            used = _near_cameras(vertices, cameras, icp_near_factor)
-            T_delta, fitness, rmse = refine_icp(apply_transform(rec_to_ct, vertices[used]), surface,
-                                                max_distance_mm=icp_max_distance_mm, mode=mode)
-            rec_to_ct = T_delta @ rec_to_ct
-            report["method"] = "landmarks+icp"
-            report["icp"] = {"fitness": fitness, "inlier_rmse_mm": rmse,
-                             "max_distance_mm": np.atleast_1d(icp_max_distance_mm).tolist(),
-                             "near_factor": icp_near_factor, "vertices_used": int(used.sum()),
-                             "delta": T_delta.tolist()}
+    rec_to_ct, method = _estimate(mesh, cameras, pairs, surface, automatic=automatic, icp=icp, mode=mode,
+                                  voxel_mm=voxel_mm, icp_max_distance_mm=icp_max_distance_mm,
+                                  icp_near_factor=icp_near_factor)
+    report: dict[str, Any] = {"mode": mode, "inputs": {k: None if v is None else str(v) for k, v in inputs.items()},
+                              **method}
     scale = _transform_scale(rec_to_ct)
     fre = None
     if pairs is not None:
@@ -668,14 +724,28 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
         fre = float(np.sqrt(np.mean(residuals ** 2)))
         report["final_residuals_mm"] = {lab: float(r) for lab, r in zip(labels, residuals)}
     report.update({"scale": scale, "fre_mm": fre, "rec_to_ct": rec_to_ct.tolist()})
-    transform_json = {"matrix": rec_to_ct.tolist(), "scale": scale, "mode": mode, "direction": "rec -> ct",
-                      "units": "rec units -> mm (LPS)", "method": report["method"], "fre_mm": fre,
-                      "tfm": "rec_to_ct.tfm holds the inverse (ct -> rec), ITK resampling convention"}
-
     registered = trimesh.Trimesh(vertices=apply_transform(rec_to_ct, mesh.vertices), faces=mesh.faces,
                                  process=False)
     cams = Markups(labels=list(cameras.labels), points_lps=apply_transform(rec_to_ct, cameras.points_lps),
                    descriptions=list(cameras.descriptions))
+    if ct is not None:
+        centres = cams.points_lps[[lab.strip() != "origin" for lab in cams.labels]]
+        report["checks"] = {"ct_landmarks_surface_mm": landmark_check,
+                            **_check_against_pct(ct, np.asarray(registered.vertices), centres, report,
+                                                 automatic=automatic)}
+    else:
+        log.info("no pCT given: the registration is not checked against it (give --pct)")
+    _write_registration(out_dir, registered, cams, poses, rec_to_ct, report, mode=mode, fre=fre, scale=scale)
+    log.info("registered %s to the pCT (%s): scale %.4g mm/unit, FRE %s mm", mesh_stl, report["method"], scale,
+             "n/a" if fre is None else f"{fre:.3f}")
+    return report
+
+
+def _write_registration(out_dir, registered, cams: Markups, poses, rec_to_ct: np.ndarray, report: dict[str, Any],
+                        *, mode: Mode, fre: float | None, scale: float) -> None:
+    transform_json = {"matrix": rec_to_ct.tolist(), "scale": scale, "mode": mode, "direction": "rec -> ct",
+                      "units": "rec units -> mm (LPS)", "method": report["method"], "fre_mm": fre,
+                      "tfm": "rec_to_ct.tfm holds the inverse (ct -> rec), ITK resampling convention"}
     with atomic_dir(out_dir) as tmp:
         write_stl(registered, tmp / "registered.stl")
         write_fcsv(cams, tmp / "registered_cameras.fcsv")
@@ -686,6 +756,3 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
         (tmp / "rec_to_ct.json").write_text(json.dumps(transform_json, indent=2) + "\n", encoding="utf-8")
         (tmp / "register_report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n",
                                                   encoding="utf-8")
-    log.info("registered %s to the pCT (%s): scale %.4g mm/unit, FRE %s mm", mesh_stl, report["method"], scale,
-             "n/a" if fre is None else f"{fre:.3f}")
-    return report

@@ -20,15 +20,6 @@ properties:
     minItems: 1
     uniqueItems: true
     default: [L, R]
-  ct:
-    type: object
-    additionalProperties: false
-    default: {}
-    properties:
-      series_uid:
-        type: [string, "null"]
-        description: SeriesInstanceUID to read from a folder that holds several series
-        default: null
   simulate:
     type: object
     additionalProperties: false
@@ -106,6 +97,7 @@ properties:
         minItems: 1
         default: [2.0, 1.0]
       icp_near_factor: {type: [number, "null"], exclusiveMinimum: 0, default: 1.5}
+      automatic: {type: boolean, default: false}
   update:
     type: object
     additionalProperties: false

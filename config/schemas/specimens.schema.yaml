@@ -30,6 +30,22 @@ properties:
     type: [string, "null"]
     pattern: "^(maxillary|ethmoid|complete)(,(maxillary|ethmoid|complete)){0,2}$"
     description: comma-separated intervals to use (empty = config `intervals`)
+  pct_series:
+    type: [string, "null"]
+    pattern: "^[0-9]+(\\.[0-9]+)*$"
+    description: SeriesInstanceUID of the pCT when its DICOM folder holds several series
+  ct_maxillary_series:
+    type: [string, "null"]
+    pattern: "^[0-9]+(\\.[0-9]+)*$"
+    description: SeriesInstanceUID of the maxillary interval CT when its folder holds several series
+  ct_ethmoid_series:
+    type: [string, "null"]
+    pattern: "^[0-9]+(\\.[0-9]+)*$"
+    description: SeriesInstanceUID of the ethmoid interval CT when its folder holds several series
+  ct_complete_series:
+    type: [string, "null"]
+    pattern: "^[0-9]+(\\.[0-9]+)*$"
+    description: SeriesInstanceUID of the complete interval CT when its folder holds several series
   notes:
     type: [string, "null"]
 required: [specimen, source]

@@ -58,6 +58,8 @@ _UNEVEN_REL = 0.01
 _UNEVEN_ABS_MM = 0.01
 _TILT_TOL_MM = 0.01
 _AIR_HU = -1000.0
+_DEFER_BYTES = 4096
+_PIXEL_DATA = 0x7FE00010
 
 
 @dataclass(frozen=True)
@@ -104,7 +106,9 @@ def scan_folder(folder: Path) -> dict[str, SeriesInfo]:
     groups: dict[str, list[tuple[Path, Any]]] = {}
     for path in sorted(p for p in folder.rglob("*") if p.is_file()):
         try:
-            ds = pydicom.dcmread(path, stop_before_pixels=True)
+            # Large values (the pixels) are skipped but located, so reading them later costs no
+            # second parse of the header.
+            ds = pydicom.dcmread(path, defer_size=_DEFER_BYTES)
         except InvalidDicomError:
             continue
         except Exception as exc:  # truncated or garbled header of a real DICOM file
@@ -135,18 +139,30 @@ def _select(folder: Path, series: dict[str, SeriesInfo], series_uid: str | None)
         listing = "; ".join(f"{s.uid} ({s.description or 'no description'}, {len(s.files)} slices)"
                             for s in series.values())
         raise VictError(f"{folder}: holds {len(series)} DICOM series: {listing}. Pass the one to use "
-                        "as series_uid (config key `series_uid`), or move the others out")
+                        "as series_uid (the sheet's `<ct>_series` column in the study, --series or --pct-series "
+                        "on the command line), or move the others out")
     return next(iter(series.values()))
 
 
 def _floats(ds: Any, keyword: str, path: Path, n: int) -> np.ndarray:
+    from pydicom.datadict import tag_for_keyword
+
     try:
-        values = np.array([float(v) for v in ds[keyword].value], dtype=float)
-    except (KeyError, TypeError, ValueError) as exc:
+        elem = ds.get_item(tag_for_keyword(keyword))
+        if elem is not None and elem.is_raw:  # the DS text as stored: pydicom's conversion costs 10x
+            values = np.array([float(v) for v in elem.value.split(b"\\")], dtype=float)
+        else:
+            values = np.array([float(v) for v in ds[keyword].value], dtype=float)
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise VictError(f"{path}: missing or invalid {keyword}; the slice has no usable geometry") from exc
     if values.shape != (n,) or not np.all(np.isfinite(values)):
         raise VictError(f"{path}: {keyword} should hold {n} numbers, got {list(values)}")
     return values
+
+
+def _close(a: np.ndarray, b: np.ndarray, atol: float) -> bool:
+    """``np.allclose(a, b, atol=atol)`` (rtol 1e-5) at a tenth of its cost, once per slice."""
+    return bool(np.all(np.abs(a - b) <= atol + 1e-5 * np.abs(b)))
 
 
 def _meta(ds: Any, files: Sequence[Path], sop_uids: list[str]) -> dict[str, Any]:
@@ -196,11 +212,11 @@ def read_dicom_series(folder: str | Path, *, series_uid: str | None = None) -> D
     shape = (int(first.Rows), int(first.Columns))
     positions = np.empty((len(headers), 3))
     for k, (path, ds) in enumerate(zip(info.files, headers)):
-        if not np.allclose(_floats(ds, "ImageOrientationPatient", path, 6), iop, atol=1e-4):
+        if not _close(_floats(ds, "ImageOrientationPatient", path, 6), iop, 1e-4):
             raise VictError(f"{path}: ImageOrientationPatient differs from {info.files[0]}; the series "
                             "mixes orientations (e.g. a localizer); pick or export one stack")
-        if (int(ds.Rows), int(ds.Columns)) != shape or not np.allclose(
-                _floats(ds, "PixelSpacing", path, 2), pixel_spacing, atol=1e-6):
+        if (int(ds.Rows), int(ds.Columns)) != shape or not _close(
+                _floats(ds, "PixelSpacing", path, 2), pixel_spacing, 1e-6):
             raise VictError(f"{path}: image size or PixelSpacing differs from {info.files[0]}; the "
                             "series mixes image grids")
         positions[k] = _floats(ds, "ImagePositionPatient", path, 3)
@@ -226,7 +242,7 @@ def read_dicom_series(folder: str | Path, *, series_uid: str | None = None) -> D
     inplane = offsets - np.outer(offsets @ normal, normal)
     tilted = np.max(np.linalg.norm(inplane - inplane[0], axis=1)) > _TILT_TOL_MM
 
-    slices = _read_pixels(files)
+    slices = _read_pixels(files, headers)
     meta = _meta(headers[0], files, [str(h.get("SOPInstanceUID", "")) for h in headers])
     spacing = (float(pixel_spacing[1]), float(pixel_spacing[0]), step)
     direction = np.column_stack([row, col, normal])
@@ -276,35 +292,44 @@ def _rescale(ds: Any, stored: np.ndarray) -> tuple[np.ndarray, bool]:
     return stored.astype(np.float64) * slope + intercept, False
 
 
-def _stored_pixels(ds: Any) -> np.ndarray:
-    """Stored values of one slice; uncompressed 16-bit data is viewed straight from the bytes.
+def _stored_pixels(path: Path, ds: Any, out: np.ndarray | None = None) -> np.ndarray:
+    """Stored values of one slice; uncompressed 16-bit data is read straight from the file's bytes.
 
     ``pixel_array`` validates and converts each slice through pydicom's handlers, which cost
-    about 5 ms a 512 x 512 slice; the raw view is what it would return for this data.
+    about 5 ms a 512 x 512 slice; the raw view is what it would return for this data. ``ds`` is
+    the header :func:`scan_folder` read, whose PixelData value is deferred: its offset is known,
+    and the bytes go into ``out`` (a C-contiguous [rows, cols] array) when its dtype matches.
     """
     ts = ds.file_meta.get("TransferSyntaxUID")
     rows, cols = int(ds.Rows), int(ds.Columns)
-    if (ts is not None and not ts.is_compressed and ts.is_little_endian and "PixelData" in ds
+    elem = ds.get_item(_PIXEL_DATA, keep_deferred=True) if _PIXEL_DATA in ds else None
+    deferred = elem is not None and elem.value is None
+    # A deferred element's length; 0xFFFFFFFF (undefined) only holds encapsulated (compressed) data.
+    n_bytes = 0 if elem is None else elem.length if deferred else len(elem.value or b"")
+    if (elem is not None and ts is not None and not ts.is_compressed and not ts.is_deflated
+            and ts.is_little_endian and rows * cols * 2 <= n_bytes < 0xFFFFFFFF
             and int(ds.get("BitsAllocated", 0)) == 16 and int(ds.get("SamplesPerPixel", 1)) == 1
-            and int(ds.get("NumberOfFrames", 1)) == 1 and len(ds.PixelData) >= rows * cols * 2):
-        dtype = np.int16 if int(ds.get("PixelRepresentation", 0)) == 1 else np.uint16
-        stored = np.frombuffer(ds.PixelData, dtype=dtype, count=rows * cols).reshape(rows, cols)
-        bits = int(ds.get("BitsStored", 16))
-        if bits == 16:
-            return stored
+            and int(ds.get("NumberOfFrames", 1)) == 1 and int(ds.get("BitsStored", 16)) == 16):
+        dtype = np.dtype("<i2" if int(ds.get("PixelRepresentation", 0)) == 1 else "<u2")
+        if not deferred:
+            return np.frombuffer(elem.value, dtype=dtype, count=rows * cols).reshape(rows, cols)
+        dest = out if out is not None and out.dtype == dtype else np.empty((rows, cols), dtype)
+        with open(path, "rb") as fh:
+            fh.seek(elem.value_tell)
+            n_read = fh.readinto(dest.reshape(-1).view(np.uint8))
+        if n_read != dest.nbytes:
+            raise ValueError(f"the file ends {dest.nbytes - n_read} bytes into the pixels")
+        return dest
     return ds.pixel_array
 
 
-def _read_pixels(files: list[Path]) -> np.ndarray:
+def _read_pixels(files: list[Path], headers: list[Any]) -> np.ndarray:
     """HU of every slice, [z, y, x]; int16 when every value is an integer that fits, else float32."""
-    import pydicom
-
-    volume: np.ndarray | None = None
+    volume = np.empty((len(files), int(headers[0].Rows), int(headers[0].Columns)), dtype=np.int16)
     absent = False
-    for k, path in enumerate(files):
+    for k, (path, ds) in enumerate(zip(files, headers)):
         try:
-            ds = pydicom.dcmread(path)
-            stored = _stored_pixels(ds)
+            stored = _stored_pixels(path, ds, out=volume[k] if volume.dtype == np.int16 else None)
         except Exception as exc:  # truncated, garbled or undecodable pixel data
             raise VictError(f"{path}: pixel data could not be decoded ({exc}); the file is corrupted or "
                             "uses an unsupported compression: replace it or export uncompressed") from exc
@@ -313,13 +338,11 @@ def _read_pixels(files: list[Path]) -> np.ndarray:
                             f"{(int(ds.Rows), int(ds.Columns))}; the file is corrupted")
         hu, missing = _rescale(ds, stored)
         absent |= missing
-        if volume is None:
-            volume = np.empty((len(files), *stored.shape), dtype=np.int16)
-        if volume.dtype == np.int16 and not (np.issubdtype(hu.dtype, np.integer)
-                                             and hu.min() >= -32768 and hu.max() <= 32767):
+        if volume.dtype == np.int16 and hu.dtype != np.int16 and not (
+                np.issubdtype(hu.dtype, np.integer) and hu.min() >= -32768 and hu.max() <= 32767):
             volume = volume.astype(np.float32)
-        volume[k] = hu
-    assert volume is not None
+        if not np.may_share_memory(hu, volume[k]):  # else it was read in place
+            volume[k] = hu
     if absent:
         lo, hi = float(volume.min()), float(volume.max())
         if not (lo <= -500 and lo >= -3100):

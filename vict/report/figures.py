@@ -68,8 +68,12 @@ def resection_focus(truth_dir: str | Path, intervals=("complete", "ethmoid", "ma
 
 
 def ct_slices_figure(pct: str | Path, interval_cts: Sequence[str | Path], out: str | Path, *, specimen: str = "",
-                     window: Sequence[float] = (400, 2000), focus_lps=None, series_uid: str | None = None) -> Path:
+                     window: Sequence[float] = (400, 2000), focus_lps=None, pct_series_uid: str | None = None,
+                     ct_series_uids: Sequence[str | None] | None = None) -> Path:
     """Axial, coronal and sagittal slices of the pCT and each interval CT, a row each.
+
+    ``pct_series_uid`` and ``ct_series_uids`` (one per interval CT) pick the series of a DICOM folder that
+    holds several.
 
     ``focus_lps`` (mm, LPS) is the point the three slices pass through; the
     volume centre when None. Interval CTs are shown in their own grids, as
@@ -82,10 +86,11 @@ def ct_slices_figure(pct: str | Path, interval_cts: Sequence[str | Path], out: s
 
     from vict.io import read_ct
 
-    rows = [("pCT", read_ct(pct, series_uid=series_uid))]
-    for path in interval_cts:
+    rows = [("pCT", read_ct(pct, series_uid=pct_series_uid))]
+    series = list(ct_series_uids) if ct_series_uids is not None else [None] * len(interval_cts)
+    for path, uid in zip(interval_cts, series, strict=True):
         name = Path(path).name.removeprefix("ct_").split(".")[0]
-        rows.append((f"CT {name}", read_ct(path, series_uid=series_uid)))
+        rows.append((f"CT {name}", read_ct(path, series_uid=uid)))
     level, width = window
     vmin, vmax = level - width / 2, level + width / 2
     fig, axes = plt.subplots(len(rows), 3, figsize=(10.5, 3.4 * len(rows)), squeeze=False)
