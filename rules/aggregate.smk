@@ -25,8 +25,53 @@ BENCHMARK_FILES = (
         if f"{RESULTS}/metrics/{s}/{i}_{side}.json" in METRIC_FILES
     ]
 )
-# What rule all asks for: the runtime table, and the metric tables and figures when a case has metrics.
-STUDY_TARGETS = [f"{TABLES}/runtime.csv"] + (
+
+
+def _case_inputs(kind):
+    """Per case of the study, the output `kind` (sfm, fuse, register, update) that case has in this run."""
+
+    def made(s, i, side):
+        if kind in ("sfm", "fuse"):
+            return f"{RESULTS}/recon/{s}/{i}_{side}/{kind}"
+        if kind == "register":
+            return None if awaiting_landmarks(s, i, side) else f"{RESULTS}/register/{s}/{i}_{side}"
+        return None if awaiting_landmarks(s, i) else f"{RESULTS}/update/{s}/{i}/removed.nrrd"
+
+    return [p for p in (made(*case) for case in STUDY.cases()) if p is not None]
+
+
+rule case_summary:
+    input:
+        sfm=_case_inputs("sfm"),
+        fuse=_case_inputs("fuse"),
+        register=_case_inputs("register"),
+        removed=_case_inputs("update"),
+        benchmarks=[b for b in BENCHMARK_FILES if "/simulate/" not in b and "/evaluate/" not in b],
+    output:
+        csv=report(
+            f"{TABLES}/cases.csv",
+            caption="../report/case_summary.rst",
+            category="Study",
+            labels={"type": "table", "name": "cases"},
+        ),
+        md=f"{TABLES}/cases.md",
+    params:
+        cases=STUDY.cases(),
+    log:
+        f"{RESULTS}/logs/case_summary.log",
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=5,
+    conda:
+        "../envs/vict.yaml"
+    script:
+        "../scripts/case_summary.py"
+
+
+# What rule all asks for: the runtime table, the per-case summary, and the metric tables and figures when a
+# case has metrics.
+STUDY_TARGETS = [f"{TABLES}/runtime.csv", f"{TABLES}/cases.csv"] + (
     [f"{TABLES}/summary.csv", f"{STUDY_FIGURES}/summary.png"] if METRIC_FILES else []
 )
 
