@@ -5,14 +5,20 @@ Targets: update compute under 0.5 s; at least 10x faster than the plain whole-vo
 Input: a synthetic head (soft tissue, a bony shell, an air cavity, noise) at 0.45 x 0.45 x 0.8 mm and a
 reconstructed-surface mesh of about 60k vertices over a 40 mm region in one corner, as a sinus cavity is.
 
-Usage: ``python bench/bench_update.py [--repeats N]``.
+The I/O floor: SimpleITK reading the same pCT series and writing it again (bench/sitk_dicom_floor.py), run as
+a command beside the ``vict update`` command (both modes) in the same run, alternately; target: the command
+at most 1.5x the floor (issue 15).
+
+Usage: ``python bench/bench_update.py [--repeats N] [--commands-only]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import multiprocessing
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -164,15 +170,92 @@ def _files_run(pct_dir: str, work: str, repeats: int, profile: bool) -> dict:
     return {"reports": reports, "peak_mb": peak, "plain_dicom_write_s": plain_s, "profile": text}
 
 
+def _vict_command() -> list[str]:
+    script = Path(sys.executable).with_name("vict")
+    return [str(script)] if script.is_file() else [sys.executable, "-m", "vict.cli"]
+
+
+def _command_runs(work: Path, repeats: int) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+    """Wall and CPU (user + system) seconds of the SimpleITK floor and of ``vict update`` in both modes, run
+    alternately so that a change in the machine's load reaches all three alike."""
+    import resource
+
+    floor = [sys.executable, str(Path(__file__).with_name("sitk_dicom_floor.py")), str(work / "pct"),
+             str(work / "sitk_out")]
+    update = [*_vict_command(), "-q", "update", str(work / "pct"), "--mesh", str(work / "recon.stl"),
+              "--cameras", str(work / "cameras.fcsv")]
+    commands = {"floor": floor, **{mode: [*update[:4], str(work / f"cmd_{mode}"), *update[4:], "--mode", mode]
+                                   for mode in ("paper", "occlusion")}}
+    walls: dict[str, list[float]] = {name: [] for name in commands}
+    cpus: dict[str, list[float]] = {name: [] for name in commands}
+
+    def children_cpu() -> float:
+        usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return usage.ru_utime + usage.ru_stime
+
+    for _ in range(repeats):
+        for name, cmd in commands.items():
+            cpu, start = children_cpu(), time.perf_counter()
+            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+            walls[name].append(time.perf_counter() - start)
+            cpus[name].append(children_cpu() - cpu)
+    return walls, cpus
+
+
+def _command_rows(work: Path, repeats: int, reference: Path | None) -> list[dict]:
+    from vict.io import read_ct
+
+    walls, cpus = _command_runs(work, repeats)
+    floor, floor_cpu = statistics.median(walls["floor"]), statistics.median(cpus["floor"])
+    rows = [row("SimpleITK DICOM read + write (I/O floor)", round(floor, 2), "s",
+                note=f"median of {repeats}, command incl. Python start and import (bench/sitk_dicom_floor.py); "
+                     f"runs s: {', '.join(f'{w:.2f}' for w in walls['floor'])}; CPU {floor_cpu:.2f} s")]
+    for mode in ("paper", "occlusion"):
+        wall, cpu = statistics.median(walls[mode]), statistics.median(cpus[mode])
+        same = ""
+        if reference is not None and mode == "paper":
+            same = f"; viCT pixels equal to update_ct_files': " \
+                   f"{bool(np.array_equal(read_ct(work / 'cmd_paper').hu, read_ct(reference).hu))}"
+        rows.append(row(f"vict update --mode {mode} (command)", round(wall, 2), "s",
+                        note=f"median of {repeats}, DICOM in -> DICOM + 2 nrrd masks out; runs s: "
+                             f"{', '.join(f'{w:.2f}' for w in walls[mode])}; CPU {cpu:.2f} s{same}"))
+        rows.append(row(f"vict update --mode {mode} / I/O floor", round(wall / floor, 2), "x", target=1.5,
+                        note=f"wall medians of the same run; CPU seconds {cpu / floor_cpu:.2f}x"))
+    return rows
+
+
+def _write_inputs(work: Path, hu, origin, spacing, direction, vertices, faces, cavity_origin, cameras) -> None:
+    """pct/ (DICOM), recon.stl, cameras.fcsv and registered_cameras.json (occlusion mode) in ``work``."""
+    import trimesh
+
+    from vict.io import CT, Markups, write_ct_dicom, write_fcsv, write_stl
+
+    write_ct_dicom(CT(hu=hu, spacing=tuple(spacing), origin=tuple(origin), direction=direction), work / "pct",
+                   description="synthetic pCT")
+    write_stl(trimesh.Trimesh(vertices=vertices, faces=faces, process=False), work / "recon.stl")
+    write_fcsv(Markups(labels=["origin", *[f"cam{k:03d}" for k in range(len(cameras))]],
+                       points_lps=np.vstack([cavity_origin, cameras])), work / "cameras.fcsv")
+    poses, K, width, height = camera_poses(cameras, cameras[-1] + 10 * (cameras[-1] - cameras[0]))
+    (work / "registered_cameras.json").write_text(json.dumps(
+        {"units": "mm", "width": width, "height": height, "K": K.tolist(),
+         "frames": [{"name": f"cam{k:03d}", "cam_from_world": p.tolist()} for k, p in enumerate(poses)]}))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--profile", action="store_true", help="also profile one DICOM-to-DICOM run")
+    parser.add_argument("--commands-only", action="store_true",
+                        help="only the I/O floor and the `vict update` commands (no result file written)")
     args = parser.parse_args()
+    if args.commands_only:
+        with tempfile.TemporaryDirectory() as work:
+            _write_inputs(Path(work), *synthetic_case())
+            print(json.dumps(_command_rows(Path(work), max(1, args.repeats), None), indent=2))
+        return
     # Started now, before the benchmark allocates anything (see _files_run).
     pool = multiprocessing.get_context("spawn").Pool(1)
 
-    from vict.io import CT, Markups, write_ct_dicom, write_fcsv, write_stl
     from vict.update import update_volume
 
     hu, origin, spacing, direction, vertices, faces, cavity_origin, cameras = synthetic_case()
@@ -226,17 +309,12 @@ def main() -> None:
     del occ_res
 
     with tempfile.TemporaryDirectory() as work:
-        import trimesh
-
-        pct = CT(hu=hu, spacing=tuple(spacing), origin=tuple(origin), direction=direction)
-        write_ct_dicom(pct, Path(work) / "pct", description="synthetic pCT")
-        write_stl(trimesh.Trimesh(vertices=vertices, faces=faces, process=False), Path(work) / "recon.stl")
-        write_fcsv(Markups(labels=["origin", *[f"cam{k:03d}" for k in range(len(cameras))]],
-                           points_lps=np.vstack([cavity_origin, cameras])), Path(work) / "cameras.fcsv")
-        del hu, pct
+        _write_inputs(Path(work), hu, origin, spacing, direction, vertices, faces, cavity_origin, cameras)
+        del hu
         n_files = max(1, min(3, args.repeats))
         out = pool.apply(_files_run, (str(Path(work) / "pct"), work, n_files, args.profile))
         pool.close()
+        command_rows = _command_rows(Path(work), max(1, min(5, args.repeats)), Path(work) / "vict0")
     walls = [r["wall_s"] for r in out["reports"]]
     mid = out["reports"][int(np.argsort(walls)[len(walls) // 2])]["timings"]
     rows.append(row("DICOM in -> DICOM out (update_ct_files)", round(statistics.median(walls), 2), "s",
@@ -247,6 +325,7 @@ def main() -> None:
     rows.append(row("write_ct_dicom without source (same volume)", round(out["plain_dicom_write_s"], 2), "s",
                     note="no ReferencedSeriesSequence: shows the cost of listing every pCT instance in "
                          "every slice when source= is a DICOM pCT"))
+    rows.extend(command_rows)
     rows.append(row("peak RSS, DICOM in -> DICOM out", round(out["peak_mb"]), "MB",
                     note="own process: read_ct + update + write"))
     rows.append(row("peak RSS, whole benchmark", round(peak_rss_mb()), "MB"))

@@ -107,6 +107,55 @@ def test_derived_series_keeps_identity_and_references_source(tmp_path):
     assert src.meta["SeriesInstanceUID"] in ds.DerivationDescription
 
 
+def _fresh(ds):
+    """A new dataset holding ``ds``'s values (sequences too), so that writing it encodes every element."""
+    from pydicom.dataelem import DataElement
+    from pydicom.dataset import Dataset
+    from pydicom.sequence import Sequence
+
+    out = Dataset()
+    for elem in ds:
+        value = Sequence([_fresh(item) for item in elem.value]) if elem.VR == "SQ" else elem.value
+        out.add(DataElement(elem.tag, elem.VR, value))
+    return out
+
+
+@pytest.mark.parametrize("kind", ["original", "derived", "derived_resampled_source", "anonymized"])
+def test_slices_are_what_pydicom_writes_byte_for_byte(tmp_path, kind):
+    # write_ct_dicom encodes the elements a slice shares once and the few it does not by hand; each file
+    # must be what pydicom.dcmwrite writes for the same values.
+    from pydicom.dataset import FileMetaDataset
+    from pydicom.filebase import DicomBytesIO
+
+    pct = _oblique_ct()
+    ident = {"PatientName": "Müller^Jörg", "PatientID": "s03"}  # non-ASCII: the UTF-8 character set
+    if kind == "original":
+        out = write_ct_dicom(pct, tmp_path / "s", identity=ident)
+    else:
+        src = read_ct(write_ct_dicom(pct, tmp_path / "pct", identity=ident))
+        if kind == "derived_resampled_source":  # not one slice per source slice: the series lists them all
+            src.meta["resampled"] = True
+        out = write_ct_dicom(src.with_values(src.hu // 2), tmp_path / "s", source=src,
+                             anonymize=kind == "anonymized")
+    files = _slices(out)
+    assert len(files) == SHAPE[0]
+    for f in (files[0], files[7], files[-1]):
+        ds = pydicom.dcmread(f)
+        fresh = _fresh(ds)
+        fresh.file_meta = FileMetaDataset(_fresh(ds.file_meta))
+        buf = DicomBytesIO()
+        pydicom.dcmwrite(buf, fresh, enforce_file_format=True)
+        assert buf.getvalue() == f.read_bytes(), f.name
+    if kind == "derived":
+        assert ds.SourceImageSequence[0].ReferencedSOPInstanceUID == src.meta["SOPInstanceUIDs"][-1]
+        refs = ds.ReferencedSeriesSequence[0].ReferencedInstanceSequence
+        assert [r.ReferencedSOPInstanceUID for r in refs] == [src.meta["SOPInstanceUIDs"][-1]]
+    if kind == "derived_resampled_source":
+        assert "SourceImageSequence" not in ds
+        assert len(ds.ReferencedSeriesSequence[0].ReferencedInstanceSequence) == SHAPE[0]
+    assert np.array_equal(read_ct(out).hu, pct.hu if kind == "original" else pct.hu // 2)
+
+
 @pytest.mark.skipif(not Path("/usr/bin/dciodvfy").exists(), reason="dciodvfy (dicom3tools) not installed")
 def test_dciodvfy_reports_no_errors(tmp_path):
     src = read_ct(write_ct_dicom(_oblique_ct(), tmp_path / "pct"))

@@ -8,7 +8,7 @@ import trimesh
 
 from vict.errors import VictError
 from vict.io import describe, read_stl, write_stl
-from vict.io.mesh import STL_HEADER
+from vict.io.mesh import STL_HEADER, read_stl_arrays
 
 
 def _box() -> trimesh.Trimesh:
@@ -39,6 +39,38 @@ def test_ras_header_converted_to_lps(tmp_path):
     back = read_stl(path)
     np.testing.assert_allclose(back.bounds, [[-10.0, -3.0, -3.0], [0.0, 17.0, 27.0]], atol=1e-5)
     assert back.volume == pytest.approx(6000.0, rel=1e-6)  # a half turn: the winding stays outward
+
+
+@pytest.mark.parametrize("space", ["LPS", "RAS", "ascii"])
+def test_read_stl_arrays_equals_trimesh(tmp_path, space):
+    # The update reads meshes without trimesh; vertices (merged, in order of first use) and faces
+    # must be the arrays read_stl's trimesh gives, so the update's rays are the same.
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=7.5)
+    sphere.apply_translation((-31.25, 12.5, 40.0))
+    path = write_stl(sphere, tmp_path / "s.stl")
+    if space == "RAS":
+        raw = bytearray(path.read_bytes())
+        raw[:80] = b"3D Slicer output. SPACE=RAS".ljust(80, b" ")
+        path.write_bytes(bytes(raw))
+    elif space == "ascii":
+        sphere.export(path, file_type="stl_ascii")
+    vertices, faces = read_stl_arrays(path)
+    mesh = read_stl(path)
+    assert len(vertices) == len(sphere.vertices) == 642
+    assert vertices.dtype == np.float64 and faces.dtype == np.int64
+    assert np.array_equal(vertices, mesh.vertices) and np.array_equal(faces, mesh.faces)
+    if space == "RAS":
+        assert vertices[:, 0].mean() == pytest.approx(31.25, abs=0.1)
+
+
+def test_read_stl_arrays_refuses_truncated_and_empty(tmp_path):
+    path = write_stl(_box(), tmp_path / "box.stl")
+    path.write_bytes(path.read_bytes()[:-10])  # no longer 84 + 50 n bytes: read as ASCII, which fails
+    with pytest.raises(VictError, match="box.stl"):
+        read_stl_arrays(path)
+    (tmp_path / "empty.stl").write_bytes(b" " * 80 + np.uint32(0).tobytes())
+    with pytest.raises(VictError, match="no triangles"):
+        read_stl_arrays(tmp_path / "empty.stl")
 
 
 def test_empty_mesh_refused_on_write_and_read(tmp_path):

@@ -428,3 +428,17 @@ def test_update_ct_files_occlusion_reads_registered_cameras_json(tmp_path):
     (tmp_path / "registered_cameras.json").write_text(json.dumps(cams))
     with pytest.raises(VictError, match="units 'colmap'"):
         update_ct_files(pct, tmp_path / "d", cameras=[fcsv], **opts)
+
+
+def test_open3d_is_imported_without_its_plotting_front_end_until_asked():
+    # Occlusion mode casts rays with open3d; its dash/plotly front end (40% of the import) is left out,
+    # and a later `import open3d.visualization` still gets the real package.
+    import subprocess
+    import sys
+
+    code = ("import sys; from vict.update import _open3d; o3d = _open3d(); "
+            "assert 'dash' not in sys.modules and 'plotly' not in sys.modules, 'plotting imported'; "
+            "o3d.t.geometry.RaycastingScene(); import open3d.visualization as vis; "
+            "assert hasattr(vis, 'draw_plotly') and 'dash' in sys.modules; print('ok')")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr

@@ -209,8 +209,7 @@ def _depth_segments(vertices_lps: np.ndarray, faces: np.ndarray, cameras: Camera
     the neighbours' depth. At true occluding edges that gives up a little free space, which other
     cameras see.
     """
-    import open3d as o3d
-
+    o3d = _open3d()
     poses, K, width, height = cameras
     pick = _pick_cameras(len(poses), max_cameras)
     n_u, n_v = pixels
@@ -245,6 +244,31 @@ def _depth_segments(vertices_lps: np.ndarray, faces: np.ndarray, cameras: Camera
     if len(pick) < len(poses):
         log.info("occlusion mode: %d of %d cameras, %dx%d pixel rays each", len(pick), len(poses), n_u, n_v)
     return np.ascontiguousarray(starts_lps[keep]), ends_lps, info
+
+
+def _open3d() -> Any:
+    """open3d, imported without its plotting front end when no one has imported it yet.
+
+    ``import open3d`` imports ``open3d.visualization``, and with it dash and plotly: 40% of its
+    import time (0.5 s of a `vict update` run) for ray casting that never draws. A placeholder
+    stands in for that package during the import and is removed after, so a later
+    ``import open3d.visualization`` imports the real one.
+    """
+    import sys
+    import types
+
+    if "open3d" in sys.modules:
+        return sys.modules["open3d"]
+    placeholder = types.ModuleType("open3d.visualization")
+    sys.modules["open3d.visualization"] = placeholder
+    try:
+        import open3d
+    finally:
+        if sys.modules.get("open3d.visualization") is placeholder:
+            del sys.modules["open3d.visualization"]
+    if getattr(sys.modules.get("open3d"), "visualization", None) is placeholder:
+        del open3d.visualization
+    return open3d
 
 
 def _check_cameras(cameras: Any, k: int) -> CameraPoses:
@@ -572,7 +596,8 @@ def update_ct_files(
         ``timings`` (``read_s`` of which ``read_ct_s``, ``compute_s``, ``write_s`` of which
         ``write_dicom_s`` and ``write_masks_s``, ``total_s``, and the compute breakdown).
     """
-    from vict.io import read_ct, read_stl, write_ct_dicom, write_ct_nrrd
+    from vict.io import read_ct, write_ct_dicom, write_ct_nrrd
+    from vict.io.mesh import read_stl_arrays
 
     t0 = time.perf_counter()
     pct, out = Path(pct), Path(out_dir)
@@ -592,9 +617,9 @@ def update_ct_files(
     t_ct = time.perf_counter()
     vertices, faces, origins, poses = [], [], [], []
     for mesh_path, cam_path in zip(meshes, cameras):
-        mesh = read_stl(mesh_path)
-        vertices.append(np.asarray(mesh.vertices, float))
-        faces.append(np.asarray(mesh.faces, np.int64))
+        mesh_vertices, mesh_faces = read_stl_arrays(mesh_path)
+        vertices.append(mesh_vertices)
+        faces.append(mesh_faces)
         cam_path = Path(cam_path)
         if mode == "occlusion":
             poses.append(_camera_poses(cam_path))

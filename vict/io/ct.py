@@ -15,6 +15,7 @@ from __future__ import annotations
 import datetime
 import logging
 import os
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -203,7 +204,7 @@ def write_ct_nrrd(volume: CT | np.ndarray, path: str | os.PathLike, *, like: CT 
         if like is None:
             raise ValueError("write_ct_nrrd: an array needs `like=` (a CT giving the geometry)")
         arr = np.asarray(volume)
-        ct = like.with_values(arr.astype(np.uint8) if arr.dtype == bool else arr)
+        ct = like.with_values(arr.view(np.uint8) if arr.dtype == bool else arr)  # bool is one byte, 0 or 1
     img = to_sitk(ct)
     target = Path(path)
     with atomic_file(target) as tmp:
@@ -309,7 +310,6 @@ def write_ct_dicom(ct: CT, folder: str | os.PathLike, *, source: CT | None = Non
     Path
         The folder.
     """
-    import pydicom
     from pydicom.dataset import Dataset, FileMetaDataset
     from pydicom.sequence import Sequence
     from pydicom.uid import PYDICOM_IMPLEMENTATION_UID, ExplicitVRLittleEndian, generate_uid
@@ -403,12 +403,25 @@ def write_ct_dicom(ct: CT, folder: str | os.PathLike, *, source: CT | None = Non
             series_ref.ReferencedInstanceSequence = Sequence([instance_ref(sop) for sop in source_sops])
         ds.ReferencedSeriesSequence = Sequence([series_ref])
 
-    ds.file_meta = FileMetaDataset()
-    ds.file_meta.MediaStorageSOPClassUID = _CT_IMAGE_STORAGE
-    ds.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
-    ds.file_meta.ImplementationClassUID = PYDICOM_IMPLEMENTATION_UID
-    ds.file_meta.ImplementationVersionName = "VICT"
+    file_meta = FileMetaDataset()
+    file_meta.FileMetaInformationVersion = b"\x00\x01"
+    file_meta.MediaStorageSOPClassUID = _CT_IMAGE_STORAGE
+    file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    file_meta.ImplementationClassUID = PYDICOM_IMPLEMENTATION_UID
+    file_meta.ImplementationVersionName = "VICT"
 
+    # The slices share every element but SOP instance, number, position and the references to their
+    # source slice. pydicom encodes the shared ones once; the few that vary are encoded here, and each
+    # file is the elements in tag order: byte for byte what pydicom.dcmwrite(..., enforce_file_format=
+    # True) writes (tests/test_io_ct.py), in a fifth of its time (its per-element checks were most of
+    # the update's run).
+    if one_to_one and series_ref is not None:
+        del ds.ReferencedSeriesSequence  # it names each slice's own source instance
+    shared = _encoded_elements(ds, ds.SpecificCharacterSet)
+    shared_meta = _encoded_elements(file_meta, None)
+    ref_class = str(src_meta.get("SOPClassUID", _CT_IMAGE_STORAGE))
+    ref_series = str(src_meta.get("SeriesInstanceUID", ""))
+    pixel_header = _pixel_data_header(values[0].nbytes)
     slice_dir = direction[:, 2] * spacing[2]
     normal = np.cross(direction[:, 0], direction[:, 1])
     target = Path(folder)
@@ -416,16 +429,65 @@ def write_ct_dicom(ct: CT, folder: str | os.PathLike, *, source: CT | None = Non
         for k in range(values.shape[0]):
             sop_uid = generate_uid()
             position = origin + k * slice_dir
-            ds.SOPInstanceUID = sop_uid
-            ds.file_meta.MediaStorageSOPInstanceUID = sop_uid
-            ds.InstanceNumber = k + 1
-            ds.ImagePositionPatient = [_ds(v) for v in position]
-            ds.SliceLocation = _ds(position @ normal)
+            own = [(0x00080018, _element(0x00080018, "UI", sop_uid)),
+                   (0x00200013, _element(0x00200013, "IS", str(k + 1))),
+                   (0x00200032, _element(0x00200032, "DS", "\\".join(_ds(v) for v in position))),
+                   (0x00201041, _element(0x00201041, "DS", _ds(position @ normal)))]
             if one_to_one:
-                ds.SourceImageSequence = Sequence([instance_ref(source_sops[k])])
+                ref = _instance_ref_item(ref_class, source_sops[k])
+                own.append((0x00082112, _sequence(0x00082112, [ref])))
                 if series_ref is not None:
-                    series_ref.ReferencedInstanceSequence = Sequence([instance_ref(source_sops[k])])
-            ds.PixelData = values[k].tobytes()
-            pydicom.dcmwrite(tmp / f"IM{k + 1:05d}.dcm", ds, enforce_file_format=True)
+                    own.append((0x00081115, _sequence(0x00081115, [
+                        _sequence(0x0008114A, [ref]) + _element(0x0020000E, "UI", ref_series)])))
+            meta = b"".join(e for _, e in sorted([*shared_meta, (0x00020003, _element(0x00020003, "UI", sop_uid))]))
+            with open(tmp / f"IM{k + 1:05d}.dcm", "wb") as fh:
+                fh.write(b"".join([_PREAMBLE, struct.pack("<HH2sHI", 0x0002, 0x0000, b"UL", 4, len(meta)), meta,
+                                   *(e for _, e in sorted(shared + own)), pixel_header]))
+                fh.write(np.ascontiguousarray(values[k]).data)
     log.info("wrote %d DICOM slices to %s", values.shape[0], target)
     return target
+
+
+_PREAMBLE = b"\x00" * 128 + b"DICM"
+
+
+def _encoded_elements(ds: Any, charset: Any) -> list[tuple[int, bytes]]:
+    """``(tag, bytes)`` of each element of ``ds``, Explicit VR Little Endian, strings in ``charset``
+    (what :func:`pydicom.filewriter.write_dataset` writes for each, ambiguous VRs resolved alike)."""
+    from pydicom.filebase import DicomBytesIO
+    from pydicom.filewriter import correct_ambiguous_vr, write_data_element
+
+    out = []
+    for elem in correct_ambiguous_vr(ds, True):
+        fp = DicomBytesIO()
+        fp.is_little_endian, fp.is_implicit_VR = True, False
+        write_data_element(fp, elem, charset)
+        out.append((int(elem.tag), fp.getvalue()))
+    return out
+
+
+def _element(tag: int, vr: str, text: str) -> bytes:
+    """An ASCII short-VR element (UI, IS, DS), Explicit VR Little Endian, padded to even length as
+    PS3.5 §6.2 asks (UI with NUL, the others with a space)."""
+    value = text.encode("ascii")
+    if len(value) % 2:
+        value += b"\x00" if vr == "UI" else b" "
+    return struct.pack("<HH2sH", tag >> 16, tag & 0xFFFF, vr.encode("ascii"), len(value)) + value
+
+
+def _sequence(tag: int, items: list[bytes]) -> bytes:
+    """A sequence of defined length holding the encoded ``items`` (each an item's elements)."""
+    body = b"".join(struct.pack("<HHI", 0xFFFE, 0xE000, len(item)) + item for item in items)
+    return struct.pack("<HH2sHI", tag >> 16, tag & 0xFFFF, b"SQ", 0, len(body)) + body
+
+
+def _instance_ref_item(sop_class: str, sop_instance: str) -> bytes:
+    """Elements of a referenced-instance item: ReferencedSOPClassUID, ReferencedSOPInstanceUID."""
+    return _element(0x00081150, "UI", sop_class) + _element(0x00081155, "UI", sop_instance)
+
+
+def _pixel_data_header(n_bytes: int) -> bytes:
+    """Tag, VR (OW: 16-bit words), reserved bytes and length of a native (uncompressed) PixelData."""
+    if n_bytes % 2 or n_bytes >= 0xFFFFFFFF:
+        raise ValueError(f"write_ct_dicom: {n_bytes} bytes of pixel data cannot be one native PixelData value")
+    return struct.pack("<HH2sHI", 0x7FE0, 0x0010, b"OW", 0, n_bytes)

@@ -22,7 +22,7 @@ import numpy as np
 from vict.errors import VictError
 from vict.fsutil import atomic_file
 
-__all__ = ["read_stl", "write_stl", "read_mesh", "stl_space", "STL_HEADER"]
+__all__ = ["read_stl", "read_stl_arrays", "write_stl", "read_mesh", "stl_space", "STL_HEADER"]
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +81,48 @@ def read_stl(path: str | os.PathLike) -> Any:
         mesh = trimesh.Trimesh(vertices=mesh.vertices * np.array([-1.0, -1.0, 1.0]),
                                faces=mesh.faces, process=False)
     return mesh
+
+
+def read_stl_arrays(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices (V, 3) float64, faces (F, 3) int64)`` of an STL in LPS mm, as :func:`read_stl` gives them.
+
+    A binary STL is decoded with NumPy, without importing trimesh (a second of a command's start):
+    vertices equal after rounding to 1e-8 mm are merged and kept in order of first use, which is
+    trimesh's merge (``Trimesh(process=True)``) and gives the same arrays. ASCII STL goes through
+    :func:`read_stl`. ``SPACE=RAS`` is converted to LPS.
+
+    Raises
+    ------
+    VictError
+        Missing, unreadable, truncated or empty file, or non-finite coordinates.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise VictError(f"{p}: no such mesh file")
+    with open(p, "rb") as fh:
+        head = fh.read(84)
+        n_faces = int(np.frombuffer(head[80:84], "<u4")[0]) if len(head) == 84 else -1
+        size = os.fstat(fh.fileno()).st_size
+        binary = n_faces >= 0 and size == 84 + n_faces * _STL_RECORD.itemsize
+        records = np.fromfile(fh, dtype=_STL_RECORD, count=n_faces) if binary else None
+    if records is None:
+        mesh = read_stl(p)
+        return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+    if n_faces == 0:
+        raise VictError(f"{p}: the STL has no triangles; regenerate the mesh")
+    corners = records["vertices"].reshape(-1, 3).astype(np.float64)
+    if not np.all(np.isfinite(corners)):
+        raise VictError(f"{p}: the STL holds NaN or infinite coordinates; regenerate the mesh")
+    keys = np.ascontiguousarray(np.round(corners * 1e8).astype(np.int64)).view(np.dtype((np.void, 24))).ravel()
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    vertices, faces = corners[first[order]], rank[inverse.reshape(-1)].reshape(-1, 3).astype(np.int64)
+    if re.search(rb"SPACE\s*=\s*RAS", head[:80], flags=re.IGNORECASE):
+        log.info("%s: header says SPACE=RAS; converting to LPS (x, y negated)", p)
+        vertices = vertices * np.array([-1.0, -1.0, 1.0])
+    return vertices, faces
 
 
 def write_stl(mesh: Any, path: str | os.PathLike) -> Path:
