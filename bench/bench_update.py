@@ -31,14 +31,20 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from common import peak_rss_mb, row, timer, write  # noqa: E402
 
+from vict.update import UpdateConfig  # noqa: E402
+
+_STUDY = UpdateConfig()
+
 SHAPE_ZYX = (300, 512, 512)
 SPACING_XYZ = (0.45, 0.45, 0.8)
 
 
 def reference_update_volume(hu, *, origin_xyz, spacing_xyz, direction, meshes_vertices_lps, origins_lps,
-                            tau_hu=-300.0, air_hu=-1000.0, step_fraction=0.5, dilation_mm=0.5, closing_mm=1.0,
-                            fill_holes=True, surface_offset_mm=None):
+                            tau_hu=_STUDY.tau_hu, air_hu=_STUDY.air_hu, step_fraction=_STUDY.step_fraction,
+                            dilation_mm=_STUDY.dilation_mm, closing_mm=_STUDY.closing_mm,
+                            fill_holes=_STUDY.fill_holes, surface_offset_mm=_STUDY.surface_offset_mm):
     """The paper's rule, written plainly on the whole volume: the baseline and the tests' reference.
+    Defaults: the study's (:class:`vict.update.UpdateConfig`).
 
     Rays end ``surface_offset_mm`` short of each vertex (None: half the smallest spacing).
     Samples ``o + t d_m`` at ``t = k l_m / (n_m - 1)``, ``n_m = max(ceil(l_m / step) + 1, 2)``, in LPS,
@@ -170,22 +176,26 @@ def _files_run(pct_dir: str, work: str, repeats: int, profile: bool) -> dict:
     return {"reports": reports, "peak_mb": peak, "plain_dicom_write_s": plain_s, "profile": text}
 
 
-def _vict_command() -> list[str]:
-    script = Path(sys.executable).with_name("vict")
-    return [str(script)] if script.is_file() else [sys.executable, "-m", "vict.cli"]
-
-
-def _command_runs(work: Path, repeats: int) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
-    """Wall and CPU (user + system) seconds of the SimpleITK floor and of ``vict update`` in both modes, run
-    alternately so that a change in the machine's load reaches all three alike."""
+def _command_runs(work: Path, repeats: int, before: Path | None
+                  ) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+    """Wall and CPU (user + system) seconds of the SimpleITK floor and of ``vict update`` in both modes (and
+    of the ``before`` source tree's, if given), run alternately so that a change in the machine's load
+    reaches them all alike."""
+    import os
     import resource
 
     floor = [sys.executable, str(Path(__file__).with_name("sitk_dicom_floor.py")), str(work / "pct"),
              str(work / "sitk_out")]
-    update = [*_vict_command(), "-q", "update", str(work / "pct"), "--mesh", str(work / "recon.stl"),
-              "--cameras", str(work / "cameras.fcsv")]
-    commands = {"floor": floor, **{mode: [*update[:4], str(work / f"cmd_{mode}"), *update[4:], "--mode", mode]
-                                   for mode in ("paper", "occlusion")}}
+    def update(mode: str, tag: str) -> list[str]:
+        return [sys.executable, "-m", "vict.cli", "-q", "update", str(work / "pct"), str(work / f"cmd_{tag}"),
+                "--mesh", str(work / "recon.stl"), "--cameras", str(work / "cameras.fcsv"), "--mode", mode]
+
+    commands = {"floor": floor, **{mode: update(mode, mode) for mode in ("paper", "occlusion")}}
+    if before is not None:
+        commands.update({f"{mode} before": update(mode, f"{mode}_before") for mode in ("paper", "occlusion")})
+    # cwd: the work folder, so that `python -m` finds vict installed, or in PYTHONPATH for `before`
+    env = {name: dict(os.environ, PYTHONPATH=str(before)) if name.endswith("before") else None
+           for name in commands}
     walls: dict[str, list[float]] = {name: [] for name in commands}
     cpus: dict[str, list[float]] = {name: [] for name in commands}
 
@@ -196,30 +206,36 @@ def _command_runs(work: Path, repeats: int) -> tuple[dict[str, list[float]], dic
     for _ in range(repeats):
         for name, cmd in commands.items():
             cpu, start = children_cpu(), time.perf_counter()
-            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, cwd=work, env=env[name])
             walls[name].append(time.perf_counter() - start)
             cpus[name].append(children_cpu() - cpu)
     return walls, cpus
 
 
-def _command_rows(work: Path, repeats: int, reference: Path | None) -> list[dict]:
+def _command_rows(work: Path, repeats: int, reference: Path | None, before: Path | None = None) -> list[dict]:
     from vict.io import read_ct
 
-    walls, cpus = _command_runs(work, repeats)
+    walls, cpus = _command_runs(work, repeats, before)
     floor, floor_cpu = statistics.median(walls["floor"]), statistics.median(cpus["floor"])
     rows = [row("SimpleITK DICOM read + write (I/O floor)", round(floor, 2), "s",
                 note=f"median of {repeats}, command incl. Python start and import (bench/sitk_dicom_floor.py); "
                      f"runs s: {', '.join(f'{w:.2f}' for w in walls['floor'])}; CPU {floor_cpu:.2f} s")]
-    for mode in ("paper", "occlusion"):
+    for mode in [m for m in ("paper", "occlusion", "paper before", "occlusion before") if m in walls]:
         wall, cpu = statistics.median(walls[mode]), statistics.median(cpus[mode])
         same = ""
         if reference is not None and mode == "paper":
             same = f"; viCT pixels equal to update_ct_files': " \
                    f"{bool(np.array_equal(read_ct(work / 'cmd_paper').hu, read_ct(reference).hu))}"
-        rows.append(row(f"vict update --mode {mode} (command)", round(wall, 2), "s",
+        label = mode
+        if mode.endswith("before"):
+            plain = mode.split()[0]
+            equal = np.array_equal(read_ct(work / f"cmd_{plain}_before").hu, read_ct(work / f"cmd_{plain}").hu)
+            same = f"; {before}; viCT pixels equal to this tree's: {bool(equal)}"
+            label = f"{plain} (before)"
+        rows.append(row(f"vict update --mode {label} (command)", round(wall, 2), "s",
                         note=f"median of {repeats}, DICOM in -> DICOM + 2 nrrd masks out; runs s: "
                              f"{', '.join(f'{w:.2f}' for w in walls[mode])}; CPU {cpu:.2f} s{same}"))
-        rows.append(row(f"vict update --mode {mode} / I/O floor", round(wall / floor, 2), "x", target=1.5,
+        rows.append(row(f"vict update --mode {label} / I/O floor", round(wall / floor, 2), "x", target=1.5,
                         note=f"wall medians of the same run; CPU seconds {cpu / floor_cpu:.2f}x"))
     return rows
 
@@ -247,11 +263,16 @@ def main() -> None:
     parser.add_argument("--profile", action="store_true", help="also profile one DICOM-to-DICOM run")
     parser.add_argument("--commands-only", action="store_true",
                         help="only the I/O floor and the `vict update` commands (no result file written)")
+    parser.add_argument("--before", type=Path, metavar="SRC",
+                        help="with --commands-only: also time the `vict update` of this source tree (a folder "
+                             "holding vict/, e.g. `git archive REV vict | tar -x -C SRC`), alternately")
     args = parser.parse_args()
     if args.commands_only:
         with tempfile.TemporaryDirectory() as work:
             _write_inputs(Path(work), *synthetic_case())
-            print(json.dumps(_command_rows(Path(work), max(1, args.repeats), None), indent=2))
+            rows = _command_rows(Path(work), max(1, args.repeats), None,
+                                 args.before.resolve() if args.before else None)
+            print(json.dumps(rows, indent=2))
         return
     # Started now, before the benchmark allocates anything (see _files_run).
     pool = multiprocessing.get_context("spawn").Pool(1)
@@ -265,7 +286,8 @@ def main() -> None:
     fast, results = [], None
     for _ in range(args.repeats):
         with timer() as t:
-            results = update_volume(hu, **geometry, meshes_vertices_lps=[vertices], origins_lps=[cavity_origin])
+            results = update_volume(hu, **geometry, meshes_vertices_lps=[vertices], origins_lps=[cavity_origin],
+                                    mode="paper")
         fast.append(t())
     fast_s = statistics.median(fast)
     st = results.stats

@@ -6,7 +6,7 @@ from vict.workflow import log_to
 
 log_to(snakemake.log[0])  # noqa: F821 - injected by Snakemake
 
-from vict.update import update_ct_files  # noqa: E402
+from vict.update import UpdateConfig, update_ct_files  # noqa: E402
 
 inp, out, p, wc = snakemake.input, snakemake.output, snakemake.params, snakemake.wildcards  # noqa: F821
 Path(out.side_mrec).mkdir(parents=True, exist_ok=True)
@@ -18,6 +18,6 @@ report = update_ct_files(
     mrec_path=out.mrec, removed_path=out.removed,
     side_mrec_paths=[Path(out.side_mrec) / f"mrec_{side}.nrrd" for side in p.sides],
     description=f"vict viCT after {wc.interval}",
-    **{**p.options, "occlusion_pixels": tuple(p.options["occlusion_pixels"])},
+    config=UpdateConfig.from_options(p.options),  # config.yaml's `update`; unset keys: the same defaults
 )
 Path(out.report).write_text(json.dumps(report, indent=2, default=str))

@@ -75,7 +75,7 @@ def test_sphere_cavity_matches_analytic_and_leaves_other_voxels(dtype):
     radius = 9.0
     res = update_volume(hu, origin_xyz=origin, spacing_xyz=SPACING, direction=direction,
                         meshes_vertices_lps=[_sphere_vertices(centre, radius)], origins_lps=[cam_origin],
-                        surface_offset_mm=0.0)  # the paper's rays, t in [0, l_m]
+                        mode="paper", surface_offset_mm=0.0)  # the paper's rays, t in [0, l_m]
     # Analytic M_rec: the voxels whose cell meets the ball (rays filling the ball hit exactly those).
     q = np.abs((centre - pts) @ np.linalg.inv(direction @ np.diag(SPACING)).T)
     cell_meets_ball = np.linalg.norm(np.maximum(q - 0.5, 0) * np.array(SPACING), axis=-1) < radius
@@ -115,7 +115,8 @@ def test_rays_stopping_short_of_the_surface_do_not_erode_walls():
     yy, zz = np.meshgrid(np.linspace(4, 16, 60), np.linspace(2, 8, 30))
     verts = np.column_stack([np.full(yy.size, wall_x), yy.ravel(), zz.ravel()])
     kw = dict(origin_xyz=(0, 0, 0), spacing_xyz=spacing, direction=np.eye(3), meshes_vertices_lps=[verts],
-              origins_lps=[np.array([3.0, 10.0, 5.0])], dilation_mm=0.0, closing_mm=0.0, fill_holes=False)
+              origins_lps=[np.array([3.0, 10.0, 5.0])], dilation_mm=0.0, closing_mm=0.0, fill_holes=False,
+              mode="paper")
     paper = update_volume(hu, **kw, surface_offset_mm=0.0)
     default = update_volume(hu, **kw)
     assert paper.stats["removed_voxels"] > 300
@@ -137,7 +138,7 @@ def test_roi_result_identical_to_whole_volume_reference(case):
         origins.append(centre + [9.2, -6.1, 3.9])
     kw = dict(origin_xyz=origin, spacing_xyz=SPACING, direction=direction, meshes_vertices_lps=meshes,
               origins_lps=origins, dilation_mm=0.7, closing_mm=1.6)
-    res = update_volume(hu, **kw)
+    res = update_volume(hu, **kw, mode="paper")
     ref_hu, ref_mrec = reference_update_volume(hu, **kw)
     assert np.count_nonzero(ref_mrec) > 800
     np.testing.assert_array_equal(res.m_rec, ref_mrec)
@@ -149,7 +150,7 @@ def test_both_sides_combined_is_the_union():
     # Two cavities 1.2 mm apart: a joint closing would bridge them, the union of the sides' masks does not.
     left = dict(vertices=_sphere_vertices(centre - [4.6, 0, 0], 4.0), origin=centre - [4.5, 0.1, 0])
     right = dict(vertices=_sphere_vertices(centre + [4.6, 0, 0], 4.0), origin=centre + [4.4, 0.1, 0.1])
-    kw = dict(origin_xyz=origin, spacing_xyz=SPACING, direction=np.eye(3), closing_mm=2.0)
+    kw = dict(origin_xyz=origin, spacing_xyz=SPACING, direction=np.eye(3), closing_mm=2.0, mode="paper")
     r_l = update_volume(hu, **kw, meshes_vertices_lps=[left["vertices"]], origins_lps=[left["origin"]])
     r_r = update_volume(hu, **kw, meshes_vertices_lps=[right["vertices"]], origins_lps=[right["origin"]])
     both = update_volume(hu, **kw, meshes_vertices_lps=[left["vertices"], right["vertices"]],
@@ -181,9 +182,9 @@ def test_flipped_and_permuted_direction_gives_the_same_physical_result():
     np.testing.assert_allclose(_centres_lps(hu2.shape, origin2, spacing2, d2), to2(pts1), atol=1e-9)
     mesh = [_sphere_vertices(centre, 8.0)]
     r1 = update_volume(hu1, origin_xyz=origin1, spacing_xyz=SPACING, direction=np.eye(3),
-                       meshes_vertices_lps=mesh, origins_lps=[cam_origin], dilation_mm=0.8)
+                       meshes_vertices_lps=mesh, origins_lps=[cam_origin], dilation_mm=0.8, mode="paper")
     r2 = update_volume(hu2, origin_xyz=origin2, spacing_xyz=spacing2, direction=d2,
-                       meshes_vertices_lps=mesh, origins_lps=[cam_origin], dilation_mm=0.8)
+                       meshes_vertices_lps=mesh, origins_lps=[cam_origin], dilation_mm=0.8, mode="paper")
     assert np.count_nonzero(r1.removed) > 5000
     np.testing.assert_array_equal(r2.m_rec, to2(r1.m_rec))
     np.testing.assert_array_equal(r2.hu, to2(r1.hu))
@@ -249,7 +250,7 @@ def _l_cavity():
 def test_occlusion_mode_keeps_tissue_hidden_behind_a_surface():
     hu, origin, spacing, verts, faces, cavity, hidden, cam_origin, cams = _l_cavity()
     kw = dict(origin_xyz=origin, spacing_xyz=spacing, direction=np.eye(3), meshes_vertices_lps=[verts])
-    paper = update_volume(hu, **kw, origins_lps=[cam_origin])
+    paper = update_volume(hu, **kw, origins_lps=[cam_origin], mode="paper")
     occ = update_volume(hu, **kw, mode="occlusion", meshes_faces=[faces], camera_poses=[cams],
                         occlusion_max_cameras=36, occlusion_pixels=(32, 32))
     assert hidden.sum() > 2000
@@ -293,7 +294,7 @@ def test_occlusion_mode_does_not_carve_unseen_tissue_missing_from_an_open_mesh()
     hu, spacing, verts, faces, plate, plug, seen, cams = _open_box_case()
     kw = dict(origin_xyz=np.zeros(3), spacing_xyz=spacing, direction=np.eye(3), meshes_vertices_lps=[verts])
     assert plate.sum() > 100 and plug.sum() > 20
-    paper = update_volume(hu, **kw, origins_lps=[np.array([20.0, 9.0, 9.0])])
+    paper = update_volume(hu, **kw, origins_lps=[np.array([20.0, 9.0, 9.0])], mode="paper")
     occ = update_volume(hu, **kw, mode="occlusion", meshes_faces=[faces], camera_poses=[cams],
                         occlusion_pixels=(32, 32))
     # Rays to every vertex cross what the mesh lacks; the cameras' own rays never reach it.
@@ -313,16 +314,17 @@ def test_structuring_element_is_anisotropic():
 def test_bad_arguments_raise():
     hu = np.zeros((8, 8, 8), np.int16)
     geo = dict(origin_xyz=(0, 0, 0), spacing_xyz=(1, 1, 1), direction=np.eye(3))
+    paper = dict(geo, mode="paper")
     v = [np.random.default_rng(0).uniform(1, 6, (20, 3))]
     with pytest.raises(ValueError, match="one origin per mesh"):
-        update_volume(hu, **geo, meshes_vertices_lps=v, origins_lps=None)
+        update_volume(hu, **paper, meshes_vertices_lps=v, origins_lps=None)
     with pytest.raises(ValueError, match="occlusion mode needs"):
-        update_volume(hu, **geo, meshes_vertices_lps=v, mode="occlusion")
+        update_volume(hu, **geo, meshes_vertices_lps=v)  # occlusion, the default
     with pytest.raises(ValueError, match="does not fit"):
-        update_volume(hu.astype(np.uint8), **geo, meshes_vertices_lps=v, origins_lps=[np.ones(3)])
+        update_volume(hu.astype(np.uint8), **paper, meshes_vertices_lps=v, origins_lps=[np.ones(3)])
     with pytest.raises(ValueError, match="mode must be"):
         update_volume(hu, **geo, meshes_vertices_lps=v, origins_lps=[np.ones(3)], mode="fast")
-    far = update_volume(hu, **geo, meshes_vertices_lps=[v[0] + 100], origins_lps=[np.full(3, 100.0)])
+    far = update_volume(hu, **paper, meshes_vertices_lps=[v[0] + 100], origins_lps=[np.full(3, 100.0)])
     assert far.roi_bbox == (0, 0, 0, 0, 0, 0) and not far.m_rec.any() and np.array_equal(far.hu, hu)
 
 
@@ -353,13 +355,14 @@ def test_update_ct_files_writes_derived_series_and_never_the_pct(tmp_path, fmt):
     write_fcsv(Markups(labels=["cam1", "origin", "cam2"],
                        points_lps=[centre + 1, cam_origin, centre - 1]), tmp_path / "cameras.fcsv")
     out = tmp_path / "vict" / "interval"
-    report = update_ct_files(pct, out, meshes=[tmp_path / "recon.stl"], cameras=[tmp_path / "cameras.fcsv"])
+    report = update_ct_files(pct, out, meshes=[tmp_path / "recon.stl"], cameras=[tmp_path / "cameras.fcsv"],
+                             mode="paper")
 
     assert _tree_hash(pct) == before
     source = read_ct(pct)
     expected = update_volume(source.hu, origin_xyz=source.origin, spacing_xyz=source.spacing,
                              direction=source.direction, meshes_vertices_lps=[sphere.vertices + centre],
-                             origins_lps=[cam_origin])
+                             origins_lps=[cam_origin], mode="paper")
     vict = read_ct(out)
     np.testing.assert_allclose(vict.spacing, SPACING, atol=1e-6)
     np.testing.assert_allclose(vict.origin, origin, atol=1e-6)
@@ -388,7 +391,8 @@ def test_update_ct_files_refuses_bad_inputs(tmp_path):
     write_stl(trimesh.creation.icosphere(subdivisions=1, radius=2.0), tmp_path / "m.stl")
     write_fcsv(Markups(labels=["cam1"], points_lps=[[0.0, 0.0, 0.0]]), tmp_path / "c.fcsv")
     with pytest.raises(VictError, match="'origin'"):
-        update_ct_files(pct, tmp_path / "out", meshes=[tmp_path / "m.stl"], cameras=[tmp_path / "c.fcsv"])
+        update_ct_files(pct, tmp_path / "out", meshes=[tmp_path / "m.stl"], cameras=[tmp_path / "c.fcsv"],
+                        mode="paper")
     for target in (pct, pct / "sub", tmp_path):
         with pytest.raises(VictError, match="pCT is never written"):
             update_ct_files(pct, target, meshes=[tmp_path / "m.stl"], cameras=[tmp_path / "c.fcsv"])
@@ -422,7 +426,7 @@ def test_update_ct_files_occlusion_reads_registered_cameras_json(tmp_path):
     np.testing.assert_array_equal(read_image(by_json["removed"]).hu.astype(bool), expected.removed)
     # Paper mode still reads the fcsv's origin, given either file.
     paper = update_ct_files(pct, tmp_path / "c", meshes=opts["meshes"],
-                            cameras=[tmp_path / "registered_cameras.json"])
+                            cameras=[tmp_path / "registered_cameras.json"], mode="paper")
     assert read_image(paper["removed"]).hu.astype(bool)[plate].all()
     cams["units"] = "colmap"
     (tmp_path / "registered_cameras.json").write_text(json.dumps(cams))

@@ -101,16 +101,21 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+_FUSE_OPTIONS = ("voxel_size", "voxels_across", "sdf_trunc_voxels", "min_observations", "min_component_fraction",
+                 "keep_components", "device")
+
+
 def _cmd_fuse(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from vict.recon.fuse import fuse_depth
+    from vict.recon.fuse import FuseConfig, fuse_depth
 
     depth = Path(args.depth)
     depth = depth / "depth.npz" if depth.is_dir() else depth
     sfm = Path(args.sfm)
     cameras = sfm / "cameras.json" if sfm.is_dir() else sfm
-    _print_json(fuse_depth(depth, cameras, args.out, voxel_size=args.voxel_size))
+    _print_json(fuse_depth(depth, cameras, args.out, config=FuseConfig.from_options(
+        {k: getattr(args, k) for k in _FUSE_OPTIONS})))
     return 0
 
 
@@ -130,14 +135,17 @@ def _cmd_landmarks_template(args: argparse.Namespace) -> int:
     return 0
 
 
+_UPDATE_OPTIONS = ("mode", "tau_hu", "step_fraction", "dilation_mm", "closing_mm", "fill_holes",
+                   "occlusion_max_cameras", "occlusion_pixels", "anonymize")
+
+
 def _cmd_update(args: argparse.Namespace) -> int:
-    from vict.update import update_ct_files
+    from vict.update import UpdateConfig, update_ct_files
 
     if len(args.mesh) != len(args.cameras):
         raise VictError(f"give one --cameras per --mesh (got {len(args.mesh)} meshes, {len(args.cameras)} camera files)")
-    _print_json(update_ct_files(args.pct, args.out, meshes=args.mesh, cameras=args.cameras, mode=args.mode,
-                                dilation_mm=args.dilation_mm, closing_mm=args.closing_mm,
-                                anonymize=args.anonymize))
+    config = UpdateConfig.from_options({k: getattr(args, k) for k in _UPDATE_OPTIONS})
+    _print_json(update_ct_files(args.pct, args.out, meshes=args.mesh, cameras=args.cameras, config=config))
     return 0
 
 
@@ -216,7 +224,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--specimen", default="")
     p.add_argument("--interval", default="")
     p.add_argument("--side", default="")
-    p.add_argument("--tau-hu", type=float, default=-300.0, help="cavity: HU <= tau (default -300)")
+    from vict.ct_constants import TAU_HU
+
+    p.add_argument("--tau-hu", type=float, default=TAU_HU, help=f"cavity: HU <= tau (default {TAU_HU:g})")
     p.add_argument("--roi-margin-mm", type=float, default=3.0, help="ROI = MASK dilated by this (default 3 mm)")
     p.add_argument("--no-register", action="store_true", help="GT is already in the viCT's grid")
     p.add_argument("--gt-series", metavar="UID", help="SeriesInstanceUID of GT when its folder holds several")
@@ -226,7 +236,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("depth", metavar="DEPTH", help="depth.npz or the NeRF stage's folder holding it")
     p.add_argument("sfm", metavar="SFM", help="cameras.json or the SfM stage's folder holding it")
     p.add_argument("out", metavar="OUT")
-    p.add_argument("--voxel-size", type=float, default=None, help="TSDF voxel in the cameras' units (default: auto)")
+    from vict.recon.fuse import FuseConfig
+
+    fus = FuseConfig()  # the study's settings (config.yaml's `fuse`)
+    p.add_argument("--voxel-size", type=float, default=fus.voxel_size,
+                   help="TSDF voxel in the cameras' units (default: the depth's extent / --voxels-across)")
+    p.add_argument("--voxels-across", type=float, default=fus.voxels_across,
+                   help=f"automatic voxel: voxels across the depth's robust extent (default {fus.voxels_across:g})")
+    p.add_argument("--sdf-trunc-voxels", type=float, default=fus.sdf_trunc_voxels,
+                   help=f"TSDF truncation, voxels (default {fus.sdf_trunc_voxels:g})")
+    p.add_argument("--min-observations", type=int, default=fus.min_observations,
+                   help=f"depth maps that must see a voxel (default {fus.min_observations})")
+    p.add_argument("--min-component-fraction", type=float, default=fus.min_component_fraction,
+                   help="drop components with fewer faces than this fraction of all (default "
+                        f"{fus.min_component_fraction:g})")
+    p.add_argument("--keep-components", type=int, default=fus.keep_components,
+                   help="keep at most this many components, largest first (default: every one above "
+                        "--min-component-fraction)")
+    p.add_argument("--device", choices=["CPU:0", "CUDA:0"], default=fus.device,
+                   help=f"Open3D device (default {fus.device})")
 
     p = _add(sub, "register", _cmd_register, "register a reconstruction to the pCT by landmarks (similarity by default)")
     p.add_argument("--fixed", required=True, metavar="CT.fcsv", help="landmarks on the pCT")
@@ -258,13 +286,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mesh", action="append", required=True, metavar="STL",
                    help="registered reconstruction (mm, LPS); repeat for both sides")
     p.add_argument("--cameras", action="append", required=True, metavar="FCSV",
-                   help="registered camera centres with `origin`; one per --mesh")
-    p.add_argument("--mode", choices=["paper", "occlusion"], default="paper",
-                   help="paper: rays from one origin to every vertex; occlusion: from every camera to what it sees")
-    p.add_argument("--dilation-mm", type=float, default=0.0, help="dilation of M_rec, mm (default 0)")
-    p.add_argument("--closing-mm", type=float, default=1.0, help="closing of M_rec, mm (default 1)")
-    p.add_argument("--anonymize", action="store_true",
-                   help="write the viCT without the pCT's patient identity (DICOM basic profile), for sharing")
+                   help="registered_cameras.fcsv of `vict register`, one per --mesh: occlusion mode reads the "
+                        "registered_cameras.json beside it, paper mode its `origin`")
+    from vict.update import UpdateConfig
+
+    upd = UpdateConfig()  # the study's settings (config.yaml's `update`)
+    p.add_argument("--mode", choices=["paper", "occlusion"], default=upd.mode,
+                   help="occlusion: from every camera to the surface it sees; paper: rays from one origin to every "
+                        f"vertex (default {upd.mode})")
+    p.add_argument("--tau-hu", type=float, default=upd.tau_hu,
+                   help=f"tissue: HU > tau (default {upd.tau_hu:g})")
+    p.add_argument("--step-fraction", type=float, default=upd.step_fraction,
+                   help=f"ray sampling step / smallest voxel size (default {upd.step_fraction:g})")
+    p.add_argument("--dilation-mm", type=float, default=upd.dilation_mm,
+                   help=f"dilation of M_rec, mm (default {upd.dilation_mm:g})")
+    p.add_argument("--closing-mm", type=float, default=upd.closing_mm,
+                   help=f"closing of M_rec, mm (default {upd.closing_mm:g})")
+    p.add_argument("--fill-holes", action=argparse.BooleanOptionalAction, default=upd.fill_holes,
+                   help=f"fill enclosed holes of M_rec (default {'yes' if upd.fill_holes else 'no'})")
+    p.add_argument("--occlusion-max-cameras", type=int, default=upd.occlusion_max_cameras,
+                   help=f"occlusion mode: cameras used per side (default {upd.occlusion_max_cameras})")
+    p.add_argument("--occlusion-pixels", type=int, nargs=2, default=upd.occlusion_pixels, metavar=("NU", "NV"),
+                   help="occlusion mode: pixel rays per camera across and down (default "
+                        f"{' '.join(map(str, upd.occlusion_pixels))})")
+    p.add_argument("--anonymize", action="store_true", default=upd.anonymize,
+                   help="write the viCT without the pCT's patient identity (DICOM basic profile), for sharing "
+                        "(default: the pCT's patient and study)")
     return parser
 
 

@@ -3,7 +3,7 @@
 In the pCT's native grid, with the geometry of docs/design.md §5
 (``x(i) = o + D · diag(s) · i``, arrays indexed [z, y, x]):
 
-1. ``M_pCT = [I_pCT > tau]`` (tissue; tau = -300 HU).
+1. ``M_pCT = [I_pCT > tau]`` (tissue; tau = :data:`~vict.ct_constants.TAU_HU`, -300 HU, by default).
 2. Rays ``r_m(t) = o + t d_m``, ``d_m = (v_m - o) / l_m``, ``t ∈ [0, l_m]``, ``l_m = |v_m - o|``, from a
    ray start ``o`` to mesh vertices ``v_m`` (LPS mm), sampled every ``step = step_fraction · min(s)`` mm
    (both ends included), mapped to voxels with ``i = round(diag(s)^-1 D^-1 (x - o_CT))``; the hit voxels
@@ -42,21 +42,93 @@ import json
 import logging
 import os
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from scipy import ndimage
 
+from vict.ct_constants import AIR_HU, TAU_HU
 from vict.errors import VictError
 
-__all__ = ["UpdateResult", "update_volume", "update_ct_files", "structuring_element"]
+__all__ = ["UpdateConfig", "UpdateResult", "update_volume", "update_ct_files", "structuring_element", "TAU_HU"]
 
 log = logging.getLogger(__name__)
 
 Mode = Literal["paper", "occlusion"]
+
+
+@dataclass(frozen=True)
+class UpdateConfig:
+    """Settings of the update: the study's config key ``update``, the options of ``vict update``, and the
+    defaults of :func:`update_volume` and :func:`update_ct_files`, so that each gives the study's result.
+    """
+
+    mode: Mode = "occlusion"
+    """occlusion: each camera's pixel rays up to the surface it sees; paper: the paper's rays from one
+    camera origin to every mesh vertex, which cross structures between them (on a truth surface of the
+    tiny specimen: DSC 0.97 occlusion, 0.94-0.95 paper, 0.96 static pCT)."""
+    chain: Literal["sequential", "from_pct"] = "sequential"
+    """Workflow only: each interval updates the previous interval's viCT (sequential) or the pCT."""
+    tau_hu: float = TAU_HU
+    """Tissue threshold tau of ``M_pCT = [I > tau]``, HU."""
+    air_hu: float = AIR_HU
+    """HU of removed voxels; must fit the volume's dtype."""
+    step_fraction: float = 0.5
+    """Ray sampling step as a fraction of the smallest voxel spacing (finer than a voxel)."""
+    dilation_mm: float = 0.0
+    """Dilation radius of ``M_rec``, mm. No dilation by default: on synth01 complete (true registration) 0.5 mm
+    gave DSC 0.955/0.958 (L/R) against 0.962/0.963 without; it only carves past the surface."""
+    closing_mm: float = 1.0
+    """Closing radius of ``M_rec``, mm."""
+    fill_holes: bool = True
+    """Fill cavities of ``M_rec`` that do not reach its region's border."""
+    surface_offset_mm: float | None = None
+    """Rays stop this far short of the surface; None: half the smallest voxel size (see update_volume)."""
+    occlusion_max_cameras: int = 32
+    """Occlusion mode: cameras used per side, evenly spread over the trajectory."""
+    occlusion_pixels: tuple[int, int] = (64, 48)
+    """Occlusion mode: ``(n_u, n_v)`` pixel rays cast from each camera."""
+    occlusion_depth_filter: int = 3
+    """Occlusion mode: ray depths become their minimum over this many neighbours per image axis."""
+    anonymize: bool = False
+    """Write the viCT without the pCT's patient identity (DICOM basic confidentiality profile)."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("paper", "occlusion"):
+            raise VictError(f"update mode must be 'paper' or 'occlusion', got {self.mode!r}")
+        if self.chain not in ("sequential", "from_pct"):
+            raise VictError(f"update chain must be 'sequential' or 'from_pct', got {self.chain!r}")
+        if not 0 < self.step_fraction <= 1:
+            raise VictError(f"update step_fraction must be in (0, 1], got {self.step_fraction}")
+        if self.dilation_mm < 0 or self.closing_mm < 0:
+            raise VictError(f"update dilation_mm and closing_mm must be >= 0, got {self.dilation_mm}, "
+                            f"{self.closing_mm}")
+        if len(self.occlusion_pixels) != 2 or min(self.occlusion_pixels) < 1 or self.occlusion_max_cameras < 1:
+            raise VictError(f"update occlusion_pixels {self.occlusion_pixels} (two counts) and "
+                            f"occlusion_max_cameras {self.occlusion_max_cameras} must be positive")
+
+    @classmethod
+    def from_options(cls, options: Mapping[str, Any] | None = None, **more: Any) -> UpdateConfig:
+        """A config from a mapping (config.yaml's ``update`` block) and keywords; None keeps the default,
+        an unknown key is refused."""
+        values = {**(options or {}), **more}
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise VictError(f"unknown update option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        values = {k: v for k, v in values.items() if v is not None}
+        if "occlusion_pixels" in values:
+            values["occlusion_pixels"] = tuple(int(n) for n in values["occlusion_pixels"])
+        return cls(**values)
+
+    def volume_options(self) -> dict[str, Any]:
+        """The keywords of :func:`update_volume` (every field but ``chain`` and ``anonymize``)."""
+        return {k: v for k, v in asdict(self).items() if k not in ("chain", "anonymize")}
+
+
+_DEFAULTS = UpdateConfig()
 
 _SAMPLES_PER_CHUNK = 1 << 18  # ray samples held at once: 2 MB per temporary, cache-sized
 
@@ -209,6 +281,8 @@ def _depth_segments(vertices_lps: np.ndarray, faces: np.ndarray, cameras: Camera
     the neighbours' depth. At true occluding edges that gives up a little free space, which other
     cameras see.
     """
+    from scipy import ndimage
+
     o3d = _open3d()
     poses, K, width, height = cameras
     pick = _pick_cameras(len(poses), max_cameras)
@@ -304,21 +378,23 @@ def update_volume(
     direction: np.ndarray,
     meshes_vertices_lps: list[np.ndarray],
     origins_lps: list[np.ndarray] | None = None,
-    mode: Mode = "paper",
+    mode: Mode = _DEFAULTS.mode,
     meshes_faces: list[np.ndarray] | None = None,
     camera_poses: list[CameraPoses] | None = None,
-    tau_hu: float = -300.0,
-    air_hu: float = -1000.0,
-    step_fraction: float = 0.5,
-    dilation_mm: float = 0.5,
-    closing_mm: float = 1.0,
-    fill_holes: bool = True,
-    surface_offset_mm: float | None = None,
-    occlusion_max_cameras: int = 32,
-    occlusion_pixels: tuple[int, int] = (64, 48),
-    occlusion_depth_filter: int = 3,
+    tau_hu: float = _DEFAULTS.tau_hu,
+    air_hu: float = _DEFAULTS.air_hu,
+    step_fraction: float = _DEFAULTS.step_fraction,
+    dilation_mm: float = _DEFAULTS.dilation_mm,
+    closing_mm: float = _DEFAULTS.closing_mm,
+    fill_holes: bool = _DEFAULTS.fill_holes,
+    surface_offset_mm: float | None = _DEFAULTS.surface_offset_mm,
+    occlusion_max_cameras: int = _DEFAULTS.occlusion_max_cameras,
+    occlusion_pixels: tuple[int, int] = _DEFAULTS.occlusion_pixels,
+    occlusion_depth_filter: int = _DEFAULTS.occlusion_depth_filter,
 ) -> UpdateResult:
     """Apply the viCT rule to a CT volume (module docstring for the formulas).
+
+    Defaults are :class:`UpdateConfig`'s, the study's (``update_volume(..., **config.volume_options())``).
 
     Parameters
     ----------
@@ -369,6 +445,8 @@ def update_volume(
     UpdateResult
         The viCT, ``M_rec``, the removed voxels, the region of interest and statistics.
     """
+    from scipy import ndimage
+
     t_start = time.perf_counter()
     hu = np.asarray(hu)
     if hu.ndim != 3:
@@ -551,13 +629,12 @@ def update_ct_files(
     *,
     meshes: list[str | os.PathLike],
     cameras: list[str | os.PathLike],
-    mode: Mode = "paper",
+    config: UpdateConfig | None = None,
     mrec_path: str | os.PathLike | None = None,
     removed_path: str | os.PathLike | None = None,
     side_mrec_paths: list[str | os.PathLike] | None = None,
     description: str = "vict viCT",
-    anonymize: bool = False,
-    **rule_options: Any,
+    **options: Any,
 ) -> dict[str, Any]:
     """Update a pCT on disk: read it, apply :func:`update_volume`, write a derived DICOM series and masks.
 
@@ -574,8 +651,11 @@ def update_ct_files(
         One per side. Paper mode: the cameras.fcsv holding a point labelled ``origin`` (a .json path
         stands for the .fcsv of the same name beside it). Occlusion mode: the registered_cameras.json
         (poses in the pCT frame, mm); a .fcsv path stands for the registered_cameras.json beside it.
-    mode
-        ``"paper"`` or ``"occlusion"`` (see :func:`update_volume`).
+    config
+        The rule's settings (default :class:`UpdateConfig`, the study's): ``mode`` (``"paper"`` or
+        ``"occlusion"``, see :func:`update_volume`), ``anonymize`` (write the viCT for sharing, without
+        the pCT's patient identity: DICOM basic profile, see :func:`vict.io.write_ct_dicom`) and the
+        options of :func:`update_volume`.
     mrec_path, removed_path
         ``M_rec`` and the removed voxels as .nrrd (uint8 0/1, the pCT's geometry); default
         ``<out_dir>_mrec.nrrd`` and ``<out_dir>_removed.nrrd`` beside the series folder.
@@ -583,11 +663,8 @@ def update_ct_files(
         Optional: one path per mesh for that side's own ``M_rec`` (.nrrd), the ROI of its evaluation.
     description
         SeriesDescription of the viCT.
-    anonymize
-        Write the viCT for sharing, without the pCT's patient identity (DICOM basic profile; see
-        :func:`vict.io.write_ct_dicom`). Default: the pCT's patient and study.
-    **rule_options
-        Passed to :func:`update_volume` (``tau_hu``, ``dilation_mm``, ...).
+    **options
+        Fields of :class:`UpdateConfig` overriding ``config``'s (``mode="paper"``, ``dilation_mm``, ...).
 
     Returns
     -------
@@ -600,6 +677,8 @@ def update_ct_files(
     from vict.io.mesh import read_stl_arrays
 
     t0 = time.perf_counter()
+    cfg = UpdateConfig.from_options({**asdict(config or _DEFAULTS), **options})
+    mode = cfg.mode
     pct, out = Path(pct), Path(out_dir)
     if len(meshes) == 0 or len(meshes) != len(cameras):
         raise VictError(f"update: give one cameras file per mesh (got {len(meshes)} meshes, {len(cameras)} "
@@ -630,10 +709,11 @@ def update_ct_files(
 
     result = update_volume(ct.hu, origin_xyz=ct.origin, spacing_xyz=ct.spacing, direction=ct.direction,
                            meshes_vertices_lps=vertices, origins_lps=origins or None, mode=mode,
-                           meshes_faces=faces, camera_poses=poses or None, **rule_options)
+                           meshes_faces=faces, camera_poses=poses or None,
+                           **{k: v for k, v in cfg.volume_options().items() if k != "mode"})
     t2 = time.perf_counter()
 
-    write_ct_dicom(ct.with_values(result.hu), out, source=ct, description=description, anonymize=anonymize)
+    write_ct_dicom(ct.with_values(result.hu), out, source=ct, description=description, anonymize=cfg.anonymize)
     t_dicom = time.perf_counter()
     write_ct_nrrd(result.m_rec, mrec, like=ct)
     write_ct_nrrd(result.removed, gone, like=ct)
@@ -647,7 +727,7 @@ def update_ct_files(
     report = {"pct": str(pct), "vict": str(out), "mrec": str(mrec), "removed": str(gone), "mode": mode,
               "removed_voxels": result.stats["removed_voxels"], "removed_ml": result.stats["removed_ml"],
               "n_rays": result.stats["n_rays"], "n_samples": result.stats["n_samples"],
-              "roi_bbox": list(result.roi_bbox), "timings": timings}
+              "roi_bbox": list(result.roi_bbox), "config": asdict(cfg), "timings": timings}
     log.info("%s -> %s: %.2f mL removed; read %.2f s, compute %.2f s, write %.2f s", pct, out,
              report["removed_ml"], timings["read_s"], timings["compute_s"], timings["write_s"])
     return report

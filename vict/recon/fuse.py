@@ -30,7 +30,10 @@ import json
 import logging
 import os
 import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -38,11 +41,64 @@ from vict.errors import VictError
 from vict.geometry import backproject, camera_centres
 from vict.fsutil import atomic_dir
 
-__all__ = ["fuse_depth", "camera_origin"]
+__all__ = ["FuseConfig", "fuse_depth", "camera_origin"]
 
 log = logging.getLogger(__name__)
 
 _BLOCK_RESOLUTION = 8  # voxels per block side; 8^3 voxels x 8 bytes = 4 kB a block
+
+
+@dataclass(frozen=True)
+class FuseConfig:
+    """Settings of the fusion: the study's config key ``fuse``, the options of ``vict fuse`` and the
+    defaults of :func:`fuse_depth`, so that each gives the study's result."""
+
+    voxel_size: float | None = None
+    """TSDF voxel in the cameras' units; None: the largest side of the depth's robust bounding box
+    (1st-99th percentile of the back-projected points) divided by ``voxels_across``."""
+    voxels_across: float = 150.0
+    """See ``voxel_size``."""
+    sdf_trunc_voxels: float = 4.0
+    """Truncation distance of the TSDF, voxels."""
+    depth_max: float | None = None
+    """Depth beyond which pixels are ignored; None: no limit."""
+    min_observations: int = 1
+    """Marching cubes skips voxels seen by fewer depth maps than this."""
+    min_component_fraction: float = 0.05
+    """Connected components with fewer faces than this fraction of all faces are dropped."""
+    keep_components: int | None = None
+    """Keep at most this many components, largest first; None: every one above
+    ``min_component_fraction``. Keeping only the largest dropped a third of a truth surface's faces,
+    and the update's rays then ran through the holes."""
+    block_count: int | None = None
+    """Capacity of the voxel-block hash map; None: the blocks the depth maps touch, plus a margin."""
+    device: str = "CPU:0"
+    """Open3D device, ``"CPU:0"`` or ``"CUDA:0"``."""
+
+    def __post_init__(self) -> None:
+        for name in ("voxel_size", "depth_max"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise VictError(f"fuse {name} must be positive (or null), got {value}")
+        if not self.voxels_across > 0 or not self.sdf_trunc_voxels > 0:
+            raise VictError(f"fuse voxels_across and sdf_trunc_voxels must be positive, got "
+                            f"{self.voxels_across}, {self.sdf_trunc_voxels}")
+        if self.min_observations < 1 or (self.keep_components is not None and self.keep_components < 1):
+            raise VictError(f"fuse min_observations and keep_components must be >= 1, got "
+                            f"{self.min_observations}, {self.keep_components}")
+        if not 0 <= self.min_component_fraction <= 1:
+            raise VictError(f"fuse min_component_fraction must be in [0, 1], got {self.min_component_fraction}")
+
+    @classmethod
+    def from_options(cls, options: Mapping[str, Any] | None = None, **more: Any) -> FuseConfig:
+        """A config from a mapping (config.yaml's ``fuse`` block) and keywords; None keeps the default,
+        an unknown key is refused."""
+        values = {**(options or {}), **more}
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise VictError(f"unknown fuse option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        return cls(**{k: v for k, v in values.items() if v is not None})
 
 
 def camera_origin(centres: np.ndarray) -> int:
@@ -116,9 +172,7 @@ def _auto_voxel_size(depth: np.ndarray, ok: np.ndarray, K: np.ndarray, poses: li
 
 
 def fuse_depth(depth_npz: str | os.PathLike, cameras_json: str | os.PathLike, out_dir: str | os.PathLike, *,
-               voxel_size: float | None = None, voxels_across: float = 150.0, sdf_trunc_voxels: float = 4.0,
-               depth_max: float | None = None, min_observations: int = 1, min_component_fraction: float = 0.05,
-               keep_components: int | None = 1, block_count: int | None = None, device: str = "CPU:0") -> dict:
+               config: FuseConfig | None = None, **options: Any) -> dict:
     """Fuse depth maps into a surface mesh; write ``recon.stl``, ``cameras.fcsv`` and ``fuse_report.json``.
 
     Parameters
@@ -132,32 +186,16 @@ def fuse_depth(depth_npz: str | os.PathLike, cameras_json: str | os.PathLike, ou
         present in both files are fused.
     out_dir
         Output folder, written atomically.
-    voxel_size
-        TSDF voxel size in the cameras' units. None: the largest side of the robust
-        bounding box of the back-projected depth divided by ``voxels_across``.
-    voxels_across
-        See ``voxel_size``.
-    sdf_trunc_voxels
-        Truncation distance of the TSDF in voxels.
-    depth_max
-        Depth beyond which pixels are ignored. None: no limit.
-    min_observations
-        Marching cubes skips voxels seen by fewer depth maps than this.
-    min_component_fraction
-        Connected components with fewer faces than this fraction of all faces are dropped.
-    keep_components
-        Keep at most this many components, largest first (None: no limit). The largest is
-        always kept.
-    block_count
-        Capacity of the voxel-block hash map. None: the number of blocks the depth maps
-        touch (a first, cheap pass over the maps), plus a margin.
-    device
-        Open3D device, ``"CPU:0"`` or ``"CUDA:0"``.
+    config
+        The fusion's settings (default :class:`FuseConfig`, the study's: voxel size, truncation,
+        components kept, device, ...). The largest component is always kept.
+    **options
+        Fields of :class:`FuseConfig` overriding ``config``'s (``voxel_size=...``, ...).
 
     Returns
     -------
     dict
-        The content of ``fuse_report.json``: units, frames fused, voxel size, vertices,
+        The content of ``fuse_report.json``: units, the settings (``config``), frames fused, voxel size, vertices,
         faces, components found and kept, the origin's frame and point, timings.
 
     Raises
@@ -172,6 +210,10 @@ def fuse_depth(depth_npz: str | os.PathLike, cameras_json: str | os.PathLike, ou
     from vict.io import Markups, write_fcsv, write_stl
 
     t_start = time.perf_counter()
+    cfg = FuseConfig.from_options({**asdict(config or FuseConfig()), **options})
+    voxel_size, voxels_across, sdf_trunc_voxels = cfg.voxel_size, cfg.voxels_across, cfg.sdf_trunc_voxels
+    depth_max, min_observations, block_count = cfg.depth_max, cfg.min_observations, cfg.block_count
+    min_component_fraction, keep_components, device = cfg.min_component_fraction, cfg.keep_components, cfg.device
     depth_path, cam_path = Path(depth_npz), Path(cameras_json)
     for p in (depth_path, cam_path):
         if not p.is_file():
@@ -280,7 +322,7 @@ def fuse_depth(depth_npz: str | os.PathLike, cameras_json: str | os.PathLike, ou
     cam_names = list(poses)
     o_idx = camera_origin(all_centres)
     report = {
-        "depth": str(depth_path), "cameras": str(cam_path), "units": units,
+        "depth": str(depth_path), "cameras": str(cam_path), "units": units, "config": asdict(cfg),
         "note": f"recon.stl and cameras.fcsv are in the cameras' frame and units ({units}), not LPS mm, "
                 "until registration maps them",
         "frames_fused": len(use), "depth_maps": len(names), "cameras_total": len(poses),
