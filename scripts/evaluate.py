@@ -8,7 +8,8 @@ log_to(snakemake.log[0])  # noqa: F821 - injected by Snakemake
 from vict.evaluate import evaluate_files  # noqa: E402
 
 inp, wc, p = snakemake.input, snakemake.wildcards, snakemake.params  # noqa: F821
-truth = Path(inp.truth[0]) / f"rescan_{wc.interval}.json" if inp.truth else None
+truth_dir = Path(inp.truth[0]) if inp.truth else None  # synthetic specimens only
+truth = truth_dir / f"rescan_{wc.interval}.json" if truth_dir else None
 evaluate_files(inp.vict, inp.gt, inp.pct, Path(inp.side_mrec) / f"mrec_{wc.side}.nrrd", snakemake.output[0],  # noqa: F821
-               specimen=wc.specimen, interval=wc.interval, side=wc.side, rescan_truth_json=truth,
+               specimen=wc.specimen, interval=wc.interval, side=wc.side, rescan_truth_json=truth, truth_dir=truth_dir,
                tau_hu=p.tau_hu, roi_margin_mm=p.roi_margin_mm, threads=snakemake.threads)  # noqa: F821

@@ -9,9 +9,9 @@ import pytest
 from scipy import ndimage
 
 from vict.errors import VictError
-from vict.evaluate import evaluate_case, evaluate_files, roi_mask
+from vict.evaluate import evaluate_case, evaluate_files, roi_mask, side_region
 from vict.io import CT, write_ct_nrrd
-from vict.metrics import compare_masks
+from vict.metrics import RESECTION_KEYS, compare_masks
 
 SPACING_XYZ = (0.5, 0.5, 2.0)
 SPACING_ZYX = SPACING_XYZ[::-1]
@@ -101,6 +101,62 @@ def test_evaluate_files_writes_the_contract(case, tmp_path):
     assert on_disk["roi_voxels"] == direct["roi_voxels"] and on_disk["roi_voxels_outside_fov"] == 0
     assert on_disk["static_pCT"]["dsc"] == 0.0 and on_disk["static_pCT"]["hd95_mm"] is None
     assert on_disk["ct_registration"]["residual_vs_truth"]["volume"]["rms_mm"] == 0.0
+    # resection metrics over the L half (columns 22..43, see test_resection_metrics_of_one_side)
+    for key in RESECTION_KEYS:
+        assert key in on_disk["viCT"] and key in on_disk["static_pCT"]
+        assert on_disk[key] == on_disk["viCT"][key]
+    assert on_disk["removed_precision"] == pytest.approx(448 / 504)
+    assert on_disk["false_air_protected_ml"] is None  # no truth folder: not measured
+    assert on_disk["static_pCT"]["removed_precision"] is None and on_disk["static_pCT"]["removed_dsc"] == 0.0
+    assert on_disk["static_pCT"]["missed_ml"] == pytest.approx(on_disk["truly_removed_ml"])
+    assert on_disk["resection_region"]["midline_x_lps"] == pytest.approx(0.75)
+
+
+def test_resection_metrics_of_one_side(case):
+    pct, gt, vict, m_rec = case
+    # grid centre x = -10 + 0.5 * 21.5 = 0.75 mm: L holds columns 22..43, R columns 0..21
+    left, midline = side_region(pct, "L")
+    assert midline == pytest.approx(0.75)
+    assert left[0, 0, 22] and not left[0, 0, 21] and (side_region(pct, "R")[0] == ~left).all()
+    ml = 0.5 * 0.5 * 2.0 / 1000  # mL per voxel
+    r = evaluate_case(vict, gt, m_rec, pct=pct, side="L")["viCT"]
+    # truly removed in L: z 4..7, y 10..24, x 22..29 = 480; viCT removed: y 11..24, x 22..30 = 504; both 448
+    assert r["truly_removed_ml"] == pytest.approx(480 * ml) and r["removed_ml"] == pytest.approx(504 * ml)
+    assert r["removed_precision"] == pytest.approx(448 / 504) and r["removed_recall"] == pytest.approx(448 / 480)
+    assert r["removed_dsc"] == pytest.approx(2 * 448 / (480 + 504))
+    assert r["false_air_ml"] == pytest.approx(4 * 14 * 1 * ml)  # column 30, next to the true cavity ...
+    assert r["false_air_deep_ml"] == 0.0                       # ... so 0.5 mm deep: not deeper than 0.5 mm
+    assert r["missed_ml"] == pytest.approx(4 * 1 * 8 * ml)      # row y = 10
+    whole = evaluate_case(vict, gt, m_rec, pct=pct)["viCT"]    # no side: both halves
+    assert whole["truly_removed_ml"] == pytest.approx(4 * 15 * 18 * ml)
+    assert whole["removed_precision"] == pytest.approx(4 * 14 * 16 / (4 * 14 * 17))
+    protected = np.zeros(SHAPE, bool)
+    protected[4:8, 11:14, 30] = True                           # a wall the viCT carved: 12 voxels
+    protected[4:8, 11:14, 35] = True                           # and one it kept
+    r = evaluate_case(vict, gt, m_rec, pct=pct, side="L", protected=protected)
+    assert r["viCT"]["false_air_protected_ml"] == pytest.approx(12 * ml)
+    assert r["static_pCT"]["false_air_protected_ml"] == 0.0
+    assert np.isnan(evaluate_case(vict, gt, m_rec, pct=pct, side="R")["viCT"]["false_air_protected_ml"])
+
+
+def test_evaluate_files_reads_the_protected_structures_of_the_truth_folder(case, tmp_path):
+    pct, gt, vict, m_rec = case
+    paths = {name: tmp_path / f"{name}.nrrd" for name in ("pct", "gt", "vict", "mrec")}
+    for name, ct in (("pct", pct), ("gt", gt), ("vict", vict)):
+        write_ct_nrrd(ct, paths[name])
+    write_ct_nrrd(m_rec, paths["mrec"], like=pct)
+    labels = np.zeros(SHAPE, np.uint8)
+    labels[4:8, 11:14, 30] = 1
+    (tmp_path / "truth").mkdir()
+    write_ct_nrrd(labels, tmp_path / "truth" / "protected.nrrd", like=pct)
+    rec = evaluate_files(paths["vict"], paths["gt"], paths["pct"], paths["mrec"], tmp_path / "m.json", specimen="s1",
+                         interval="ethmoid", side="L", truth_dir=tmp_path / "truth", register=False)
+    assert rec["false_air_protected_ml"] == pytest.approx(12 * 0.0005)
+    assert rec["static_pCT"]["false_air_protected_ml"] == 0.0
+    write_ct_nrrd(CT(hu=labels[:, :, :40], spacing=SPACING_XYZ, origin=pct.origin), tmp_path / "truth" / "protected.nrrd")
+    with pytest.raises(VictError, match="not the pCT's"):
+        evaluate_files(paths["vict"], paths["gt"], paths["pct"], paths["mrec"], tmp_path / "m.json", specimen="s1",
+                       interval="ethmoid", side="L", truth_dir=tmp_path / "truth", register=False)
 
 
 def test_evaluate_files_registers_a_displaced_interval_ct(tmp_path):

@@ -21,7 +21,7 @@ import pytest
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from vict.metrics import compare_masks, metrics_json, surface_distances
+from vict.metrics import RESECTION_KEYS, compare_masks, metrics_json, resection_metrics, surface_distances
 
 medpy_binary = pytest.importorskip("medpy.metric.binary")
 
@@ -286,3 +286,121 @@ def test_non_bool_masks_are_nonzero_foreground():
     pred, gt = blob_pair(7)
     ref = compare_masks(pred, gt, ANISO)
     assert compare_masks(pred.astype(np.uint8) * 255, gt.astype(np.int16), ANISO) == ref
+
+
+# --- resection metrics (what an update removed against what the surgery removed) ---------------------------------
+
+RES_SPACING = (2.0, 2.0, 0.5)  # a voxel is 2 mm³ = 0.002 mL; distances along the line are 0.5 mm per voxel
+
+
+def _line(air: list[int], n: int = 12) -> np.ndarray:
+    """Tissue mask of a 1 x 1 x n line with air at the given x indices."""
+    tissue = np.ones((1, 1, n), bool)
+    tissue[0, 0, air] = False
+    return tissue
+
+
+def _resection_line():
+    pct = _line([0])                      # pCT: air only at x = 0
+    gt = _line([0, 1, 2, 3])              # truly removed: x = 1, 2, 3
+    pred = _line([0, 1, 2, 4, 5, 6])      # viCT removed: x = 1, 2, 4, 5, 6
+    return pct, pred, gt
+
+
+def test_resection_metrics_hand_computed_line():
+    pct, pred, gt = _resection_line()
+    protected = np.zeros_like(pct)
+    protected[0, 0, [6, 9]] = True        # x = 6 was carved, x = 9 was not
+    r = resection_metrics(pct, pred, gt, RES_SPACING, protected=protected)
+    assert tuple(r) == RESECTION_KEYS
+    assert r["removed_precision"] == pytest.approx(2 / 5)   # {1, 2} of {1, 2, 4, 5, 6}
+    assert r["removed_recall"] == pytest.approx(2 / 3)      # {1, 2} of {1, 2, 3}
+    assert r["removed_dsc"] == pytest.approx(2 * 2 / (5 + 3))
+    assert r["removed_ml"] == pytest.approx(5 * 0.002)
+    assert r["truly_removed_ml"] == pytest.approx(3 * 0.002)
+    assert r["false_air_ml"] == pytest.approx(3 * 0.002)    # x = 4, 5, 6: interval CT tissue
+    # depths of x = 4, 5, 6 below the true air at x = 3: 0.5, 1.0, 1.5 mm; deeper than 0.5: x = 5, 6
+    assert r["false_air_deep_ml"] == pytest.approx(2 * 0.002)
+    assert r["missed_ml"] == pytest.approx(1 * 0.002)       # x = 3 kept
+    assert r["false_air_protected_ml"] == pytest.approx(1 * 0.002)
+
+
+def test_resection_deep_means_strictly_deeper_than_the_threshold():
+    pct, pred, gt = _resection_line()
+    assert resection_metrics(pct, pred, gt, RES_SPACING, deep_mm=1.0)["false_air_deep_ml"] == pytest.approx(0.002)
+    assert resection_metrics(pct, pred, gt, RES_SPACING, deep_mm=0.0)["false_air_deep_ml"] == pytest.approx(0.006)
+    assert resection_metrics(pct, pred, gt, RES_SPACING, deep_mm=1.5)["false_air_deep_ml"] == 0.0
+
+
+@pytest.mark.parametrize("spacing_z, deep", [(0.4, False), (2.0, True)])
+def test_resection_depth_uses_the_anisotropic_spacing(spacing_z, deep):
+    # One false-air voxel whose only true-air neighbour lies one voxel away along z.
+    pct = np.ones((3, 3, 3), bool)
+    gt = pct.copy()
+    gt[0, 1, 1] = False                   # true air (and truly removed)
+    pred = pct.copy()
+    pred[1, 1, 1] = False                 # false air, one z-step from the true air
+    r = resection_metrics(pct, pred, gt, (spacing_z, 1.0, 1.0))
+    voxel_ml = spacing_z / 1000
+    assert r["false_air_ml"] == pytest.approx(voxel_ml)
+    assert r["false_air_deep_ml"] == pytest.approx(voxel_ml if deep else 0.0)
+    assert r["removed_precision"] == 0.0 and r["removed_recall"] == 0.0 and r["missed_ml"] == pytest.approx(voxel_ml)
+
+
+def test_resection_region_and_field_of_view():
+    pct, pred, gt = _resection_line()
+    region = np.zeros_like(pct)
+    region[0, 0, :5] = True               # counts x = 0..4 only
+    r = resection_metrics(pct, pred, gt, RES_SPACING, region=region)
+    assert r["removed_ml"] == pytest.approx(3 * 0.002)      # {1, 2, 4}
+    assert r["removed_precision"] == pytest.approx(2 / 3)
+    assert r["removed_recall"] == pytest.approx(2 / 3)
+    assert r["false_air_ml"] == pytest.approx(0.002) and r["false_air_deep_ml"] == 0.0
+    # Outside the interval CT's field of view nothing counts, and its air there is no air for the depth:
+    # without x = 0..3 the nearest true air of x = 4, 5, 6 is gone, so all of the false air is deep.
+    known = np.ones_like(pct)
+    known[0, 0, :4] = False
+    r = resection_metrics(pct, pred, gt, RES_SPACING, gt_known=known)
+    assert r["truly_removed_ml"] == 0.0 and math.isnan(r["removed_recall"])
+    assert r["false_air_ml"] == pytest.approx(3 * 0.002) and r["false_air_deep_ml"] == pytest.approx(3 * 0.002)
+
+
+def test_resection_of_an_unchanged_pct_and_of_nothing():
+    pct, _, gt = _resection_line()
+    static = resection_metrics(pct, pct, gt, RES_SPACING)
+    assert math.isnan(static["removed_precision"])          # removed nothing: precision undefined
+    assert static["removed_recall"] == 0.0 and static["removed_dsc"] == 0.0
+    assert static["removed_ml"] == 0.0 and static["false_air_ml"] == 0.0 and static["false_air_deep_ml"] == 0.0
+    assert static["missed_ml"] == pytest.approx(static["truly_removed_ml"]) == pytest.approx(3 * 0.002)
+    assert math.isnan(static["false_air_protected_ml"])     # no protected mask: not measured
+    none = resection_metrics(pct, pct, pct, RES_SPACING)
+    assert none["removed_dsc"] == 1.0 and math.isnan(none["removed_precision"]) and math.isnan(none["removed_recall"])
+    assert metrics_json(none)["removed_precision"] is None
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_resection_deep_false_air_matches_a_full_volume_distance_transform(seed):
+    rng = np.random.default_rng(seed)
+    shape = (20, 30, 26)
+    smooth = [ndimage.gaussian_filter(rng.standard_normal(shape), 2.5) for _ in range(3)]
+    pct = smooth[0] > -0.05
+    gt = pct & ~(smooth[1] > 0.08)
+    pred = pct & ~(smooth[1] + 0.5 * smooth[2] > 0.08)
+    r = resection_metrics(pct, pred, gt, ANISO, deep_mm=1.0)
+    depth = ndimage.distance_transform_edt(gt, sampling=ANISO)  # full grid, no crop
+    false_air = pct & ~pred & gt
+    assert false_air.sum() > 50
+    expected = np.count_nonzero(false_air & (depth > 1.0)) * np.prod(ANISO) / 1000
+    assert 0 < r["false_air_deep_ml"] == pytest.approx(expected)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"region": np.ones((1, 1, 5), bool)}, "region has shape"),
+    ({"deep_mm": -0.1}, "deep_mm"),
+])
+def test_resection_bad_input_raises(kwargs, match):
+    pct, pred, gt = _resection_line()
+    with pytest.raises(ValueError, match=match):
+        resection_metrics(pct, pred, gt, RES_SPACING, **kwargs)
+    with pytest.raises(ValueError, match="spacing"):
+        resection_metrics(pct, pred, gt, (1.0, 1.0))

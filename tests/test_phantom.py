@@ -118,6 +118,35 @@ def test_protected_walls_unchanged(seed):
         np.testing.assert_array_equal(p.bone_fraction(st)[prot], b0)
 
 
+def test_protected_labels_cover_the_kept_walls_and_the_orbit_and_no_resection(ph):
+    labels = ph.protected_labels()
+    assert labels.dtype == np.uint8 and labels.shape == ph.shape_zyx
+    counts = np.bincount(labels.ravel(), minlength=4)
+    assert counts[1:].min() > 50  # lamina papyracea, skull base, orbit
+    assert np.array_equal(labels[(ph.protected_fraction() > 0)] > 0, np.ones(int((ph.protected_fraction() > 0).sum()), bool))
+    lamina_x = ph.index_to_lps(np.argwhere(labels == 1))[:, 0]
+    assert (lamina_x > 0).any() and (lamina_x < 0).any()  # both sides
+    for side in SIDES:
+        assert not (ph.resection_mask("complete", side) & (labels > 0)).any()
+
+
+def test_read_protected_rebuilds_from_anatomy_json_and_refuses_a_changed_anatomy(ph, tmp_path):
+    import json
+
+    from vict.errors import VictError
+    from vict.simulate.specimen import read_protected
+
+    anatomy = {"seed": ph.seed, "grid": {"origin_lps": ph.origin_lps.tolist(), "spacing_mm": ph.spacing_mm,
+                                         "shape_zyx": list(ph.shape_zyx)},
+               "structures": ph.anatomy()["structures"]}
+    (tmp_path / "anatomy.json").write_text(json.dumps(anatomy))
+    np.testing.assert_array_equal(read_protected(tmp_path), ph.protected_labels())
+    anatomy["structures"][0]["centre_lps"][0] += 0.5
+    (tmp_path / "anatomy.json").write_text(json.dumps(anatomy))
+    with pytest.raises(VictError, match="no longer rebuilds"):
+        read_protected(tmp_path)
+
+
 def test_seeds(ph, ph_other):
     again = make_phantom(0, spacing_mm=H)
     np.testing.assert_array_equal(again.ct_hu("ethmoid"), ph.ct_hu("ethmoid"))

@@ -31,6 +31,11 @@ def test_layout_is_that_of_a_real_specimen(specimen):
             assert (out / f"video_{interval}_{side}.mp4").stat().st_size > 10_000
             assert (out / "truth" / f"cameras_{interval}_{side}.json").is_file()
     assert summary["videos"]["complete_L"]["frames"] == 40
+    from vict.io import read_ct
+    from vict.simulate.specimen import read_protected
+
+    protected = read_protected(out / "truth", like=read_ct(out / "pct"))  # the file simulate wrote
+    assert set(np.unique(protected)) == {0, 1, 2, 3}
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]  # no temporary folder left
 
 

@@ -1,9 +1,10 @@
-"""Overlap and surface-distance metrics between two binary masks (docs/design.md §7).
+"""Overlap and surface-distance metrics between two binary masks, and what an update removed (docs/design.md §7).
 
 :func:`compare_masks` gives the study's numbers for one predicted cavity mask
 against its ground truth; :func:`surface_distances` exposes the two directed
-distance sets they are built from; :func:`metrics_json` makes the result safe
-for ``metrics.json``.
+distance sets they are built from; :func:`resection_metrics` scores the tissue
+an update turned to air against the tissue the surgery removed; :func:`metrics_json`
+makes the result safe for ``metrics.json``.
 
 Conventions, so that numbers can be compared with other tools:
 
@@ -29,13 +30,16 @@ from typing import Any, Literal
 import numpy as np
 from scipy import ndimage
 
-__all__ = ["compare_masks", "surface_distances", "metrics_json"]
+__all__ = ["compare_masks", "surface_distances", "resection_metrics", "RESECTION_KEYS", "metrics_json"]
 
 log = logging.getLogger(__name__)
 
 DistanceSpacing = Literal["exact", "mean"]
 
 _DISTANCE_KEYS = ("hd95_mm", "hd_mm", "msd_mm", "rmsd_mm", "chamfer_mm2")
+#: What :func:`resection_metrics` returns, in this order.
+RESECTION_KEYS = ("removed_precision", "removed_recall", "removed_dsc", "removed_ml", "truly_removed_ml",
+                  "false_air_ml", "false_air_deep_ml", "missed_ml", "false_air_protected_ml")
 
 
 def _validate(
@@ -242,6 +246,123 @@ def compare_masks(
         "rmsd_mm": float(np.sqrt(np.mean(pooled**2))),
         "chamfer_mm2": float((np.mean(d_pg**2) + np.mean(d_gp**2)) / 2.0),
         **counts,
+    }
+
+
+def resection_metrics(
+    pct_tissue: np.ndarray,
+    pred_tissue: np.ndarray,
+    gt_tissue: np.ndarray,
+    spacing: Sequence[float],
+    *,
+    region: np.ndarray | None = None,
+    gt_known: np.ndarray | None = None,
+    protected: np.ndarray | None = None,
+    deep_mm: float = 0.5,
+) -> dict[str, float]:
+    r"""What an update removed against what the surgery removed, from three tissue masks on one grid.
+
+    With :math:`P` the tissue of the pCT, :math:`V` that of the prediction (the viCT) and :math:`G` that
+    of the ground truth (the interval CT), all restricted to ``region``:
+
+    .. math::
+
+        \mathcal{R}_{true} = P \setminus G, \quad \mathcal{R}_{pred} = P \setminus V, \quad
+        \mathrm{precision} = \frac{|\mathcal{R}_{true} \cap \mathcal{R}_{pred}|}{|\mathcal{R}_{pred}|}, \quad
+        \mathrm{recall} = \frac{|\mathcal{R}_{true} \cap \mathcal{R}_{pred}|}{|\mathcal{R}_{true}|}, \quad
+        \mathrm{DSC} = \frac{2|\mathcal{R}_{true} \cap \mathcal{R}_{pred}|}{|\mathcal{R}_{true}| + |\mathcal{R}_{pred}|}
+
+    false air :math:`= \mathcal{R}_{pred} \cap G` (air the prediction made where tissue remains),
+    missed :math:`= \mathcal{R}_{true} \cap V` (removed tissue the prediction kept), deep false air the
+    false air whose Euclidean distance (``sampling=spacing``) from its voxel centre to the nearest
+    centre of a voxel that ``gt_tissue`` marks air exceeds ``deep_mm``, and protected false air
+    :math:`P \setminus V \cap` ``protected`` (tissue the surgery keeps by definition: neither ``gt`` nor
+    ``gt_known`` is consulted).
+
+    Parameters
+    ----------
+    pct_tissue, pred_tissue, gt_tissue : ndarray
+        Masks of one shape (nonzero = tissue, i.e. ``HU > tau``).
+    spacing : sequence of float
+        Voxel size in mm per numpy axis (``(sz, sy, sx)`` for ``[z, y, x]`` arrays); volumes in mL are
+        voxel counts times its product / 1000.
+    region : ndarray, optional
+        Where the metrics count (nonzero = counted); None counts everywhere. The distances of the deep
+        false air are measured on the whole grid, so a region's edge does not shorten them.
+    gt_known : ndarray, optional
+        Where ``gt_tissue`` was measured; elsewhere (outside the interval CT's field of view) nothing is
+        counted and no voxel is taken as air for the distances.
+    protected : ndarray, optional
+        Structures that must stay tissue; None gives ``false_air_protected_ml = nan`` (not measured).
+    deep_mm : float
+        Depth into the true tissue beyond which false air is deep, mm.
+
+    Returns
+    -------
+    dict
+        :data:`RESECTION_KEYS`: ``removed_precision``, ``removed_recall``, ``removed_dsc`` (fractions),
+        ``removed_ml`` (:math:`|\mathcal{R}_{pred}|`), ``truly_removed_ml``, ``false_air_ml``,
+        ``false_air_deep_ml``, ``missed_ml``, ``false_air_protected_ml`` (mL). Precision is ``nan``
+        when nothing was removed by the prediction (a static pCT), recall when nothing was truly
+        removed; DSC is 1 when neither removed anything (as :func:`compare_masks` for two empty masks).
+
+    Raises
+    ------
+    ValueError
+        Shapes differ, ``spacing`` has the wrong length or a non-positive value, or ``deep_mm < 0``.
+    """
+    masks = {"pct_tissue": pct_tissue, "pred_tissue": pred_tissue, "gt_tissue": gt_tissue, "region": region,
+             "gt_known": gt_known, "protected": protected}
+    masks = {k: None if v is None else np.asarray(v).astype(bool, copy=False) for k, v in masks.items()}
+    shape = masks["pct_tissue"].shape
+    for name, m in masks.items():
+        if m is not None and m.shape != shape:
+            raise ValueError(f"{name} has shape {m.shape}, pct_tissue {shape}; put every mask on one grid first")
+    _, _, sampling = _validate(masks["pct_tissue"], masks["pct_tissue"], spacing, "exact")
+    if not deep_mm >= 0:
+        raise ValueError(f"deep_mm must be a non-negative depth in mm, got {deep_mm}")
+    known = masks["gt_known"]
+    counted = masks["region"] if masks["region"] is not None else np.ones(shape, bool)
+    if known is not None:
+        counted = counted & known
+    pct, pred, gt = masks["pct_tissue"], masks["pred_tissue"], masks["gt_tissue"]
+    removed_pred = pct & ~pred & counted
+    removed_true = pct & ~gt & counted
+    false_air = removed_pred & gt
+    voxel_ml = float(np.prod(sampling)) / 1000.0
+    n_pred, n_true = int(removed_pred.sum()), int(removed_true.sum())
+    n_both = int(np.count_nonzero(removed_pred & removed_true))
+
+    deep = 0
+    if false_air.any():
+        # Only whether a true-air voxel lies within deep_mm matters, so the distance transform runs in
+        # the false air's bounding box grown by deep_mm (plus a voxel): any air that near lies inside it.
+        box = []
+        for axis, s in enumerate(sampling):
+            hit = np.flatnonzero(false_air.any(axis=tuple(a for a in range(false_air.ndim) if a != axis)))
+            grow = int(math.ceil(deep_mm / s)) + 1
+            box.append(slice(max(int(hit[0]) - grow, 0), min(int(hit[-1]) + grow + 1, shape[axis])))
+        box_t = tuple(box)
+        gt_air = ~gt[box_t] if known is None else ~gt[box_t] & known[box_t]
+        if gt_air.any():
+            depth = ndimage.distance_transform_edt(~gt_air, sampling=sampling)
+            deep = int(np.count_nonzero(false_air[box_t] & (depth > deep_mm)))
+        else:
+            deep = int(false_air.sum())
+    prot = masks["protected"]
+    if prot is not None:
+        # The surgery keeps these by definition, so no interval CT (nor its field of view) is consulted.
+        prot = prot & pct & ~pred & (masks["region"] if masks["region"] is not None else True)
+    return {
+        "removed_precision": n_both / n_pred if n_pred else math.nan,
+        "removed_recall": n_both / n_true if n_true else math.nan,
+        "removed_dsc": 2.0 * n_both / (n_pred + n_true) if n_pred + n_true else 1.0,
+        "removed_ml": n_pred * voxel_ml,
+        "truly_removed_ml": n_true * voxel_ml,
+        "false_air_ml": int(false_air.sum()) * voxel_ml,
+        "false_air_deep_ml": deep * voxel_ml,
+        "missed_ml": int(np.count_nonzero(removed_true & pred)) * voxel_ml,
+        "false_air_protected_ml": int(prot.sum()) * voxel_ml if prot is not None else math.nan,
     }
 
 

@@ -20,10 +20,12 @@ import numpy as np
 from vict.simulate.anatomy import SIDES, SIGN, Anatomy, Part, anatomy_parts, sample_anatomy
 from vict.simulate.surgery import STAGES, resection_parts
 
-__all__ = ["STAGES", "SIDES", "Phantom", "make_phantom", "HU"]
+__all__ = ["STAGES", "SIDES", "PROTECTED", "Phantom", "make_phantom", "HU"]
 
 log = logging.getLogger(__name__)
 
+#: The structures a surgeon keeps, by their anatomy part names (label 1, 2, 3 of :meth:`Phantom.protected_labels`).
+PROTECTED = ("lamina_papyracea", "skull_base", "orbit")
 #: Grid extent (world LPS, mm): [lo, hi) per axis x, y, z.
 EXTENT = ((-42.0, 42.0), (-8.0, 80.0), (-30.0, 28.0))
 
@@ -182,6 +184,24 @@ class Phantom:
             self._cache[("P",)] = _evaluate(anatomy_parts(self.params), self.origin_lps, self.spacing_mm,
                                             self.shape_zyx, None, ("P",))["P"]
         return self._cache[("P",)]
+
+    def protected_labels(self) -> np.ndarray:
+        """Where the anatomy a surgeon keeps lies: uint8 ``[z, y, x]`` in the pCT grid (cached).
+
+        Labels are 1 + the index in :data:`PROTECTED` (1 lamina papyracea, 2 skull base, 3 orbit), 0
+        elsewhere: every voxel that the structure occupies at all (protected bone ``P`` or orbit ``F``
+        occupancy above 0), either side. The surgery never removes any of them (it stops at the safety
+        margin ``Q`` around them).
+        """
+        if ("protected",) not in self._cache:
+            labels = np.zeros(self.shape_zyx, np.uint8)
+            parts = anatomy_parts(self.params)
+            for label, name in reversed(list(enumerate(PROTECTED, start=1))):  # where they touch, bone wins
+                own = [p for p in parts if p.side is not None and p.name == f"{p.side}_{name}"]
+                ch = _evaluate(own, self.origin_lps, self.spacing_mm, self.shape_zyx, None, ("P", "F"))
+                labels[(ch["P"] > 0) | (ch["F"] > 0)] = label
+            self._cache[("protected",)] = labels
+        return self._cache[("protected",)]
 
     # -- CT --------------------------------------------------------------------------------------
     def ct_hu(self, stage: str, *, T_scan_from_world: np.ndarray | None = None, noise: bool = True) -> np.ndarray:

@@ -14,6 +14,7 @@ films each post-operative interval and side. This module only writes files::
     OUT/truth/rescan_<interval>.json T_scan_from_world of each interval CT
     OUT/truth/resection_<interval>_<side>.nrrd   cumulative removed-tissue mask in the pCT grid
     OUT/truth/air_<stage>.nrrd       noise-free air fraction of each stage (uint8, 0-255), pCT grid
+    OUT/truth/protected.nrrd         what the surgery keeps (uint8 labels of phantom.PROTECTED), pCT grid
     OUT/truth/cameras_<interval>_<side>.json     every frame's pose, cameras.json format, units mm
     OUT/truth/depth_<interval>_<side>.npz        every frame's z-depth in mm (inf where nothing is hit)
 
@@ -31,7 +32,7 @@ import numpy as np
 
 from vict.fsutil import atomic_dir
 
-__all__ = ["simulate_specimen", "intrinsics_for"]
+__all__ = ["simulate_specimen", "intrinsics_for", "read_protected"]
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +50,48 @@ def intrinsics_for(width: int, height: int, fov_deg: float | None = None, look: 
     K = scope_intrinsics(width, height, fov_deg, look)
     return {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
             "width": int(width), "height": int(height), "dist": [0.0, 0.0, 0.0, 0.0], "model": "PINHOLE"}
+
+
+def read_protected(truth: str | Path, like=None) -> np.ndarray:
+    """The protected structures of a synthetic specimen: uint8 labels ``[z, y, x]`` on its pCT grid.
+
+    Labels are 1 + the index in :data:`vict.simulate.phantom.PROTECTED` (lamina papyracea, skull
+    base, orbit), 0 elsewhere. Reads ``truth/protected.nrrd``; a specimen simulated before that file
+    existed gets the labels rebuilt from ``truth/anatomy.json`` (seed and grid), after checking that
+    the rebuilt anatomy describes itself exactly as the stored one (else the simulator has changed
+    since, and the specimen must be simulated again). ``like`` (a CT) checks the grid.
+    """
+    from vict.errors import VictError
+    from vict.io import read_image
+    from vict.simulate.phantom import make_phantom
+
+    truth = Path(truth)
+    path = truth / "protected.nrrd"
+    if path.is_file():
+        img = read_image(path)
+        labels, spacing, origin = img.hu.astype(np.uint8), tuple(img.spacing), tuple(img.origin)
+    else:
+        try:
+            anatomy = json.loads((truth / "anatomy.json").read_text())
+            grid = anatomy["grid"]
+            phantom = make_phantom(int(anatomy["seed"]), spacing_mm=float(grid["spacing_mm"]))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise VictError(f"{truth}: neither protected.nrrd nor a readable anatomy.json with seed and grid "
+                            f"({exc}); simulate the specimen again (`vict simulate`)") from None
+        if (list(phantom.shape_zyx) != list(grid["shape_zyx"])
+                or not np.allclose(phantom.origin_lps, grid["origin_lps"], atol=1e-6)
+                or phantom.anatomy()["structures"] != anatomy["structures"]):
+            raise VictError(f"{truth}/anatomy.json: the simulator no longer rebuilds this specimen's anatomy "
+                            "(grid or structures differ), so its protected structures are unknown; simulate it "
+                            "again (`vict simulate`), which writes truth/protected.nrrd")
+        log.info("%s: no protected.nrrd (simulated before it was written); rebuilt from anatomy.json", truth)
+        labels = phantom.protected_labels()
+        spacing, origin = (phantom.spacing_mm,) * 3, tuple(float(v) for v in phantom.origin_lps)
+    if like is not None and (labels.shape != like.hu.shape or not np.allclose(spacing, like.spacing, atol=1e-4)
+                             or not np.allclose(origin, like.origin, atol=1e-3)):
+        raise VictError(f"{truth}: the protected structures' grid {labels.shape} (origin {origin}) is not the pCT's "
+                        f"{like.hu.shape} (origin {tuple(like.origin)}); give this specimen's own truth folder")
+    return labels
 
 
 def _json(path: Path, obj) -> None:
@@ -143,6 +186,7 @@ def simulate_specimen(out: str | Path, *, seed: int, preset: str = "default", sp
             for stage in ("pre", *INTERVALS):
                 air = phantom.air_fraction(stage)
                 write_ct_nrrd(np.round(air * 255).astype(np.uint8), truth / f"air_{stage}.nrrd", like=grid)
+            write_ct_nrrd(phantom.protected_labels(), truth / "protected.nrrd", like=grid)
             for interval in INTERVALS:
                 T_scan_from_world = phantom.rescan_offset(interval)
                 hu = phantom.ct_hu(interval, T_scan_from_world=T_scan_from_world)
