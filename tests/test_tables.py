@@ -15,8 +15,12 @@ from vict.report.study_figures import stratified_figure, summary_figure, write_s
 SPECIMENS = ("cad_A", "cad_B")
 INTERVALS = ("maxillary", "ethmoid", "complete")
 SIDES = ("L", "R")
-METRICS = ("dsc", "jaccard", "hd95_mm", "chamfer_mm2", "msd_mm", "rmsd_mm", "hd_mm")
+METRICS = ("dsc", "jaccard", "hd95_mm", "chamfer_mm2", "msd_mm", "rmsd_mm", "hd_mm",
+           "removed_precision", "removed_recall", "removed_dsc", "removed_ml", "truly_removed_ml",
+           "false_air_ml", "false_air_deep_ml", "missed_ml", "false_air_protected_ml")
+N_METRICS = len(METRICS)
 NULL_CASE = ("cad_B", "ethmoid", "R")  # its static pCT mask is empty: distances null
+REAL = "cad_B"  # no truth: false_air_protected_ml is null for both methods
 
 
 def _method(rng, offset):
@@ -25,6 +29,21 @@ def _method(rng, offset):
             "hd_mm": float(rng.uniform(2, 5)), "msd_mm": float(rng.uniform(0.05, 0.2)),
             "rmsd_mm": float(rng.uniform(0.2, 0.5)), "chamfer_mm2": float(rng.uniform(0.03, 0.2)),
             "n_pred": 1000, "n_gt": 1100}
+
+
+def _resection(rng, specimen):
+    """viCT and static pCT resection metrics as vict.metrics.resection_metrics gives them (null = undefined)."""
+    truly, removed = float(rng.uniform(0.5, 3.0)), float(rng.uniform(0.5, 4.0))
+    both = min(truly, removed) * float(rng.uniform(0.3, 0.9))
+    protected = None if specimen == REAL else float(rng.uniform(0, 0.02))
+    vict = {"removed_precision": both / removed, "removed_recall": both / truly,
+            "removed_dsc": 2 * both / (truly + removed), "removed_ml": removed, "truly_removed_ml": truly,
+            "false_air_ml": removed - both, "false_air_deep_ml": 0.4 * (removed - both), "missed_ml": truly - both,
+            "false_air_protected_ml": protected}
+    static = {"removed_precision": None, "removed_recall": 0.0, "removed_dsc": 0.0, "removed_ml": 0.0,
+              "truly_removed_ml": truly, "false_air_ml": 0.0, "false_air_deep_ml": 0.0, "missed_ml": truly,
+              "false_air_protected_ml": None if specimen == REAL else 0.0}
+    return vict, static
 
 
 @pytest.fixture
@@ -36,6 +55,9 @@ def metric_files(tmp_path):
         for i in INTERVALS:
             for side in SIDES:
                 vict, static = _method(rng, 0.0), _method(rng, 0.05)
+                res_vict, res_static = _resection(rng, s)
+                vict.update(res_vict)
+                static.update(res_static)
                 if (s, i, side) == NULL_CASE:
                     static.update(dsc=0.0, jaccard=0.0, n_pred=0,
                                   **dict.fromkeys(("hd95_mm", "hd_mm", "msd_mm", "rmsd_mm", "chamfer_mm2")))
@@ -66,7 +88,7 @@ def _csv(path):
 def test_tidy_has_one_row_per_case_method_metric(metric_files):
     tidy = tables.tidy_metrics(metric_files)
     assert list(tidy.columns) == ["specimen", "interval", "side", "method", "metric", "value"]
-    assert len(tidy) == 2 * 3 * 2 * 2 * 7
+    assert len(tidy) == 2 * 3 * 2 * 2 * N_METRICS
     assert not tidy.duplicated(["specimen", "interval", "side", "method", "metric"]).any()
     assert set(tidy["method"]) == {"viCT", "static pCT"} and set(tidy["metric"]) == set(METRICS)
     # study order: sheet, then surgery, then side
@@ -83,7 +105,9 @@ def test_null_distances_are_nan_and_left_out(metric_files):
     tidy = tables.tidy_metrics(metric_files)
     case = tidy[(tidy["specimen"] == NULL_CASE[0]) & (tidy["interval"] == NULL_CASE[1])
                 & (tidy["side"] == NULL_CASE[2]) & (tidy["method"] == "static pCT")].set_index("metric")["value"]
-    assert case["dsc"] == 0.0 and np.isnan(case["hd95_mm"]) and case.isna().sum() == 5
+    # 5 distances, the precision of a method that removed nothing, no protected truth on a real specimen
+    assert case["dsc"] == 0.0 and np.isnan(case["hd95_mm"]) and case.isna().sum() == 5 + 1 + 1
+    assert np.isnan(case["removed_precision"]) and np.isnan(case["false_air_protected_ml"])
     s = tables.summary(tidy).set_index(["metric", "method"])
     assert s.loc[("hd95_mm", "static pCT"), "n"] == 11 and s.loc[("hd95_mm", "static pCT"), "n_null"] == 1
     assert s.loc[("dsc", "static pCT"), "n"] == 12 and s.loc[("hd95_mm", "viCT"), "n_null"] == 0
@@ -93,16 +117,24 @@ def test_null_distances_are_nan_and_left_out(metric_files):
 
 def test_summary_matches_an_independent_computation_from_metrics_csv(written):
     rows = _csv(written / "metrics.csv")
-    assert len(rows) == 168
+    assert len(rows) == 12 * 2 * N_METRICS
     summary = {(r["metric"], r["method"]): r for r in _csv(written / "summary.csv")}
-    assert len(summary) == 14
+    assert len(summary) == 2 * N_METRICS
     for metric in METRICS:
         for method in ("viCT", "static pCT"):
             sel = [r for r in rows if r["metric"] == metric and r["method"] == method and r["value"] != ""]
             values = np.array([float(r["value"]) for r in sel])
-            per_spec = [np.mean([float(r["value"]) for r in sel if r["specimen"] == s]) for s in SPECIMENS]
             got = summary[(metric, method)]
             assert int(got["n"]) == len(values)
+            if not len(values):  # the static pCT's removal precision: undefined in every case
+                assert (metric, method) == ("removed_precision", "static pCT") and int(got["n_null"]) == 12
+                assert got["mean"] == "" and int(got["n_specimens"]) == 0
+                continue
+            if metric == "false_air_protected_ml":  # measured on the synthetic specimen only
+                assert int(got["n"]) == 6 and int(got["n_null"]) == 6 and int(got["n_specimens"]) == 1
+                assert float(got["mean"]) == pytest.approx(values.mean(), rel=1e-9)
+                continue
+            per_spec = [np.mean([float(r["value"]) for r in sel if r["specimen"] == s]) for s in SPECIMENS]
             assert float(got["mean"]) == pytest.approx(values.mean(), rel=1e-9)
             assert float(got["sd"]) == pytest.approx(values.std(ddof=1), rel=1e-9)
             assert float(got["specimen_min"]) == pytest.approx(min(per_spec), rel=1e-9)
@@ -118,13 +150,13 @@ def test_summary_matches_an_independent_computation_from_metrics_csv(written):
 def test_per_specimen_and_stratified_tables(written):
     rows = _csv(written / "metrics.csv")
     per = {(r["specimen"], r["method"], r["metric"]): r for r in _csv(written / "per_specimen.csv")}
-    assert len(per) == 2 * 2 * 7
+    assert len(per) == 2 * 2 * N_METRICS
     vals = [float(r["value"]) for r in rows if r["specimen"] == "cad_B" and r["method"] == "viCT"
             and r["metric"] == "dsc"]
     assert float(per[("cad_B", "viCT", "dsc")]["mean"]) == pytest.approx(np.mean(vals))
     strat = _csv(written / "stratified.csv")
-    assert len(strat) == (2 + 3) * 2 * 7
-    assert [r["level"] for r in strat[::14]] == ["L", "R", "maxillary", "ethmoid", "complete"]
+    assert len(strat) == (2 + 3) * 2 * N_METRICS
+    assert [r["level"] for r in strat[::2 * N_METRICS]] == ["L", "R", "maxillary", "ethmoid", "complete"]
     got = next(r for r in strat if r["stratum"] == "interval" and r["level"] == "ethmoid"
                and r["method"] == "static pCT" and r["metric"] == "msd_mm")
     vals = [float(r["value"]) for r in rows if r["interval"] == "ethmoid" and r["method"] == "static pCT"
@@ -140,8 +172,12 @@ def test_markdown_and_latex_carry_the_paper_column_and_the_null_note(written):
     assert "paper" in header and rule.count("---") == header.count("|") - 1
     assert "| DSC | viCT | 12 |" in md and "| 0.88 ± 0.05 |" in md and "| 0.69 ± 0.28 |" in md
     assert "| HD95 (mm) | static pCT | 11 (1 undefined) |" in md
-    assert "Undefined" in md and "cad_B ethmoid R (static pCT)" in md
-    assert len([line for line in md.splitlines() if line.startswith("| ")]) == 1 + 14
+    assert "HD95 (mm), Chamfer (mm²), MSD (mm), RMSD (mm), HD (mm) of the static pCT in cad_B ethmoid R (one mask" in md
+    assert "removal precision of the static pCT in all 12 cases (nothing removed)" in md
+    assert "false air on protected (mL) of the viCT in 6 cases (no truth" in md
+    assert len([line for line in md.splitlines() if line.startswith("| ")]) == 1 + 2 * N_METRICS
+    assert "| removal DSC | viCT | 12 |" in md and "| removal precision | static pCT | 0 (12 undefined) | – |" in md
+    assert "| false air on protected (mL) | viCT | 6 (6 undefined) |" in md
     tex = (written / "summary.tex").read_text()
     assert r"\begin{tabular}" in tex and r"\end{tabular}" in tex and "paper" in tex
     assert r"0.88 $\pm$ 0.05" in tex and r"Chamfer (mm$^2$)" in tex and "±" not in tex
@@ -159,6 +195,11 @@ def test_bad_metrics_files_are_refused(metric_files, tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"specimen": "x", "interval": "complete", "side": "L", "viCT": {}}))
     with pytest.raises(VictError, match="bad.json: no static_pCT"):
+        tables.tidy_metrics([bad])
+    old = json.loads(metric_files[0].read_text())
+    del old["viCT"]["removed_dsc"]  # a metrics.json from before the resection metrics
+    bad.write_text(json.dumps(old))
+    with pytest.raises(VictError, match="viCT has no removed_dsc; rerun the evaluate rule"):
         tables.tidy_metrics([bad])
     bad.write_text(json.dumps({"specimen": "x", "interval": "pre", "side": "L", "viCT": {}, "static_pCT": {}}))
     with pytest.raises(VictError, match="interval 'pre'"):
@@ -221,4 +262,5 @@ def test_figures_from_metrics_csv(written, tmp_path):
     assert (tmp_path / "a.png").stat().st_size > 30_000 and (tmp_path / "b.png").stat().st_size > 30_000
     with pytest.raises(VictError, match="unknown figure format"):
         summary_figure(tables.read_tidy(written / "metrics.csv"), [tmp_path / "a.jpg"])
-    assert tables.read_tidy(written / "metrics.csv")["value"].isna().sum() == 5
+    # 5 distances, 12 static removal precisions, 2 x 6 protected false air of the real specimen
+    assert tables.read_tidy(written / "metrics.csv")["value"].isna().sum() == 5 + 12 + 12

@@ -26,8 +26,12 @@ __all__ = ["FIGURE_METRICS", "summary_figure", "stratified_figure", "write_study
 
 log = logging.getLogger(__name__)
 
-#: The metrics the paper reports, in its order (HD has no published value and stays in the tables).
-FIGURE_METRICS = ("dsc", "jaccard", "hd95_mm", "chamfer_mm2", "msd_mm", "rmsd_mm")
+#: The metrics the paper reports, in its order (HD has no published value and stays in the tables), then what the
+#: update removed against what the surgery removed (the removed volumes themselves stay in the tables).
+FIGURE_METRICS = ("dsc", "jaccard", "hd95_mm", "chamfer_mm2", "msd_mm", "rmsd_mm",
+                  "removed_precision", "removed_recall", "removed_dsc", "false_air_ml", "false_air_deep_ml",
+                  "missed_ml", "false_air_protected_ml")
+_NCOLS = 4
 METHOD_COLORS = {"viCT": "#1f77b4", "static pCT": "#ff7f0e"}
 PAPER_COLOR = "0.2"
 DPI = 150
@@ -72,6 +76,13 @@ def _save(fig, paths: Iterable[str | Path]) -> list[Path]:
     return written
 
 
+def _not_measured(ax, metric: str) -> None:
+    ax.text(0.5, 0.5, "no defined value", transform=ax.transAxes, ha="center", va="center", color="0.4")
+    ax.set_title(METRIC_LABELS[metric].split(" (")[0], fontsize=11)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
 def _cases(tidy: pd.DataFrame) -> str:
     n_cases = len(tidy[["specimen", "interval", "side"]].drop_duplicates())
     n_spec = tidy["specimen"].nunique()
@@ -92,9 +103,15 @@ def summary_figure(tidy: pd.DataFrame, paths: Sequence[str | Path]) -> list[Path
     specimens = list(dict.fromkeys(data["specimen"]))
     palette = dict(zip(specimens, sns.color_palette("dark", len(specimens))))
     order = [*METHODS, "paper"]
-    fig, axes = plt.subplots(2, 3, figsize=(11, 7.2))
+    nrows = -(-len(FIGURE_METRICS) // _NCOLS)
+    fig, axes = plt.subplots(nrows, _NCOLS, figsize=(3.6 * _NCOLS, 3.5 * nrows + 0.4))
+    for ax in axes.flat[len(FIGURE_METRICS):]:
+        ax.set_axis_off()
     for ax, metric in zip(axes.flat, FIGURE_METRICS):
         d = data[data["metric"] == metric].dropna(subset=["value"])
+        if d.empty:  # e.g. protected false air of a study of real specimens only
+            _not_measured(ax, metric)
+            continue
         sns.boxplot(d, x="method", y="value", order=order, hue="method", palette=METHOD_COLORS, width=0.55,
                     showfliers=False, boxprops={"alpha": 0.45}, legend=False, ax=ax)
         sns.stripplot(d, x="method", y="value", order=order, hue="specimen", hue_order=specimens, palette=palette,
@@ -141,6 +158,9 @@ def stratified_figure(tidy: pd.DataFrame, paths: Sequence[str | Path]) -> list[P
         for c, side in enumerate(sides):
             ax = axes[r, c]
             d = data[(data["metric"] == metric) & (data["side"] == side)]
+            if d.empty:
+                _not_measured(ax, metric)
+                continue
             if metric in PAPER:
                 mean, sd = PAPER[metric]
                 ax.axhspan(mean - sd, mean + sd, color=PAPER_COLOR, alpha=0.12, lw=0)
@@ -157,10 +177,12 @@ def stratified_figure(tidy: pd.DataFrame, paths: Sequence[str | Path]) -> list[P
                 ax.set_title(f"side {side}", fontsize=11)
             ax.grid(axis="y", alpha=0.3)
         # the same y range across sides, so the columns compare at a glance
-        lo = min(ax.get_ylim()[0] for ax in axes[r])
-        hi = max(ax.get_ylim()[1] for ax in axes[r])
-        for ax in axes[r]:
-            ax.set_ylim(lo, hi)
+        drawn = [ax for ax in axes[r] if ax.get_yticks().size]
+        if drawn:
+            lo = min(ax.get_ylim()[0] for ax in drawn)
+            hi = max(ax.get_ylim()[1] for ax in drawn)
+            for ax in drawn:
+                ax.set_ylim(lo, hi)
     handles = [plt.Rectangle((0, 0), 1, 1, color=METHOD_COLORS[m], alpha=0.6, label=m) for m in METHODS]
     handles.append(plt.Rectangle((0, 0), 1, 1, color=PAPER_COLOR, alpha=0.2,
                                  label="paper viCT, mean ± SD (24 cases)"))

@@ -11,8 +11,13 @@ Conventions, so that the numbers can be checked by hand:
 - The *range* is the between-specimen range of per-specimen means, the spread
   the paper reports across its cadavers.
 - A distance is null in ``metrics.json`` when one mask is empty (infinite
-  distance, docs/design.md §7). Such a value is NaN in the tidy table and left out of
-  mean, SD and range; ``n`` counts the defined values, ``n_null`` the others.
+  distance, docs/design.md §7); so is ``removed_precision`` when a method
+  removed nothing (always for the static pCT, which removes nothing), and
+  ``false_air_protected_ml`` on real specimens (no truth of the protected
+  structures). Such a value is NaN in the tidy table and left out of mean, SD
+  and range; ``n`` counts the defined values, ``n_null`` the others. The
+  static pCT's other resection metrics are defined: recall and DSC 0 (when
+  anything was removed), no false air, and all the removed tissue missed.
 """
 
 from __future__ import annotations
@@ -40,10 +45,17 @@ log = logging.getLogger(__name__)
 
 METHODS = ("viCT", "static pCT")
 _JSON_KEY = {"viCT": "viCT", "static pCT": "static_pCT"}
-METRICS = ("dsc", "jaccard", "hd95_mm", "chamfer_mm2", "msd_mm", "rmsd_mm", "hd_mm")
+#: The ROI metrics (vict.metrics.compare_masks) then what was removed (vict.metrics.resection_metrics).
+METRICS = ("dsc", "jaccard", "hd95_mm", "chamfer_mm2", "msd_mm", "rmsd_mm", "hd_mm",
+           "removed_precision", "removed_recall", "removed_dsc", "removed_ml", "truly_removed_ml",
+           "false_air_ml", "false_air_deep_ml", "missed_ml", "false_air_protected_ml")
 METRIC_LABELS = {
     "dsc": "DSC", "jaccard": "Jaccard", "hd95_mm": "HD95 (mm)", "chamfer_mm2": "Chamfer (mm²)",
     "msd_mm": "MSD (mm)", "rmsd_mm": "RMSD (mm)", "hd_mm": "HD (mm)",
+    "removed_precision": "removal precision", "removed_recall": "removal recall", "removed_dsc": "removal DSC",
+    "removed_ml": "removed (mL)", "truly_removed_ml": "truly removed (mL)", "false_air_ml": "false air (mL)",
+    "false_air_deep_ml": "false air > 0.5 mm deep (mL)", "missed_ml": "missed (mL)",
+    "false_air_protected_ml": "false air on protected (mL)",
 }
 #: The paper's viCT results, mean and SD over 4 cadavers x 3 intervals x 2 sides (docs/design.md §1); no HD given.
 PAPER = {
@@ -352,14 +364,27 @@ def write_table(table: pd.DataFrame, paths: Iterable[str | Path], *, display: pd
     return written
 
 
+_NULL_REASON = {"removed_precision": "nothing removed", "removed_recall": "nothing truly removed",
+                "removed_dsc": "", "false_air_protected_ml": "no truth of the protected structures: real specimens"}
+
+
 def _null_note(tidy: pd.DataFrame) -> str:
+    """Which values are undefined and why, grouped by method, reason and cases (a list of up to 4 cases)."""
     nulls = tidy[tidy["value"].isna()]
     if nulls.empty:
         return ""
-    cases = nulls[["specimen", "interval", "side", "method"]].drop_duplicates()
-    listed = ", ".join(f"{r.specimen} {r.interval} {r.side} ({r.method})" for r in cases.itertuples())
-    return (f"Undefined: {len(nulls)} distance value(s) where one mask is empty (infinite distance), left out of "
-            f"mean, SD and range: {listed}.")
+    n_cases = len(tidy[["specimen", "interval", "side"]].drop_duplicates())
+    groups: dict[tuple, list[str]] = {}
+    for (metric, method), g in nulls.groupby(["metric", "method"], sort=False):
+        cases = tuple(f"{r.specimen} {r.interval} {r.side}" for r in g.itertuples())
+        reason = _NULL_REASON.get(metric, "one mask empty: infinite distance")
+        groups.setdefault((method, reason, cases), []).append(METRIC_LABELS[metric])
+    parts = []
+    for (method, reason, cases), labels in groups.items():
+        where = (f"all {n_cases} cases" if len(cases) == n_cases else
+                 ", ".join(cases) if len(cases) <= 4 else f"{len(cases)} cases")
+        parts.append(f"{', '.join(labels)} of the {method} in {where}" + (f" ({reason})" if reason else ""))
+    return f"Undefined ({len(nulls)} values, left out of mean, SD and range): " + "; ".join(parts) + "."
 
 
 def write_study_tables(metric_paths: Iterable[str | Path], *, metrics: str | Path,
