@@ -39,6 +39,7 @@ rule comparison_figure:
             f"{RESULTS}/metrics/{wc.specimen}/{wc.interval}_{side}.json"
             for side in SPECIMENS[wc.specimen].sides
         ],
+        truth=rescan_truth,
     output:
         report(
             f"{FIGURES}/{{interval}}_comparison.png",

@@ -162,6 +162,35 @@ def test_comparison_figure_takes_the_registration_from_the_metrics(case, tmp_pat
     assert res["false_air_voxels"] == 0 and res["missed_voxels"] == 0
 
 
+def test_comparison_figure_marks_false_air_on_protected_structures(case, tmp_path):
+    from PIL import Image
+
+    from vict.io import read_image
+    from vict.report.case_figures import PROTECTED_AIR_RGBA
+
+    # A protected wall lateral to the L cavity: 2 of its columns lie where the viCT carved (x 36, 37),
+    # the other 2 (x 38, 39) stayed tissue.
+    labels = np.zeros(SHAPE, np.uint8)
+    labels[9:15, 14:26, 36:40] = 1
+    (tmp_path / "truth").mkdir()
+    pct = read_image(case["pct"])
+    write_ct_nrrd(pct.with_values(labels), tmp_path / "truth" / "protected.nrrd")
+    kw = dict(T_interval_from_pct=np.eye(4), specimen="t", interval="ethmoid", dpi=60)
+    res = comparison_figure(case["pct"], case["vict"], case["gt"], case["removed"],
+                            {"L": case["mrec_L"], "R": case["mrec_R"]}, tmp_path / "prot.png",
+                            truth_dir=tmp_path / "truth", **kw)
+    assert res["protected_false_air_voxels"] == 6 * 12 * 2
+    plain = comparison_figure(case["pct"], case["vict"], case["gt"], case["removed"],
+                              {"L": case["mrec_L"], "R": case["mrec_R"]}, tmp_path / "plain.png", **kw)
+    assert "protected_false_air_voxels" not in plain
+
+    def violet(path):  # pixels of the protected false-air colour in the panels (the legend is at the bottom)
+        rgb = np.asarray(Image.open(path).convert("RGB"), float)[:-100] / 255
+        return int((np.abs(rgb - np.array(PROTECTED_AIR_RGBA[:3])) < 0.12).all(axis=-1).sum())
+
+    assert violet(tmp_path / "prot.png") > 20 and violet(tmp_path / "plain.png") == 0
+
+
 def test_update_rays_figure_draws_in_plane_rays_of_both_sides(case, tmp_path):
     out = tmp_path / "rays.png"
     res = update_rays_figure(case["pct"], case["removed"], case["mrec"],

@@ -9,7 +9,8 @@ of LPS; an oblique direction is shown along the nearest axes.
 
 - :func:`comparison_figure`: pCT, viCT and the registered interval CT side by side through the operated
   region, the update's removed voxels and the viCT's disagreement with the interval CT (inside the
-  evaluation ROI of :func:`vict.evaluate.roi_mask`) on the viCT.
+  evaluation ROI of :func:`vict.evaluate.roi_mask`) on the viCT; on a synthetic specimen also the
+  protected structures (lamina papyracea, skull base, orbit) and any air the viCT made on them.
 - :func:`update_rays_figure`: one axial slice of the volume the update carved, the registered camera
   centres and origin near it, some of the update's rays in that plane, the registered surface cut by the
   plane, ``M_rec`` and the removed voxels.
@@ -43,6 +44,8 @@ PathLike = str | os.PathLike
 REMOVED_RGBA = (0.0, 0.85, 1.0, 0.55)    # cyan: set to air by the update
 FALSE_AIR_RGBA = (1.0, 0.15, 0.1, 0.85)  # red: viCT air where the interval CT has tissue
 MISSED_RGBA = (1.0, 0.85, 0.0, 0.85)     # yellow: tissue left where the interval CT is air
+PROTECTED_AIR_RGBA = (0.75, 0.1, 1.0, 0.95)  # violet: false air on protected structures (synthetic truth)
+PROTECTED_COLOUR = "#d070ff"             # violet outline of the protected structures
 MREC_RGBA = (0.25, 0.45, 1.0, 0.30)      # blue: M_rec, the reconstructed cavity
 ROI_COLOUR = "lime"
 SIDE_COLOURS = {"L": "magenta", "R": "darkorange"}
@@ -246,6 +249,7 @@ def comparison_figure(
     *,
     metrics_jsons: Mapping[str, PathLike] | None = None,
     T_interval_from_pct: np.ndarray | None = None,
+    truth_dir: PathLike | None = None,
     specimen: str = "",
     interval: str = "",
     window: Sequence[float] = (400, 2000),
@@ -264,7 +268,9 @@ def comparison_figure(
 
     Overlays on the viCT (inside the ROI, where the interval CT was measured): voxels removed by this
     interval's update (cyan), false air (viCT air, interval CT tissue; red), missed (viCT tissue,
-    interval CT air; yellow); the ROI outline in green.
+    interval CT air; yellow); the ROI outline in green. With ``truth_dir`` (a synthetic specimen) the
+    protected structures are outlined (dotted violet) and the viCT's air on them (pCT tissue that the
+    viCT made air, anywhere in the grid: ``false_air_protected_ml``) is filled violet over the rest.
 
     Parameters
     ----------
@@ -282,6 +288,9 @@ def comparison_figure(
     T_interval_from_pct
         The registration (4x4, pCT -> interval CT points) when no metrics are given; with neither, the
         interval CT is registered here (:func:`vict.ctreg.register_ct`).
+    truth_dir
+        Synthetic specimens: the ``truth/`` folder with the protected structures
+        (:func:`vict.simulate.specimen.read_protected`); None for a real specimen.
     tau_hu, roi_margin_mm
         Cavity threshold and ROI margin, as in the evaluation.
 
@@ -289,7 +298,8 @@ def comparison_figure(
     -------
     dict
         ``path``, ``index_zyx`` (axial / coronal slice), ``sagittal_x`` per side, and the counts
-        ``removed_voxels``, ``false_air_voxels``, ``missed_voxels`` (whole ROI, not only the slices).
+        ``removed_voxels``, ``false_air_voxels``, ``missed_voxels`` (whole ROI, not only the slices) and,
+        with ``truth_dir``, ``protected_false_air_voxels`` (whole grid).
     """
     from vict.ctreg import register_ct, resample_to
     from vict.evaluate import roi_mask
@@ -320,6 +330,10 @@ def comparison_figure(
 
     vols = {"pct": pct_ct, "vict": vict_ct, "gt": gt_ct, "valid": pct_ct.with_values(valid),
             "removed": removed_ct, **{f"mrec_{s}": m for s, m in mrecs.items()}}
+    if truth_dir is not None:
+        from vict.simulate.specimen import read_protected
+
+        vols["protected"] = pct_ct.with_values(read_protected(truth_dir, like=pct_ct))
     vols = {k: axis_aligned(v) for k, v in vols.items()}
     grid = _Grid(vols["pct"])
     spacing_zyx = tuple(float(v) for v in vols["pct"].spacing[::-1])
@@ -341,6 +355,8 @@ def comparison_figure(
     box = _union_box(*boxes) or tuple(slice(0, n) for n in grid.shape)
     box = grid.grow(box, pad_mm)
     false_air, missed = disagreement(vict_air, gt_air, roi)
+    protected = vols["protected"].hu > 0 if "protected" in vols else None
+    protected_air = None if protected is None else protected & vict_air & (vols["pct"].hu > tau_hu)
 
     k, j, i_mid = slice_index(removed_m, fallback=truth_change & roi)
     rows = [("axial", k, f"axial, z = {grid.mm(2, k):.1f} mm"),
@@ -373,7 +389,12 @@ def comparison_figure(
                 layers = [(grid.view(removed_m, view, at, box)[0], REMOVED_RGBA),
                           (grid.view(false_air, view, at, box)[0], FALSE_AIR_RGBA),
                           (grid.view(missed, view, at, box)[0], MISSED_RGBA)]
+                if protected_air is not None:
+                    layers.append((grid.view(protected_air, view, at, box)[0], PROTECTED_AIR_RGBA))
                 ax.imshow(_rgba(img.shape, layers), extent=extent, interpolation="nearest")
+                if protected is not None:
+                    _contour(ax, grid.view(protected, view, at, box)[0], extent, colors=PROTECTED_COLOUR,
+                             linewidths=0.9, linestyles="dotted")
                 _contour(ax, grid.view(roi, view, at, box)[0], extent, colors=ROI_COLOUR, linewidths=0.8,
                          linestyles="dashed")
             ax.set_title(f"{title}\n{label}", fontsize=9)
@@ -388,6 +409,11 @@ def comparison_figure(
                                              f"({missed.sum() * mm3 / 1000:.2f} mL in ROI)"),
               Patch(facecolor="none", edgecolor=ROI_COLOUR, linestyle="--",
                     label=f"evaluation ROI (M_rec + {roi_margin_mm:g} mm)")]
+    if protected_air is not None:
+        legend += [Patch(color=PROTECTED_AIR_RGBA, label=f"false air on protected structures: viCT air on kept "
+                                                         f"pCT tissue ({protected_air.sum() * mm3 / 1000:.3f} mL)"),
+                   Patch(facecolor="none", edgecolor=PROTECTED_COLOUR, linestyle=":", linewidth=1.2,
+                         label="protected: lamina papyracea, skull base, orbit (truth)")]
     fig.legend(handles=legend, loc="lower center", ncol=2, fontsize=9, frameon=False)
     scores = "; ".join(
         f"{s}: DSC viCT {rec['viCT']['dsc']:.3f}, static pCT {rec['static_pCT']['dsc']:.3f}"
@@ -401,7 +427,8 @@ def comparison_figure(
     plt.close(fig)
     result = {"path": str(out), "index_zyx": (k, j, i_mid), "sagittal_x": sag,
               "removed_voxels": int(removed_m.sum()), "false_air_voxels": int(false_air.sum()),
-              "missed_voxels": int(missed.sum())}
+              "missed_voxels": int(missed.sum()),
+              **({"protected_false_air_voxels": int(protected_air.sum())} if protected_air is not None else {})}
     log.info("%s %s comparison figure: %s", specimen, interval, result)
     return result
 
