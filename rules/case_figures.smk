@@ -21,6 +21,8 @@ def case_figure_targets():
     """The per-case figures `rule all` asks for: QC per interval x side, update and comparison per interval."""
     targets = []
     for s, i, side in STUDY.cases():
+        if awaiting_landmarks(s, i):  # not registered yet: nothing to draw past the reconstruction
+            continue
         targets.append(f"{RESULTS}/figures/{s}/{i}_{side}_qc.png")
         targets.append(f"{RESULTS}/figures/{s}/{i}_update_rays.png")
         if _has_interval_ct(s, i):
@@ -52,6 +54,8 @@ rule comparison_figure:
         window=config["figures"]["window"],
         tau_hu=config["evaluate"]["tau_hu"],
         roi_margin_mm=config["evaluate"]["roi_margin_mm"],
+        pct_series=series_of("pct"),
+        gt_series=series_of("interval"),
     log:
         f"{RESULTS}/logs/comparison_figure/{{specimen}}_{{interval}}.log",
     threads: 1
@@ -85,6 +89,7 @@ rule update_figure:
         source_label=_update_source_label,
         update_options={k: v for k, v in config["update"].items() if k != "chain"},
         window=config["figures"]["window"],
+        source_series=series_of("source"),
     log:
         f"{RESULTS}/logs/update_figure/{{specimen}}_{{interval}}.log",
     threads: 1

@@ -14,11 +14,13 @@ if rule == "comparison_figure":
                       {s: Path(inp.side_mrec) / f"mrec_{s}.nrrd" for s in p.sides}, out,
                       metrics_jsons=dict(zip(p.sides, inp.metrics)), truth_dir=inp.truth[0] if inp.truth else None,
                       specimen=wc.specimen, interval=wc.interval,
-                      window=p.window, tau_hu=p.tau_hu, roi_margin_mm=p.roi_margin_mm)
+                      window=p.window, tau_hu=p.tau_hu, roi_margin_mm=p.roi_margin_mm,
+                      pct_series_uid=p.pct_series, gt_series_uid=p.gt_series)
 elif rule == "update_figure":
     update_rays_figure(inp.source, inp.removed, inp.mrec, dict(zip(p.sides, inp.registered)), out,
                        update_options=p.update_options, specimen=wc.specimen, interval=wc.interval,
-                       source_label=p.source_label, window=p.window)
+                       source_label=p.source_label, window=p.window,
+                       source_series_uid=p.source_series)
 else:
     recon_qc_figure(inp.nerf, inp.sfm, inp.register, out, specimen=wc.specimen, interval=wc.interval,
                     side=wc.side)

@@ -18,6 +18,7 @@ report = update_ct_files(
     mrec_path=out.mrec, removed_path=out.removed,
     side_mrec_paths=[Path(out.side_mrec) / f"mrec_{side}.nrrd" for side in p.sides],
     description=f"vict viCT after {wc.interval}",
+    series_uid=p.series_uid,
     config=UpdateConfig.from_options(p.options),  # config.yaml's `update`; unset keys: the same defaults
 )
 Path(out.report).write_text(json.dumps(report, indent=2, default=str))

@@ -145,7 +145,8 @@ def _cmd_update(args: argparse.Namespace) -> int:
     if len(args.mesh) != len(args.cameras):
         raise VictError(f"give one --cameras per --mesh (got {len(args.mesh)} meshes, {len(args.cameras)} camera files)")
     config = UpdateConfig.from_options({k: getattr(args, k) for k in _UPDATE_OPTIONS})
-    _print_json(update_ct_files(args.pct, args.out, meshes=args.mesh, cameras=args.cameras, config=config))
+    _print_json(update_ct_files(args.pct, args.out, meshes=args.mesh, cameras=args.cameras, config=config,
+                                series_uid=args.series))
     return 0
 
 
@@ -283,6 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _add(sub, "update", _cmd_update, "set resected tissue to air: the viCT as a derived DICOM series")
     p.add_argument("pct", metavar="PCT", help="pCT: DICOM folder, .nrrd or .nii.gz (never written)")
     p.add_argument("out", metavar="OUT", help="folder of the viCT DICOM series")
+    p.add_argument("--series", metavar="UID", help="SeriesInstanceUID of the pCT when its folder holds several")
     p.add_argument("--mesh", action="append", required=True, metavar="STL",
                    help="registered reconstruction (mm, LPS); repeat for both sides")
     p.add_argument("--cameras", action="append", required=True, metavar="FCSV",

@@ -217,9 +217,14 @@ def evaluate_files(
     roi_margin_mm: float = 3.0,
     register: bool = True,
     distance_spacing: str = "exact",
+    gt_series_uid: str | None = None,
+    pct_series_uid: str | None = None,
     **ctreg_options: Any,
 ) -> dict[str, Any]:
     """Register the interval CT, evaluate one side, write ``metrics.json``; return what was written.
+
+    ``gt_series_uid`` / ``pct_series_uid`` pick the series of the interval CT / pCT when their DICOM
+    folder holds several (the sheet's ``*_series`` columns in the study).
 
     Parameters
     ----------
@@ -261,8 +266,8 @@ def evaluate_files(
 
     t0 = time.perf_counter()
     vict_ct = read_ct(vict_path)
-    gt_raw = read_ct(gt_path)
-    pct = read_ct(pct_path) if pct_path is not None else None
+    gt_raw = read_ct(gt_path, series_uid=gt_series_uid)
+    pct = read_ct(pct_path, series_uid=pct_series_uid) if pct_path is not None else None
     m_rec = read_image(mrec_path)
     fixed = pct if pct is not None else vict_ct
     if not _same_grid(m_rec, fixed) or (pct is not None and not _same_grid(vict_ct, pct)):

@@ -634,9 +634,12 @@ def update_ct_files(
     removed_path: str | os.PathLike | None = None,
     side_mrec_paths: list[str | os.PathLike] | None = None,
     description: str = "vict viCT",
+    series_uid: str | None = None,
     **options: Any,
 ) -> dict[str, Any]:
     """Update a pCT on disk: read it, apply :func:`update_volume`, write a derived DICOM series and masks.
+
+    ``series_uid`` picks the pCT's series when its DICOM folder holds several.
 
     Parameters
     ----------
@@ -692,7 +695,7 @@ def update_ct_files(
                          *((Path(p), "side M_rec mask") for p in side_mrec_paths or [])):
         _refuse_overwrite(pct, target, what)
 
-    ct = read_ct(pct)
+    ct = read_ct(pct, series_uid=series_uid)
     t_ct = time.perf_counter()
     vertices, faces, origins, poses = [], [], [], []
     for mesh_path, cam_path in zip(meshes, cameras):

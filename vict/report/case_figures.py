@@ -257,6 +257,8 @@ def comparison_figure(
     roi_margin_mm: float = 3.0,
     pad_mm: float = 4.0,
     dpi: int = 150,
+    pct_series_uid: str | None = None,
+    gt_series_uid: str | None = None,
 ) -> dict[str, Any]:
     """pCT, viCT and interval CT through the operated region, with the update and its errors on the viCT.
 
@@ -310,9 +312,9 @@ def comparison_figure(
     records: dict[str, dict] = {}
     if T_interval_from_pct is None and metrics_jsons:
         T_interval_from_pct, records = _read_T(metrics_jsons)
-    pct_ct = read_ct(pct)
+    pct_ct = read_ct(pct, series_uid=pct_series_uid)
     vict_ct = read_ct(vict)
-    gt_raw = read_ct(interval_ct)
+    gt_raw = read_ct(interval_ct, series_uid=gt_series_uid)
     if T_interval_from_pct is None:
         log.info("no metrics with the interval CT's registration: registering %s to the pCT", interval_ct)
         T_interval_from_pct = register_ct(pct_ct, gt_raw)["T_interval_from_pct"]
@@ -480,6 +482,7 @@ def update_rays_figure(
     rays_per_start: int = 9,
     pad_mm: float = 4.0,
     dpi: int = 150,
+    source_series_uid: str | None = None,
 ) -> dict[str, Any]:
     """The ray-based update on one axial slice through the centroid of the removed voxels.
 
@@ -520,7 +523,7 @@ def update_rays_figure(
         raise ValueError(f"update_rays_figure: mode must be 'paper' or 'occlusion', got {mode!r}")
     if not registered:
         raise VictError("update_rays_figure: give at least one side's register folder")
-    src = read_ct(source)
+    src = read_ct(source, series_uid=source_series_uid)
     rem_ct, mrec_ct = read_image(removed), read_image(mrec)
     for name, other in (("removed mask", rem_ct), ("M_rec", mrec_ct)):
         if other.hu.shape != src.hu.shape or not np.allclose(other.origin, src.origin, atol=1e-3):
