@@ -89,13 +89,16 @@ place_landmarks:
 register:
   # similarity (COLMAP has no scale) or rigid (metric reconstructions).
   mode: similarity
-  # Refine the landmark registration by ICP against the pCT's surface: similarity ICP at each correspondence
-  # distance in turn (mm, coarse to fine), then point-to-plane at the last, on the mesh vertices within
-  # icp_near_factor x the median vertex-to-camera distance (null: all vertices). Off by default: it halved the
-  # true TRE on synth01's complete interval (1.77 -> 0.99 mm, 3 placement seeds a side) but drifted on the
-  # maxillary interval of synth02 and synth04 (1.6 -> 4.0 mm; `python bench/bench_registration.py`), where the
-  # video sees mostly the opened sinus and the pCT's surface there is the one that changed.
-  icp: false
+  # Refinement after the landmarks, against the pCT's air/tissue surface: none; robust (anchored by the
+  # landmarks, which keep half the weight; Cauchy kernel, pairs over 3 mm dropped; refused when it moves a
+  # clicked landmark over 2 mm); or icp (similarity ICP at each icp_max_distance_mm in turn, then
+  # point-to-plane). icp_near_factor: only the mesh vertices within this factor x the median
+  # vertex-to-camera distance take part (null: all). Off by default: on the default study's 18 realistic
+  # reconstructions the true TRE was 5.06 mm with the landmarks, 5.00 robust (better in 5 cases, worse in 8)
+  # and 8.13 with icp, which drifts (`python bench/bench_registration.py`); on a held-out surface with
+  # unbiased depth robust lowered it 0.54 -> 0.36 mm, but a depth bias toward the camera (as the NeRF's on
+  # realistic video) turns both into a loss: the reconstruction, not the fit, limits the registration now.
+  refine: none
   icp_max_distance_mm: [2.0, 1.0]
   icp_near_factor: 1.5
   # A data specimen's case without landmarks_rec_<interval>_<side>.fcsv (or .mrk.json): false stops that case

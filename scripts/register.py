@@ -16,6 +16,6 @@ if moving is None and not p.automatic:
                     "(data/README.md) or set `register: automatic: true`")
 fuse = Path(inp.fuse)
 register_files(inp.landmarks_ct, moving, fuse / "recon.stl", fuse / "cameras.fcsv", snakemake.output[0],  # noqa: F821
-               mode=p.mode, icp=p.icp, pct=inp.pct, automatic=moving is None, pct_series_uid=p.pct_series,
+               mode=p.mode, refine=p.refine, pct=inp.pct, automatic=moving is None, pct_series_uid=p.pct_series,
                icp_max_distance_mm=p.icp_max_distance_mm, icp_near_factor=p.icp_near_factor,
                cameras_json=Path(inp.sfm) / "cameras.json")

@@ -397,3 +397,82 @@ def test_icp_schedule_ignores_a_region_that_moved_away():
     assert err(T_two) < 0.05 and err(T_one) > 2 * err(T_two), (err(T_one), err(T_two))
     with pytest.raises(ValueError, match="positive"):
         refine_icp(moved, surface, max_distance_mm=[1.0, 0.0])
+
+
+@pytest.fixture(scope="module")
+def heldout(tmp_path_factory):
+    """A held-out registration check on the phantom: the post-operative surface the endoscope sees (within
+    12 mm of the scope's path, on its side) with a reconstruction's errors (0.3 mm noise, a smooth 0.8 mm
+    warp, a 4 mm blob of wrong depth), in a reconstruction frame at scale 0.2, and four anterior clicks with
+    0.5 mm noise; the pCT is pre-operative, so the resected walls moved. Returns what register_files needs
+    and the true landmarks."""
+    import trimesh
+    from scipy.spatial import cKDTree
+    from scipy.spatial.transform import Rotation
+
+    from vict.simulate.phantom import make_phantom
+
+    tmp = tmp_path_factory.mktemp("heldout")
+    ph = make_phantom(0, spacing_mm=1.0)
+    spacing, origin = (1.0, 1.0, 1.0), tuple(float(v) for v in ph.origin_lps)
+    pct = CT(hu=ph.ct_hu("pre"), spacing=spacing, origin=origin)
+    marks = [m for m in ph.landmarks() if m["side"] == "L" and "complete" in m["stages"]]
+    P = np.array([m["xyz_lps"] for m in marks])
+    labels = [m["label"] for m in marks]
+    surf = ct_surface(ph.ct_hu("complete"), origin, spacing, np.eye(3), around_lps=P, margin_mm=8.0)
+    cams = ph.scope_waypoints("complete", "L")
+    v, n = np.asarray(surf.vertices), np.asarray(surf.vertex_normals)
+    seen = (cKDTree(cams).query(v)[0] < 12) & (v[:, 0] > 0)
+    v, n = v[seen], n[seen]
+    rng = np.random.default_rng(1)
+    err = rng.normal(0, 0.3, len(v)) + 0.8 * np.sin(v[:, 0] / 9.0) * np.cos(v[:, 1] / 13.0)
+    err[np.linalg.norm(v - v[rng.integers(len(v))], axis=1) < 6] += 4.0
+    T = np.eye(4)
+    T[:3, :3] = 0.2 * Rotation.from_euler("xyz", [20, -30, 50], degrees=True).as_matrix()
+    T[:3, 3] = [1.0, 2.0, 3.0]
+    clicked = np.argsort(P[:, 1])[:4]
+    write_fcsv(Markups(labels, P), tmp / "landmarks_ct.fcsv")
+    write_fcsv(Markups([labels[k] for k in clicked], apply_transform(T, P[clicked] + rng.normal(0, 0.5, (4, 3)))),
+               tmp / "landmarks_rec.fcsv")
+    rec = apply_transform(T, v - err[:, None] * n)
+    write_stl(trimesh.Trimesh(vertices=rec, faces=np.repeat(np.arange(len(rec))[:, None], 3, axis=1), process=False),
+              tmp / "recon.stl")
+    names = [f"frame_{k:04d}" for k in range(len(cams))] + ["origin"]
+    write_fcsv(Markups(names, apply_transform(T, np.vstack([cams, cams.mean(0)]))), tmp / "cameras.fcsv")
+    return tmp, pct, P, T
+
+
+def _true_tre(report, P, T):
+    return np.linalg.norm(apply_transform(np.array(report["rec_to_ct"]), apply_transform(T, P)) - P, axis=1)
+
+
+def test_heldout_robust_refinement_beats_the_landmarks(heldout):
+    tmp, pct, P, T = heldout
+    runs = {}
+    for refine in ("none", "robust"):
+        runs[refine] = register_files(tmp / "landmarks_ct.fcsv", tmp / "landmarks_rec.fcsv", tmp / "recon.stl",
+                                      tmp / "cameras.fcsv", tmp / refine, pct=pct, refine=refine,
+                                      icp_near_factor=None)
+    before, after = _true_tre(runs["none"], P, T), _true_tre(runs["robust"], P, T)
+    assert runs["robust"]["method"] == "landmarks+robust" and runs["robust"]["refine"]["accepted"]
+    assert before.mean() > 0.45  # four anterior clicks leave the posterior landmarks off (0.54 mm measured)
+    assert after.mean() < 0.8 * before.mean() and after.max() < 0.7, (before, after)
+    assert runs["robust"]["refine"]["landmark_moved_max_mm"] < 1.0
+    assert runs["robust"]["checks"]["cameras"]["passed"]
+
+
+def test_refinement_that_moves_the_clicks_is_refused(heldout):
+    from vict.register import RobustRefine, refine_anchored
+
+    tmp, pct, P, T = heldout
+    mesh = read_stl(tmp / "recon.stl")
+    lm_rec = read_fcsv(tmp / "landmarks_rec.fcsv")
+    fixed = read_fcsv(tmp / "landmarks_ct.fcsv")
+    fixed_pts = np.array([fixed.point(lab) for lab in lm_rec.labels])
+    T0, _ = estimate_transform(lm_rec.points_lps, fixed_pts)
+    surface = ct_surface(pct.hu, pct.origin, pct.spacing, np.eye(3), around_lps=P, margin_mm=20.0)
+    args = (apply_transform(T0, mesh.vertices), surface, apply_transform(T0, lm_rec.points_lps), fixed_pts)
+    T_ok, info = refine_anchored(*args)
+    assert info["accepted"] and not np.allclose(T_ok, np.eye(4))
+    T_no, info = refine_anchored(*args, settings=RobustRefine(guard_mm=0.01))
+    assert not info["accepted"] and np.array_equal(T_no, np.eye(4)) and info["landmark_moved_max_mm"] > 0.01

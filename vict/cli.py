@@ -123,7 +123,7 @@ def _cmd_register(args: argparse.Namespace) -> int:
     from vict.register import register_files
 
     _print_json(register_files(args.fixed, args.moving, args.mesh, args.cameras, args.out, mode=args.mode,
-                               icp=args.icp, pct=args.pct, automatic=args.automatic,
+                               refine="icp" if args.icp else args.refine, pct=args.pct, automatic=args.automatic,
                                pct_series_uid=args.pct_series))
     return 0
 
@@ -265,7 +265,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", metavar="OUT")
     p.add_argument("--mode", choices=["similarity", "rigid"], default="similarity",
                    help="similarity (COLMAP has no scale) or rigid for metric reconstructions")
-    p.add_argument("--icp", action="store_true", help="refine by ICP against the pCT surface (needs --pct)")
+    p.add_argument("--refine", choices=["none", "robust", "icp"], default="none",
+                   help="after the landmarks, refine on the pCT's surface (needs --pct): robust (anchored by the "
+                        "landmarks, guarded) or icp (plain; drifts on changed or distorted surfaces); default "
+                        "none, as the study")
+    p.add_argument("--icp", action="store_true", help="same as --refine icp")
     p.add_argument("--automatic", action="store_true", help="landmark-free: global features then ICP (needs --pct)")
     p.add_argument("--pct", metavar="PCT",
                    help="the pCT: checks the registration against it (landmarks on its walls, cameras in its "

@@ -46,6 +46,7 @@ import json
 import logging
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -56,7 +57,8 @@ from vict.fsutil import atomic_dir, atomic_file
 from vict.geometry import umeyama
 from vict.io import Markups, read_ct, read_fcsv, read_stl, write_fcsv, write_stl
 
-__all__ = ["pair_landmarks", "estimate_transform", "registration_report", "refine_icp", "ct_surface",
+__all__ = ["pair_landmarks", "estimate_transform", "registration_report", "refine_icp", "refine_anchored",
+           "RobustRefine", "ct_surface",
            "register_automatic", "register_files", "cameras_to_ct", "write_itk_transform", "apply_transform"]
 
 log = logging.getLogger(__name__)
@@ -332,6 +334,104 @@ def refine_icp(mesh_rec_ct: Any, ct_surface: Any, *, max_distance_mm: float | Se
     return np.asarray(result.transformation, dtype=float), float(result.fitness), float(result.inlier_rmse)
 
 
+@dataclass(frozen=True)
+class RobustRefine:
+    """Settings of :func:`refine_anchored`, the default refinement after the landmarks."""
+
+    sigma_mm: float = 1.0
+    """Scale of the Cauchy weight ``1 / (1 + (d / sigma)^2)`` of a surface correspondence at distance d."""
+    cut_mm: float = 3.0
+    """Correspondences farther apart are dropped (resected walls, the depth's tail)."""
+    landmark_share: float = 0.5
+    """Share of the total weight carried by the clicked landmarks: they anchor the fit, so a surface that
+    the surgery changed or the reconstruction distorted cannot drag it away (plain ICP drifted by several
+    mm on the default study's maxillary cases)."""
+    iterations: int = 40
+    guard_mm: float = 2.0
+    """Refuse the refinement (keep the landmarks' transform) when it moves a clicked landmark farther."""
+
+
+def _weighted_similarity(src: np.ndarray, dst: np.ndarray, w: np.ndarray, with_scale: bool) -> np.ndarray:
+    """Weighted Umeyama: the 4x4 similarity (or rigid) map minimising sum w |dst - (s R src + t)|^2."""
+    w = w / w.sum()
+    mu_s, mu_d = w @ src, w @ dst
+    xs, xd = src - mu_s, dst - mu_d
+    u, sv, vt = np.linalg.svd((xd * w[:, None]).T @ xs)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(u) * np.linalg.det(vt))])
+    R = u @ D @ vt
+    s = float(np.trace(np.diag(sv) @ D) / (w * (xs ** 2).sum(1)).sum()) if with_scale else 1.0
+    T = np.eye(4)
+    T[:3, :3] = s * R
+    T[:3, 3] = mu_d - s * R @ mu_s
+    return T
+
+
+def refine_anchored(points_ct: np.ndarray, surface: Any, moving_ct: np.ndarray, fixed: np.ndarray, *,
+                    mode: Mode = "similarity", settings: RobustRefine = RobustRefine()
+                    ) -> tuple[np.ndarray, dict[str, Any]]:
+    """Refine a landmark registration on the pCT's surface, anchored by the landmarks and robust to outliers.
+
+    Each iteration pairs every reconstruction point with its nearest pCT surface vertex, takes the foot of
+    the point on that vertex's tangent plane (point-to-plane), weighs the pair by a Cauchy kernel of their
+    distance (0 beyond ``cut_mm``), adds the clicked landmark pairs with ``landmark_share`` of the total
+    weight, and solves the weighted similarity in closed form. Deterministic (no sampling).
+
+    Parameters
+    ----------
+    points_ct
+        Reconstruction points already mapped by the landmarks' transform (N, 3), LPS mm.
+    surface
+        The pCT's air/tissue surface (trimesh with vertex normals), from :func:`ct_surface`.
+    moving_ct, fixed
+        The clicked landmarks mapped by the landmarks' transform, and their pCT positions (K, 3).
+
+    Returns
+    -------
+    T_delta, info
+        ``T_delta`` maps the input to its refined position (identity when the guard refused it); ``info``
+        has ``accepted``, ``landmark_moved_max_mm``, ``inliers`` (fraction within ``cut_mm``),
+        ``median_distance_mm`` before and after, and ``iterations``.
+    """
+    from scipy.spatial import cKDTree
+
+    tgt = np.asarray(surface.vertices, float)
+    normals = np.asarray(surface.vertex_normals, float)
+    tree = cKDTree(tgt)
+    src = _subset(np.asarray(points_ct, float), ICP_MAX_POINTS)
+    moving_ct, fixed = np.asarray(moving_ct, float), np.asarray(fixed, float)
+    d0 = tree.query(src)[0]
+    T = np.eye(4)
+    it = 0
+    for it in range(1, settings.iterations + 1):
+        p = apply_transform(T, src)
+        d, j = tree.query(p)
+        r = ((p - tgt[j]) * normals[j]).sum(1)
+        foot = p - r[:, None] * normals[j]
+        w = np.where(d <= settings.cut_mm, 1.0 / (1.0 + (d / settings.sigma_mm) ** 2), 0.0)
+        if w.sum() <= 0:
+            break
+        share = settings.landmark_share
+        w_lm = np.full(len(fixed), share / (1.0 - share) * w.sum() / len(fixed))
+        step = _weighted_similarity(np.vstack([p, apply_transform(T, moving_ct)]), np.vstack([foot, fixed]),
+                                    np.concatenate([w, w_lm]), with_scale=mode == "similarity")
+        T = step @ T
+        if np.abs(step - np.eye(4)).max() < 1e-6:
+            break
+    moved = float(np.linalg.norm(apply_transform(T, moving_ct) - moving_ct, axis=1).max())
+    d1 = tree.query(apply_transform(T, src))[0]
+    info = {"accepted": moved <= settings.guard_mm, "landmark_moved_max_mm": moved, "guard_mm": settings.guard_mm,
+            "inliers": float(np.mean(d1 <= settings.cut_mm)), "median_distance_mm_before": float(np.median(d0)),
+            "median_distance_mm_after": float(np.median(d1)), "iterations": it,
+            "landmark_share": settings.landmark_share, "sigma_mm": settings.sigma_mm, "cut_mm": settings.cut_mm}
+    if not info["accepted"]:
+        log.warning("robust refinement refused: it moved a clicked landmark by %.2f mm (guard %.1f mm); keeping "
+                    "the landmarks' registration", moved, settings.guard_mm)
+        return np.eye(4), info
+    log.info("robust refinement: landmarks moved at most %.2f mm, median surface distance %.2f -> %.2f mm",
+             moved, info["median_distance_mm_before"], info["median_distance_mm_after"])
+    return T, info
+
+
 def _near_cameras(vertices: np.ndarray, cameras: Markups, factor: float | None) -> np.ndarray:
     """Mask of the vertices within ``factor`` x the median vertex-to-nearest-camera distance."""
     if factor is None:
@@ -577,9 +677,9 @@ def _read_inputs(fixed_fcsv, moving_fcsv, mesh_stl, cameras_fcsv, cameras_json, 
     return fixed, pairs, read_stl(mesh_stl), cameras, poses, poses_path
 
 
-def _estimate(mesh, cameras, pairs, surface, *, automatic: bool, icp: bool, mode: Mode, voxel_mm: float,
+def _estimate(mesh, cameras, pairs, surface, *, automatic: bool, refine: str, mode: Mode, voxel_mm: float,
               icp_max_distance_mm, icp_near_factor) -> tuple[np.ndarray, dict[str, Any]]:
-    """``rec_to_ct`` by the landmarks (and ICP), or automatically; with the report's method entries."""
+    """``rec_to_ct`` by the landmarks (refined), or automatically; with the report's method entries."""
     report: dict[str, Any] = {}
     if automatic:
         rec_to_ct, fitness = register_automatic(mesh, surface, voxel_mm=voxel_mm, mode=mode)
@@ -594,7 +694,21 @@ def _estimate(mesh, cameras, pairs, surface, *, automatic: bool, icp: bool, mode
     rec_to_ct, _ = estimate_transform(moving_pts, fixed_pts, mode=mode)
     report["method"] = "landmarks"
     report["landmarks"] = registration_report(labels, fixed_pts, moving_pts, rec_to_ct, mode=mode)
-    if icp:
+    if refine == "robust":
+        vertices = np.asarray(mesh.vertices, dtype=float)
+        used = _near_cameras(vertices, cameras, icp_near_factor)
+        T_delta, info = refine_anchored(apply_transform(rec_to_ct, vertices[used]), surface,
+                                        apply_transform(rec_to_ct, moving_pts), fixed_pts, mode=mode)
+        rec_to_ct = T_delta @ rec_to_ct
+        report["refine"] = {"method": "robust", **info, "near_factor": icp_near_factor,
+                            "vertices_used": int(used.sum()), "delta": T_delta.tolist()}
+        if info["accepted"]:
+            report["method"] = "landmarks+robust"
+        else:
+            report.setdefault("warnings", []).append(
+                f"robust refinement refused: it moved a clicked landmark by {info['landmark_moved_max_mm']:.2f} mm "
+                f"(guard {info['guard_mm']:g} mm); the landmarks' registration is kept")
+    elif refine == "icp":
         vertices = np.asarray(mesh.vertices, dtype=float)
         used = _near_cameras(vertices, cameras, icp_near_factor)
         T_delta, fitness, rmse = refine_icp(apply_transform(rec_to_ct, vertices[used]), surface,
@@ -638,6 +752,7 @@ def _check_against_pct(ct, registered_vertices: np.ndarray, camera_centres: np.n
 def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.PathLike | None,
                    mesh_stl: str | os.PathLike, cameras_fcsv: str | os.PathLike, out_dir: str | os.PathLike, *,
                    mode: Mode = "similarity", icp: bool = False, pct: Any = None, automatic: bool = False,
+                   refine: Literal["none", "robust", "icp"] = "none",
                    icp_max_distance_mm: float | Sequence[float] = (2.0, 1.0), voxel_mm: float = 2.0,
                    margin_mm: float = 20.0, cameras_json: str | os.PathLike | None = None,
                    icp_near_factor: float | None = 1.5, pct_series_uid: str | None = None) -> dict[str, Any]:
@@ -664,7 +779,13 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
     mode
         ``"similarity"`` or ``"rigid"``.
     icp
-        Refine the landmark fit by ICP against the pCT surface (needs ``pct``).
+        Same as ``refine="icp"`` (kept for callers of the earlier signature).
+    refine
+        After the landmarks: ``"robust"`` (:func:`refine_anchored`: anchored by the landmarks, robust
+        kernel, a guard on the landmarks' movement), ``"icp"`` (:func:`refine_icp`, plain coarse-to-fine
+        ICP; it drifted on the default study's maxillary cases) or ``"none"`` (the default: neither
+        refinement lowered the true TRE on the default study's realistic reconstructions, whose depth
+        is biased; ``python bench/bench_registration.py``). Both refinements need ``pct``.
     pct
         The pCT (a path for :func:`vict.io.read_ct`, or a ``CT``); needed for ``icp`` and ``automatic``,
         and for the checks.
@@ -692,7 +813,13 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
     """
     import trimesh
 
-    if (icp or automatic) and pct is None:
+    if icp:
+        refine = "icp"
+    if refine not in ("none", "robust", "icp"):
+        raise ValueError(f"refine must be none, robust or icp, not {refine!r}")
+    if automatic:
+        refine = "none"  # automatic mode ends in its own ICP
+    if (refine != "none" or automatic) and pct is None:
         raise VictError("ICP refinement and automatic registration need the pCT; pass the pCT (--pct)")
     fixed, pairs, mesh, cameras, poses, poses_path = _read_inputs(fixed_fcsv, moving_fcsv, mesh_stl, cameras_fcsv,
                                                                  cameras_json, automatic)
@@ -706,12 +833,12 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
 
         landmark_check = check_landmarks_in_ct(list(fixed.labels), fixed.points_lps, ct, Path(fixed_fcsv).name)
     surface = None
-    if icp or automatic:
+    if refine != "none" or automatic:
         if fixed is None:
             log.info("no pCT landmarks: meshing the whole pCT surface (slow on a whole head)")
         surface = ct_surface(ct.hu, ct.origin, ct.spacing, ct.direction,
                              around_lps=fixed.points_lps if fixed is not None else None, margin_mm=margin_mm)
-    rec_to_ct, method = _estimate(mesh, cameras, pairs, surface, automatic=automatic, icp=icp, mode=mode,
+    rec_to_ct, method = _estimate(mesh, cameras, pairs, surface, automatic=automatic, refine=refine, mode=mode,
                                   voxel_mm=voxel_mm, icp_max_distance_mm=icp_max_distance_mm,
                                   icp_near_factor=icp_near_factor)
     report: dict[str, Any] = {"mode": mode, "inputs": {k: None if v is None else str(v) for k, v in inputs.items()},

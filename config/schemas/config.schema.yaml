@@ -90,7 +90,7 @@ properties:
     default: {}
     properties:
       mode: {type: string, enum: [similarity, rigid], default: similarity}
-      icp: {type: boolean, default: false}
+      refine: {type: string, enum: [none, robust, icp], default: none}
       icp_max_distance_mm:
         type: array
         items: {type: number, exclusiveMinimum: 0}
