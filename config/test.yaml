@@ -27,7 +27,7 @@ place_landmarks:
   noise_mm: 0.5
 register:
   mode: similarity
-  icp: false
+  refine: none
 update:
   mode: occlusion
   chain: sequential
