@@ -128,7 +128,8 @@ def test_a_new_specimen_reruns_only_its_jobs_and_the_aggregates(study):
         if "wildcards:" in block:
             assert "tiny02" in block and "tiny01" not in block.split("wildcards:")[1].split("\n")[0], block
         else:
-            assert rule in {"all", "aggregate_metrics", "runtime_table", "study_figures", "provenance"}, block
+            assert rule in {"all", "aggregate_metrics", "runtime_table", "case_summary", "study_figures",
+                            "provenance"}, block
 
 
 def test_rerun_has_nothing_to_do(study):
@@ -180,3 +181,48 @@ def test_killed_run_resumes_to_the_same_results_and_never_touches_inputs(study, 
     # nothing half-written survives: the stage folders hold their complete outputs
     nerf = "results/recon/tiny01/complete_L/nerf/depth.npz"
     assert np.array_equal(np.load(work2 / nerf)["depth_nerf"], np.load(work / nerf)["depth_nerf"])
+
+
+def test_a_data_specimen_without_truth_as_a_user_brings_it(study, tmp_path_factory):
+    """The test specimen laid out as real data (pCT, video, intrinsics, CT landmarks; no truth/, no interval
+    CT) in a fresh working directory: the first run reconstructs and stops at the landmark template, the
+    per-case summary saying so; with the landmarks saved (here: the simulated clicks of the same
+    reconstruction, which the deterministic pipeline reproduces), the second run registers, checks and
+    updates, and the summary has the case's registration and removed volume."""
+    import pandas as pd
+
+    work, cmd = study
+    work3 = tmp_path_factory.mktemp("data_specimen")
+    src, cad = work / "results/specimens/tiny01", work3 / "data/cad01"
+    cad.mkdir(parents=True)
+    shutil.copytree(src / "pct", cad / "pct")
+    for name in ("video_complete_L.mp4", "intrinsics.json", "landmarks_ct.fcsv"):
+        shutil.copy(src / name, cad / name)
+    header = (REPO / "config/specimens.tsv").read_text().splitlines()[0]
+    (work3 / "sheet.tsv").write_text(f"{header}\ncad01\tdata\t\t{cad}\t\tL\tcomplete\tthe test specimen as data\n")
+    cmd3 = [*cmd[:cmd.index("-d") + 1], str(work3), *cmd[cmd.index("-d") + 2:], "--config",
+            f"specimens={work3 / 'sheet.tsv'}"]
+    res = subprocess.run(cmd3, capture_output=True, text=True, timeout=1200)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert f"specimen 'cad01', complete L: no {cad / 'landmarks_rec_complete_L.fcsv'}; the run stops" in res.stderr
+    template = json.loads((work3 / "results/recon/cad01/complete_L/landmarks_rec_template.mrk.json").read_text())
+    points = template["markups"][0]["controlPoints"]
+    assert len(points) >= 3 and {p["positionStatus"] for p in points} == {"undefined"}
+    assert all(p["label"].startswith("L_") for p in points)
+    cases = pd.read_csv(work3 / "results/tables/cases.csv")
+    assert cases.loc[0, "registration"] == "awaiting landmarks" and not (work3 / "results/update").exists()
+
+    shutil.copy(work / "results/recon/tiny01/complete_L/landmarks_rec.fcsv", cad / "landmarks_rec_complete_L.fcsv")
+    res = subprocess.run(cmd3, capture_output=True, text=True, timeout=1200)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "rule frames:" not in res.stdout + res.stderr and "rule register:" in res.stdout + res.stderr
+    report = json.loads((work3 / "results/register/cad01/complete_L/register_report.json").read_text())
+    assert report["method"] == "landmarks" and report["checks"]["cameras"]["passed"]
+    same = json.loads((work / "results/register/tiny01/complete_L/rec_to_ct.json").read_text())
+    np.testing.assert_allclose(report["rec_to_ct"], same["matrix"], atol=1e-9)  # same video, same registration
+    assert (work3 / "results/update/cad01/complete/vict").is_dir() and not (work3 / "results/metrics").exists()
+    cases = pd.read_csv(work3 / "results/tables/cases.csv")
+    row = cases.iloc[0]
+    assert (row.registration, row.camera) == ("landmarks", "given") and row.removed_ml > 0
+    assert row.frames_registered == json.loads(
+        (work / "results/recon/tiny01/complete_L/sfm/sfm_report.json").read_text())["registered"]

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
+from vict.ct_constants import TAU_HU
 from vict.errors import VictError
 from vict.fsutil import atomic_file
 from vict.io import CT
@@ -102,7 +103,7 @@ def evaluate_case(
     m_rec: np.ndarray,
     *,
     pct: CT | None = None,
-    tau_hu: float = -300.0,
+    tau_hu: float = TAU_HU,
     roi_margin_mm: float = 3.0,
     valid: np.ndarray | None = None,
     distance_spacing: str = "exact",
@@ -213,7 +214,7 @@ def evaluate_files(
     side: str,
     rescan_truth_json: str | os.PathLike | None = None,
     truth_dir: str | os.PathLike | None = None,
-    tau_hu: float = -300.0,
+    tau_hu: float = TAU_HU,
     roi_margin_mm: float = 3.0,
     register: bool = True,
     distance_spacing: str = "exact",
@@ -261,7 +262,13 @@ def evaluate_files(
         direction, metric, time and, with truth, ``residual_vs_truth``) and ``settings``. Infinite
         distances are ``None`` (JSON null).
     """
-    from vict.ctreg import read_rescan_truth, register_ct, resample_to, roi_sample_points, transform_residual
+    from vict.ctreg import (
+        read_rescan_truth,
+        register_ct,
+        resample_to,
+        roi_sample_points,
+        transform_residual,
+    )
     from vict.io import read_ct, read_image
 
     t0 = time.perf_counter()

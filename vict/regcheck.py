@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from vict.ct_constants import TAU_HU
 from vict.errors import VictError
 from vict.io.ct import CT
 
@@ -35,7 +36,7 @@ __all__ = ["RegistrationChecks", "ct_index", "check_landmarks_in_ct", "camera_ch
 
 log = logging.getLogger(__name__)
 
-TAU_SURFACE_HU = -300.0
+TAU_SURFACE_HU = TAU_HU
 """The air/tissue boundary of the checks (the update's and evaluation's cavity threshold)."""
 
 

@@ -52,6 +52,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from vict.ct_constants import TAU_HU
 from vict.errors import VictError
 from vict.fsutil import atomic_dir, atomic_file
 from vict.geometry import umeyama
@@ -71,7 +72,7 @@ COLLINEAR_TOL = 1e-3
 #: Two landmarks closer than this fraction of the landmark cloud's extent are duplicates.
 DUPLICATE_TOL = 1e-9
 #: Threshold of the pCT's air/tissue surface (docs/design.md §6, tau).
-SURFACE_HU = -300.0
+SURFACE_HU = TAU_HU
 #: The ICP uses at most this many points of the moving mesh (a fixed-seed random subset).
 ICP_MAX_POINTS = 20000
 

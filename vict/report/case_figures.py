@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from vict.ct_constants import TAU_HU
 from vict.errors import VictError
 from vict.fsutil import atomic_file
 from vict.io import CT
@@ -253,7 +254,7 @@ def comparison_figure(
     specimen: str = "",
     interval: str = "",
     window: Sequence[float] = (400, 2000),
-    tau_hu: float = -300.0,
+    tau_hu: float = TAU_HU,
     roi_margin_mm: float = 3.0,
     pad_mm: float = 4.0,
     dpi: int = 150,
