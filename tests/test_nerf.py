@@ -233,3 +233,77 @@ def test_sparse_depth_term_pulls_the_surface_to_the_points():
         return float(out.depth_median.median())
 
     assert abs(depth_after(1.0) - 0.5) < 0.05
+
+
+class _Slab(torch.nn.Module):
+    """An opaque slab x > 0.6 of colour 0.25."""
+
+    def forward(self, x, d):
+        return torch.where(x[:, 0] > 0.6, 1e3, 0.0), torch.full((x.shape[0], 3), 0.25)
+
+
+def test_tip_light_and_gain_scale_the_colour_hand_computed():
+    # The wall is 0.5 from the camera: (0.25 / 0.5)^1 = 0.5 of its radiance, times the ray's gain.
+    light = N.TipLight(power=1.0, t_ref=0.25, t_min=0.025)
+    o = torch.tensor([[0.1, 0.5, 0.5]]).repeat(2, 1)
+    d = torch.tensor([[1.0, 0.0, 0.0]]).repeat(2, 1)
+    out = N.render_rays(_Slab(), o, d, torch.full((2,), 0.01), torch.full((2,), 0.9), n_samples=512, light=light,
+                        gain=torch.tensor([1.0, 3.0]))
+    assert torch.allclose(out.rgb[:, 0], torch.tensor([0.125, 0.375]), atol=2e-3)
+    assert torch.allclose(out.depth_median, torch.full((2,), 0.5), atol=3e-3)  # depth is untouched
+    assert torch.allclose(light.factor(torch.tensor([0.0, 0.025, 0.5])), torch.tensor([10.0, 10.0, 0.5]))
+
+
+def test_exposure_gains_interpolate_held_out_frames_in_log():
+    exp = N.Exposure(4)
+    with torch.no_grad():
+        exp.log_gain.copy_(torch.tensor([0.0, 5.0, math.log(4.0), 7.0]))
+    g = exp.gains(np.array([True, False, True, False]))
+    # Frame 1 lies between frames 0 and 2 (gain sqrt(1 * 4)); frame 3 takes its last neighbour's.
+    assert np.allclose(g, [1.0, 2.0, 4.0, 4.0])
+    assert torch.allclose(exp(torch.tensor([2, 0])), torch.tensor([4.0, 1.0]))
+
+
+def test_exposure_is_learned_per_frame():
+    """The same grey wall seen by two frames, the second at twice the exposure: the learned gains
+    take the ratio (the field alone cannot, every ray sees the same wall along the same direction)."""
+    n = 2000
+    g = np.random.default_rng(0)
+    o = np.column_stack([np.full(n, 0.1), g.uniform(0.3, 0.7, n), g.uniform(0.3, 0.7, n)])
+    frame = np.arange(n) % 2
+    t = lambda a: torch.as_tensor(np.asarray(a, np.float32))  # noqa: E731
+    rays = N.RayBatch(origins=t(o), dirs=t(np.tile([1.0, 0.0, 0.0], (n, 1))), near=t(np.full(n, 0.01)),
+                      far=t(np.full(n, 0.85)), z_per_t=t(np.ones(n)),
+                      rgb=t(np.repeat((0.2 + 0.2 * frame)[:, None], 3, 1)),
+                      mask=torch.ones(n, dtype=torch.bool), frame=torch.as_tensor(frame))
+    torch.manual_seed(0)
+    field = N.NerfField(levels=4, log2_table_size=10, max_resolution=32, hidden=8)
+    exp = N.Exposure(2)
+    res = N.train_field(field, rays, iterations=200, batch_rays=256, n_samples=16, lr=1e-2, lambda_d=0.0,
+                        occupancy=None, generator=torch.Generator().manual_seed(0), exposure=exp)
+    ratio = float(torch.exp(exp.log_gain[1] - exp.log_gain[0]).detach())
+    assert abs(ratio - 2.0) < 0.1
+    assert res.train_psnr > 35.0
+    rays.frame = None
+    with pytest.raises(ValueError, match="needs rays.frame"):
+        N.train_field(field, rays, iterations=1, batch_rays=8, n_samples=4, lr=1e-2, lambda_d=0.0, occupancy=None,
+                      generator=torch.Generator().manual_seed(0), exposure=exp)
+
+
+def test_training_with_light_and_exposure_is_deterministic():
+    rays = _toy_rays(800)
+    rays.frame = torch.arange(800) % 4
+
+    def train():
+        torch.manual_seed(3)
+        field = N.NerfField(levels=4, log2_table_size=10, max_resolution=32, hidden=8)
+        exp = N.Exposure(4)
+        res = N.train_field(field, rays, iterations=20, batch_rays=128, n_samples=16, lr=1e-2, lambda_d=0.0,
+                            occupancy=N.OccupancyGrid(resolution=16), generator=torch.Generator().manual_seed(3),
+                            occ_every=8, occ_warmup=8, log_every=10, exposure=exp, lambda_opaque=0.1,
+                            light=N.TipLight(power=0.9, t_ref=0.45, t_min=0.045))
+        return res.loss, exp.log_gain.detach().clone()
+
+    (l1, g1), (l2, g2) = train(), train()
+    assert l1 == l2 and torch.equal(g1, g2)
+    assert not torch.equal(g1, torch.zeros(4))  # the gains were trained

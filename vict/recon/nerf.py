@@ -18,6 +18,18 @@ occupied space, as ray marching with empty-space skipping takes them. Occupied c
 treated as semi-opaque when building that density (transmittance 1/e per 3 cells), so samples
 gather at the first occupied stretch of a ray instead of in never-seen space behind a wall.
 
+Lighting (optional, :class:`TipLight` and :class:`Exposure`): an endoscope's light sits at the
+camera, so a wall's brightness falls with its distance and changes as the scope moves, and the
+camera's auto-exposure rescales whole frames. A static-radiance field can only explain a wall
+that brightens as the scope nears it with fog in front of the camera. With the light modelled,
+each sample's colour is lit at its own distance and each frame has a learned gain g_i:
+
+    C = g_i sum_k w_k (t_ref / max(t_k, t_min))^p c_k,
+
+with p = 2 / gamma for the inverse-square falloff seen through the video's display gamma
+(power laws pass through it: (a b)^(1/gamma) = a^(1/gamma) b^(1/gamma)), as LightNeuS
+(Batlle et al., MICCAI 2023) and endoscopic NeRFs model the tip light.
+
 Geometry: the scene lives in the unit cube [0, 1]^3 (see :class:`SceneBox`); rays are
 ``o + t d`` with unit ``d`` in cube units; ``t`` converts to a camera z-depth with the
 per-ray factor ``z_per_t`` = cos of the angle between the ray and the optical axis.
@@ -38,7 +50,8 @@ from vict.errors import VictError
 if TYPE_CHECKING:
     import torch
 
-__all__ = ["HashEncoding", "FrequencyEncoding", "sh_encoding", "NerfField", "OccupancyGrid", "SceneBox",
+__all__ = ["HashEncoding", "FrequencyEncoding", "sh_encoding", "NerfField", "TipLight", "Exposure",
+           "OccupancyGrid", "SceneBox",
            "RenderOutput", "render_rays", "volume_weights", "RayBatch", "TrainResult", "train_field",
            "render_image", "resolve_device", "psnr", "visible_cells"]
 
@@ -322,6 +335,55 @@ class NerfField(_module_base()):
         return sigma, rgb
 
 
+@dataclass(frozen=True)
+class TipLight:
+    """Light at the camera: a sample at distance t is lit by ``(t_ref / max(t, t_min))^power``.
+
+    ``power`` is the falloff exponent in the frames' (display-encoded) values: 2 / gamma for an
+    inverse-square light seen through a display gamma. Distances are in the units of ``t``
+    (cube units when rendering); ``t_ref`` only sets the scale of the radiance the field learns.
+    """
+
+    power: float
+    """Exponent of the falloff in the frames' values (0: no falloff)."""
+    t_ref: float
+    """Reference distance where the factor is 1."""
+    t_min: float
+    """Distances below this count as this (keeps the factor finite at the camera)."""
+
+    def factor(self, t: "torch.Tensor") -> "torch.Tensor":
+        """Illumination factor [...] of samples at distances ``t`` [...]."""
+        return (self.t_ref / t.clamp(min=self.t_min)) ** self.power
+
+
+class Exposure(_module_base()):
+    """A learned exposure gain per frame, ``g_i = exp(s_i)`` (s_i = 0 at the start).
+
+    Frames that no training ray comes from (held out) take the gain interpolated in log over their
+    neighbours in frame order (:meth:`gains`), as an auto-exposure changes smoothly.
+    """
+
+    def __init__(self, n_frames: int, *, device=None) -> None:
+        import torch
+
+        super().__init__()
+        self.log_gain = torch.nn.Parameter(torch.zeros(n_frames, device=device))
+
+    def forward(self, frame: "torch.Tensor") -> "torch.Tensor":
+        """Gain [R] of rays from frames ``frame`` [R] (int64)."""
+        import torch
+
+        return torch.exp(self.log_gain[frame])
+
+    def gains(self, trained: np.ndarray) -> np.ndarray:
+        """Gain [N] of every frame: learned for ``trained`` (bool [N]), interpolated for the others."""
+        s = self.log_gain.detach().cpu().numpy().astype(np.float64)
+        idx = np.flatnonzero(trained)
+        if len(idx) == 0:
+            return np.ones(len(s))
+        return np.exp(np.interp(np.arange(len(s)), idx, s[idx]))
+
+
 @dataclass
 class SceneBox:
     """Similarity from world (SfM units) to the unit cube: ``x_unit = (x_world - lo) * scale``."""
@@ -447,6 +509,14 @@ def volume_weights(sigma: "torch.Tensor", delta: "torch.Tensor") -> tuple["torch
     return trans * (1.0 - torch.exp(-tau)), trans
 
 
+def _composite(weights: "torch.Tensor", rgb: "torch.Tensor", t: "torch.Tensor", light: TipLight | None,
+               gain: "torch.Tensor | None") -> "torch.Tensor":
+    """sum_k w_k L(t_k) c_k, times the ray's gain: [R, K], [R, K, 3], [R, K] -> [R, 3]."""
+    w = weights if light is None else weights * light.factor(t)
+    out = (w[..., None] * rgb).sum(1)
+    return out if gain is None else out * gain[:, None]
+
+
 def _sample_along(origins, dirs, near, far, n_samples, occupancy, generator, perturb, n_candidates):
     """Stratified inverse-CDF samples t [R, K] and their interval lengths delta [R, K]."""
     import torch
@@ -462,11 +532,14 @@ def _sample_along(origins, dirs, near, far, n_samples, occupancy, generator, per
 def render_rays(field: "NerfField", origins: "torch.Tensor", dirs: "torch.Tensor", near: "torch.Tensor",
                 far: "torch.Tensor", *, n_samples: int = 48, occupancy: OccupancyGrid | None = None,
                 generator: "torch.Generator | None" = None, perturb: bool = False,
-                n_candidates: int = 128) -> RenderOutput:
+                n_candidates: int = 128, light: TipLight | None = None,
+                gain: "torch.Tensor | None" = None) -> RenderOutput:
     """Volume-render rays ``o + t d`` (cube units, unit ``d``) between ``near`` and ``far`` [R].
 
     Returns colour, expected and weight-median depth along the ray, weights, samples and opacity.
-    ``perturb`` jitters the strata (training); off, sampling is deterministic.
+    ``perturb`` jitters the strata (training); off, sampling is deterministic. ``light`` lights
+    each sample at its distance from the ray's origin (the camera), ``gain`` [R] scales each
+    ray's colour (the frame's exposure).
     """
     import torch
 
@@ -476,7 +549,7 @@ def render_rays(field: "NerfField", origins: "torch.Tensor", dirs: "torch.Tensor
     sigma, rgb = field(pts, dirs[:, None, :].expand(r, k, 3).reshape(-1, 3))
     weights, _ = volume_weights(sigma.view(r, k), delta)
     opacity = weights.sum(1)
-    rgb_out = (weights[..., None] * rgb.view(r, k, 3)).sum(1)
+    rgb_out = _composite(weights, rgb.view(r, k, 3), t, light, gain)
     depth = (weights * t).sum(1) / opacity.clamp(min=1e-6)
     cum = torch.cumsum(weights, 1)
     med_idx = torch.searchsorted(cum.detach(), (0.5 * opacity.detach())[:, None].contiguous()).clamp(max=k - 1)
@@ -507,6 +580,8 @@ class RayBatch:
     """[R] target z-depth (world units), NaN where none."""
     sparse_depth: "torch.Tensor | None" = None
     """[R] z-depth of the SfM's sparse points seen through the pixel (world units), NaN where none."""
+    frame: "torch.Tensor | None" = None
+    """[R] int64 index of the ray's frame (for a per-frame :class:`Exposure`)."""
 
 
 def pixel_rays(K: np.ndarray, cam_from_world: np.ndarray, box: SceneBox, width: int, height: int, *,
@@ -561,7 +636,8 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
                 lambda_sparse: float = 0.0, optimizer=None, start_iteration: int = 0, occ_every: int = 16,
                 occ_warmup: int = 256,
                 log_every: int = 100, time_limit_s: float | None = None, step_fn=None,
-                callback=None) -> TrainResult:
+                callback=None, light: TipLight | None = None, exposure: "Exposure | None" = None,
+                lambda_opaque: float = 0.0) -> TrainResult:
     """Optimise ``field_`` on ``rays`` with L = MSE(rgb) + lambda_d L_depth + lambda_sparse L_sparse.
 
     The depth term is the mean of |z - z*| / z* over rays with a finite target z* (stereo depth),
@@ -571,6 +647,10 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
     sum_k w_k, and the ray must be opaque there, + (1 - sum_k w_k); the expected depth alone can be
     right with a floater in front of the surface and mass behind it. Adam with
     instant-NGP's betas (0.9, 0.99) and eps 1e-15; ``optimizer`` continues a previous one (rounds).
+    ``light`` and ``exposure`` (with ``rays.frame``) model the tip light and each frame's gain;
+    the exposure's gains are optimised with the field. ``lambda_opaque`` weighs + mean(1 - sum_k w_k)
+    over the masked rays: in a closed cavity every pixel sees tissue, so a dark pixel is a far or
+    dim wall, not empty space in front of a black background.
 
     Raises
     ------
@@ -580,13 +660,15 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
     import torch
 
     dev = rays.origins.device
-    params = list(field_.parameters())
+    params = list(field_.parameters()) + (list(exposure.parameters()) if exposure is not None else [])
+    if exposure is not None and rays.frame is None:
+        raise ValueError("an Exposure needs rays.frame (the frame index of every ray)")
     if optimizer is None:
         optimizer = torch.optim.Adam(params, lr=lr, betas=(0.9, 0.99), eps=1e-15, fused=True)
     n_rays = rays.origins.shape[0]
     has_depth = rays.depth is not None and lambda_d > 0
     has_sparse = rays.sparse_depth is not None and lambda_sparse > 0
-    step = step_fn or _make_step(field_, n_samples)
+    step = step_fn or _make_step(field_, n_samples, light, lambda_opaque)
     result = TrainResult(iterations=0, seconds=0.0)
     start = time.perf_counter()
     mse_acc, n_acc = 0.0, 0
@@ -600,9 +682,10 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
         jitter = torch.rand(batch_rays, n_samples, generator=generator).to(dev)
         target_d = rays.depth[idx] if has_depth else None
         target_s = rays.sparse_depth[idx] if has_sparse else None
+        gain = exposure(rays.frame[idx]) if exposure is not None else None
         loss, mse = step(rays.origins[idx], rays.dirs[idx], rays.near[idx], rays.far[idx], rays.z_per_t[idx],
                          rays.rgb[idx], rays.mask[idx], target_d, jitter, occupancy,
-                         lambda_d if has_depth else 0.0, target_s, lambda_sparse if has_sparse else 0.0)
+                         lambda_d if has_depth else 0.0, target_s, lambda_sparse if has_sparse else 0.0, gain)
         lv = float(loss.detach())
         if not math.isfinite(lv):
             raise VictError(f"NeRF training diverged at iteration {it} (loss {lv}); lower the learning rate "
@@ -630,21 +713,23 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
     return result
 
 
-def _make_step(field_: "NerfField", n_samples: int):
+def _make_step(field_: "NerfField", n_samples: int, light: TipLight | None = None, lambda_opaque: float = 0.0):
     """The differentiable part of one iteration: render a batch and return (loss, colour MSE)."""
     import torch
 
     def step(origins, dirs, near, far, z_per_t, rgb, mask, target_d, jitter, occupancy, lambda_d,
-             target_s=None, lambda_s=0.0):
+             target_s=None, lambda_s=0.0, gain=None):
         t, delta = _sample_with_jitter(origins, dirs, near, far, n_samples, occupancy, jitter)
         r, k = t.shape
         pts = (origins[:, None, :] + dirs[:, None, :] * t[..., None]).reshape(-1, 3)
         sigma, col = field_(pts, dirs[:, None, :].expand(r, k, 3).reshape(-1, 3))
         weights, _ = volume_weights(sigma.view(r, k), delta)
-        pred = (weights[..., None] * col.view(r, k, 3)).sum(1)
+        pred = _composite(weights, col.view(r, k, 3), t, light, gain)
         m = mask.to(pred.dtype)
         mse = (((pred - rgb) ** 2).mean(1) * m).sum() / m.sum().clamp(min=1.0)
         loss = mse
+        if lambda_opaque > 0:
+            loss = loss + lambda_opaque * ((1.0 - weights.sum(1)).clamp(min=0.0) * m).sum() / m.sum().clamp(min=1.0)
         if target_d is not None and lambda_d > 0:
             z = (weights * t).sum(1) / weights.sum(1).clamp(min=1e-6) * z_per_t
             ok = torch.isfinite(target_d)
@@ -696,7 +781,7 @@ def _sample_with_jitter(origins, dirs, near, far, n_samples, occupancy, jitter, 
 
 
 def render_image(field_: "NerfField", rays: dict, *, n_samples: int, occupancy: OccupancyGrid | None,
-                 chunk_points: int = 16384) -> dict[str, np.ndarray]:
+                 chunk_points: int = 16384, light: TipLight | None = None) -> dict[str, np.ndarray]:
     """Render flattened rays (a :func:`pixel_rays` dict of arrays) -> rgb [R, 3], z-depth and
     weight-median z-depth [R] in world units, opacity [R], and ``spread`` [R]: the distance between
     the first and third quartiles of the ray's weights over the median distance (a sharp surface
@@ -704,6 +789,7 @@ def render_image(field_: "NerfField", rays: dict, *, n_samples: int, occupancy: 
 
     Rays go through the field in chunks of about ``chunk_points`` samples: the encoding's
     intermediates then stay in the CPU caches (several times faster than one big batch).
+    An optional ``"gain"`` entry [R] of ``rays`` scales each ray's colour; ``light`` as in :func:`render_rays`.
     """
     import torch
 
@@ -715,7 +801,8 @@ def render_image(field_: "NerfField", rays: dict, *, n_samples: int, occupancy: 
         for i in range(0, tens["dirs"].shape[0], chunk):
             sl = slice(i, i + chunk)
             ro = render_rays(field_, tens["origins"][sl], tens["dirs"][sl], tens["near"][sl], tens["far"][sl],
-                             n_samples=n_samples, occupancy=occupancy)
+                             n_samples=n_samples, occupancy=occupancy, light=light,
+                             gain=tens["gain"][sl] if "gain" in tens else None)
             zt = tens["z_per_t"][sl]
             out["rgb"].append(ro.rgb.cpu())
             out["depth"].append((ro.depth * zt).cpu())

@@ -6,6 +6,11 @@ view (colour, depth); the held-out views give PSNR. Unless the depth maps change
 ``tol`` (median relative change against the previous round) or the round limit is reached,
 each training view gets a virtual-stereo depth map (:mod:`vict.recon.stereo`) at a baseline that
 grows by ``baseline_growth`` per round, and the next round trains with the depth term on.
+Colour is rendered with the endoscope's light at the camera (a falloff with each sample's
+distance, ``light_falloff``) and a learned exposure gain per frame (``exposure``), so that walls
+that brighten as the scope nears them are not explained by fog in front of it (:mod:`vict.recon.nerf`).
+A stereo depth supervises only where it is within ``stereo_max_rel_diff`` of the field's depth, and
+rays whose weights spread over more than ``max_depth_spread`` of their depth are marked invalid.
 The stage's depth maps are the field's (dense) depth after the last round; ``depth_nerf`` keeps
 round 0's and ``depth_stereo`` the last stereo maps, so the refinement can be judged.
 Training and rendering run at ``render_width`` (or ``image_scale`` of the frames' resolution; K scaled to match);
@@ -117,9 +122,32 @@ class NerfConfig:
     at 640 x 360 for the SfM's sake (80 x 45 here, as the 80 x 60 of the earlier 320 x 240 frames)."""
     stereo_every: int = 2
     """Virtual-stereo depth for every k-th training view only (the others train on colour alone)."""
-    max_depth_spread: float = float("inf")
+    stereo_max_rel_diff: float = 0.05
+    """A stereo depth supervises the next round only where it is within this fraction of the
+    field's own depth at the pixel (|z_stereo - z_nerf| <= this z_nerf): a mismatch of the
+    rendered view gives stereo depths far off, which the depth term would pull the field to. Ungated,
+    the stereo round made the realistic synthetic video's depth worse (median 1.53 -> 1.80 mm);
+    at 0.05 it helps (1.47 -> 1.32 mm). inf turns the gate off."""
+    max_depth_spread: float = 0.25
     """Depth is kept for fusion only where the interquartile spread of the ray's weights, over its
-    median depth, is below this (rays through a fog of low density carry no surface)."""
+    median depth, is below this (rays through a fog of low density carry no surface; they are
+    marked invalid in depth.npz and fusion skips them). inf keeps every opaque ray. 0.25 kept 88%
+    of the realistic synthetic video's opaque rays and 68% of the real sequence's."""
+    light_falloff: float = 2.0 / 2.2
+    """Exponent p of the tip light's falloff in the frames' values: each sample's colour is lit by
+    (t_ref / t)^p at its distance t from the camera (t_ref: the median depth of the sparse points).
+    2 / 2.2 (the default) is an inverse-square light seen through a display gamma of 2.2; 0 turns it
+    off (a static radiance field, which can explain a wall that brightens as the scope nears it only
+    with fog in front of the camera). With it and ``exposure``, on the realistic synthetic video
+    (bench/bench_nerf_realistic.py) round 0's median depth error fell from 2.34 to 1.53 mm."""
+    exposure: bool = True
+    """Learn an exposure gain per training frame (auto-exposure); a held-out frame takes the gain
+    interpolated between its neighbours."""
+    lambda_opaque: float = 0.1
+    """Weight of the opacity term, mean (1 - opacity) over the masked training rays: in a closed cavity
+    every pixel sees tissue. With the tip light a thin fog near the camera, lit more brightly, could
+    stand in for an opaque wall (the small test tube after 60 iterations: 62% of rays opaque without
+    the term, 99% with it); 0 turns it off."""
     threads: int = 1
     """CPU threads of torch; 0 leaves torch's default (all cores). One by default: when another job
     shares the 2 cores, torch's two OpenMP threads ran 3-6x slower than one (measured)."""
@@ -127,14 +155,15 @@ class NerfConfig:
 
 def preset(name: Literal["tiny", "default"]) -> NerfConfig:
     """``tiny``: a short run for tests and the test specimen (240x180, 40 frames: well under a
-    minute on 2 CPU cores); ``default``: the study's settings, sized so that one interval x side at
+    minute on 2 CPU cores; its short training leaves a fog, spread about 1 on the test tube, so it
+    keeps every opaque ray); ``default``: the study's settings, sized so that one interval x side at
     the default size (320x240, 80 frames) takes under 5 minutes on 2 CPU cores."""
     if name == "default":
         return NerfConfig()
     if name == "tiny":
         return NerfConfig(iterations=150, iterations_refine=50, batch_rays=512, levels=8, log2_table_size=13,
                           max_resolution=128, samples=24, occupancy_resolution=32, holdout_every=4, angles=6,
-                          device="cpu")
+                          device="cpu", max_depth_spread=float("inf"))
     raise ValueError(f"unknown NeRF preset {name!r}; use 'tiny' or 'default'")
 
 
@@ -327,16 +356,22 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
                                     (w_full, h_full), device)
     log.info("sparse depth supervision: %s", sparse_info)
     model, occ = _field_and_grid(batch, cfg, device)
+    light = _tip_light(views["observations"], views["points"], poses, box, cfg)
+    exposure = N.Exposure(n, device=device) if cfg.exposure else None
     # Low-resolution camera of the angle search.
     s_small = cfg.search_width / w
     sw, sh = cfg.search_width, max(int(round(h * s_small)), 8)
     K_small = np.diag([sw / w, sh / h, 1.0]) @ K
 
-    def render_many(K_, cams, ww, hh):
-        """Render several cameras in one batch -> rgb [C, hh, ww, 3], z-depth [C, hh, ww], opacity, spread."""
+    def render_many(K_, cams, ww, hh, gains=None):
+        """Render several cameras in one batch (exposure ``gains`` [C], default 1) -> rgb [C, hh, ww, 3],
+        z-depth [C, hh, ww], opacity, spread."""
         rays = [N.pixel_rays(K_, c, box, ww, hh, near=near) for c in cams]
+        if gains is not None:
+            for r, g in zip(rays, gains):
+                r["gain"] = np.full(len(r["dirs"]), g, np.float32)
         out = N.render_image(model, {k: np.concatenate([r[k] for r in rays]) for k in rays[0]},
-                             n_samples=cfg.samples, occupancy=occ)
+                             n_samples=cfg.samples, occupancy=occ, light=light)
         if not np.all(np.isfinite(out["rgb"])):
             raise VictError("NeRF rendering produced NaN values; training diverged: lower NerfConfig.lr")
         z = out["depth" if cfg.depth_estimator == "expected" else "depth_median"]
@@ -364,12 +399,14 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
                             lr=cfg.lr, lambda_d=cfg.lambda_d if stereo is not None else 0.0, occupancy=occ,
                             lambda_sparse=cfg.lambda_sparse,
                             generator=gen, optimizer=optimizer, start_iteration=it0,
-                            occ_warmup=min(256, cfg.iterations // 4))
+                            occ_warmup=min(256, cfg.iterations // 4), light=light, exposure=exposure,
+                            lambda_opaque=cfg.lambda_opaque)
         optimizer, it0 = res.optimizer, it0 + res.iterations
         t_train = time.perf_counter() - t_round
+        gains = exposure.gains(~held) if exposure is not None else np.ones(n)
         for i0 in range(0, n, 8):
             sl = slice(i0, min(i0 + 8, n))
-            rgb_all[sl], depth[sl], opacity[sl], spread[sl] = render_many(K, poses[sl], w, h)
+            rgb_all[sl], depth[sl], opacity[sl], spread[sl] = render_many(K, poses[sl], w, h, gains[sl])
         t_render = time.perf_counter() - t_round - t_train
         if not np.all(np.isfinite(depth)):
             raise VictError(f"NeRF depth is NaN after round {rnd}; training diverged: lower NerfConfig.lr")
@@ -396,7 +433,7 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
         if not done:
             t_st = time.perf_counter()
             stereo, baseline, thetas = _virtual_stereo(render_many, images, masks, K, K_small, (sw, sh), poses,
-                                                       depth, train, stereo_views, cfg, rnd)
+                                                       depth, train, stereo_views, cfg, rnd, gains)
             entry["stereo_seconds"] = round(time.perf_counter() - t_st, 2)
             entry["next_baseline"] = float(baseline)
             entry["stereo_angles_deg"] = [round(math.degrees(a), 1) for a in thetas]
@@ -412,7 +449,9 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     report = {"frames": n, "held_out": int(held.sum()), "width": w_full, "height": h_full,
               "render_width": w, "render_height": h, "device": str(device),
               "rounds": rounds, "seconds": round(time.perf_counter() - t_start, 2), "sparse_depth": sparse_info,
-              "scene_cube_side": float(1.0 / box.scale), "settings": asdict(cfg)}
+              "scene_cube_side": float(1.0 / box.scale), "settings": asdict(cfg),
+              "light_reference_distance": None if light is None else float(light.t_ref / box.scale),
+              "exposure_gains": None if exposure is None else [round(float(g), 4) for g in gains]}
     _write_stage(out_dir, names, {"depth": full_size(depth), "depth_nerf": full_size(depth_nerf), "valid": valid,
                                   "depth_stereo": stereo, "spread": full_size(spread),
                                   "opacity": full_size(opacity)}, report)
@@ -453,7 +492,8 @@ def _ray_batch(observations, images: np.ndarray, masks: np.ndarray, K: np.ndarra
     batch = N.RayBatch(origins=tensor("origins"), dirs=tensor("dirs"), near=tensor("near"), far=tensor("far"),
                        z_per_t=tensor("z_per_t"),
                        rgb=torch.as_tensor(images[train].reshape(-1, 3)).to(device),
-                       mask=torch.as_tensor(masks[train].reshape(-1)).to(device))
+                       mask=torch.as_tensor(masks[train].reshape(-1)).to(device),
+                       frame=torch.as_tensor(np.repeat(train, h * w)).to(device))
     sparse_info = {"frames_with_points": 0, "pixels": 0}
     if observations is not None and cfg.lambda_sparse > 0:
         sparse = sparse_depth_maps(observations, w, h, *full_size)
@@ -467,8 +507,10 @@ def _ray_batch(observations, images: np.ndarray, masks: np.ndarray, K: np.ndarra
 
 def _virtual_stereo(render_many, images: np.ndarray, masks: np.ndarray, K: np.ndarray, K_small: np.ndarray,
                     small_size: tuple[int, int], poses: np.ndarray, depth: np.ndarray, train: np.ndarray,
-                    stereo_views: np.ndarray, cfg: NerfConfig, rnd: int) -> tuple[np.ndarray, float, list[float]]:
-    """One round's virtual-stereo depth of ``stereo_views`` (NaN elsewhere), its baseline and angles."""
+                    stereo_views: np.ndarray, cfg: NerfConfig, rnd: int, gains: np.ndarray
+                    ) -> tuple[np.ndarray, float, list[float]]:
+    """One round's virtual-stereo depth of ``stereo_views`` (NaN elsewhere), its baseline and angles;
+    a view's virtual neighbours are rendered at its exposure ``gains[i]``."""
     import cv2
 
     from vict.recon.stereo import best_baseline_angle, stereo_depth_rotated, virtual_camera
@@ -487,12 +529,36 @@ def _virtual_stereo(render_many, images: np.ndarray, masks: np.ndarray, K: np.nd
         small = cv2.resize(images[i], (sw, sh), interpolation=cv2.INTER_AREA)
         theta = best_baseline_angle(
             lambda th, i=i: render_many(K_small, [virtual_camera(poses[i], baseline, a) for a in th],
-                                        sw, sh)[0], small, angles, refine_iters=1)
-        novel = render_many(K, [virtual_camera(poses[i], baseline, theta)], w, h)[0][0]
+                                        sw, sh, [gains[i]] * len(th))[0], small, angles, refine_iters=1)
+        novel = render_many(K, [virtual_camera(poses[i], baseline, theta)], w, h, [gains[i]])[0][0]
         stereo[i] = stereo_depth_rotated(images[i], novel, K, baseline, theta, mask=masks[i],
                                          num_disparities=n_disp)
+        far_off = np.abs(stereo[i] - depth[i]) > cfg.stereo_max_rel_diff * depth[i]
+        stereo[i][far_off] = np.nan
         thetas.append(theta)
     return stereo, baseline, thetas
+
+
+def _tip_light(observations, points, poses: np.ndarray, box, cfg: NerfConfig):
+    """The :class:`~vict.recon.nerf.TipLight` of ``cfg.light_falloff`` in cube units, or None when off.
+
+    Its reference distance is the median depth of the sparse observations (else of the scene's
+    points in front of the cameras, else a quarter of the scene cube); distances under a tenth of
+    it count as a tenth, so the factor stays finite.
+    """
+    from vict.recon import nerf as N
+
+    if cfg.light_falloff <= 0:
+        return None
+    if observations is not None:
+        z = np.concatenate([o[:, 2] for o in observations])
+    elif points is not None:
+        z = (np.asarray(points, float) @ poses[:, 2, :3].T + poses[:, 2, 3]).ravel()
+        z = z[z > 0]
+    else:
+        z = np.empty(0)
+    t_ref = float(np.median(z)) * box.scale if len(z) else 0.25
+    return N.TipLight(power=cfg.light_falloff, t_ref=t_ref, t_min=0.1 * t_ref)
 
 
 def _field_and_grid(batch, cfg: NerfConfig, device):
