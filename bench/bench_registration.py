@@ -2,11 +2,12 @@
 
 For every synthetic case `make study` reconstructed, the placed landmarks (results/recon/.../
 landmarks_rec.fcsv) and the fused surface are registered to the pCT again in a scratch folder with
-each variant: landmarks alone, and landmarks refined by ICP (the study's schedule, a single 2 mm
-distance, all vertices instead of the near ones). Each is scored against the truth with
-:mod:`vict.qc` (TRE at every landmark of the side, placed or not, and the registered surface's
-displacement). Usage: ``python bench/bench_registration.py [SPECIMEN ...]``; results folder
-$VICT_RESULTS (default results/).
+each variant: landmarks alone, landmarks refined robustly (anchored by the landmarks), and refined by
+plain ICP (coarse to fine, a single 2 mm distance, all vertices instead of the near ones). Each is
+scored against the truth as :mod:`vict.qc` scores the study's (TRE at every landmark of the side,
+placed or not, under the similarity that maps the SfM's camera centres onto the true ones).
+Usage: ``python bench/bench_registration.py [SPECIMEN ...]``; results folder $VICT_RESULTS (default
+results/).
 """
 
 from __future__ import annotations
@@ -23,14 +24,32 @@ sys.path.insert(0, str(Path(__file__).parents[1]))
 
 from common import row, timer, write  # noqa: E402
 
-from vict.io import read_ct  # noqa: E402
-from vict.qc import recon_qc  # noqa: E402
-from vict.register import register_files  # noqa: E402
+import json  # noqa: E402
+
+from vict.geometry import camera_centres, similarity_align  # noqa: E402
+from vict.io import read_ct, read_fcsv  # noqa: E402
+from vict.register import apply_transform, register_files  # noqa: E402
+
+
+def true_landmarks(rec: Path, root: Path, interval: str, side: str) -> tuple[np.ndarray, np.ndarray]:
+    """The side's CT landmarks (mm) and their true positions in the reconstruction's frame."""
+    est = json.loads((rec / "sfm/cameras.json").read_text())
+    true = json.loads((root / f"truth/cameras_{interval}_{side}.json").read_text())
+    t_by = {Path(f["name"]).stem: np.asarray(f["cam_from_world"], float) for f in true["frames"]}
+    e_by = {Path(f["name"]).stem: np.asarray(f["cam_from_world"], float) for f in est["frames"]}
+    names = [n for n in e_by if n in t_by]
+    s, R, t, _ = similarity_align(camera_centres(np.array([e_by[n] for n in names])),
+                                  camera_centres(np.array([t_by[n] for n in names])))
+    sides = {m["label"]: m.get("side") for m in json.loads((root / "truth/anatomy.json").read_text())["landmarks"]}
+    marks = read_fcsv(root / "landmarks_ct.fcsv")
+    p_ct = np.array([marks.point(lab) for lab in marks.labels if sides.get(lab, side) == side])
+    return p_ct, (p_ct - t) @ R / s
 
 RESULTS = Path(os.environ.get("VICT_RESULTS", "results"))
 
 VARIANTS = {
-    "landmarks only": {"icp": False},
+    "landmarks only": {"refine": "none"},
+    "landmarks + robust (anchored, guarded)": {"refine": "robust"},
     "landmarks + ICP (study: 2 then 1 mm, near vertices)": {"icp": True, "icp_max_distance_mm": (2.0, 1.0),
                                                             "icp_near_factor": 1.5},
     "landmarks + ICP, 2 mm only, near vertices": {"icp": True, "icp_max_distance_mm": (2.0,), "icp_near_factor": 1.5},
@@ -46,7 +65,7 @@ def main(specimens: list[str]) -> int:
         print(f"no placed landmarks under {RESULTS}/recon: run the study first", file=sys.stderr)
         return 2
     tre = {name: [] for name in VARIANTS}
-    disp = {name: [] for name in VARIANTS}
+    worst = {name: [] for name in VARIANTS}
     cts = {}
     with tempfile.TemporaryDirectory() as tmp, timer() as t:
         for lm in cases:
@@ -54,14 +73,16 @@ def main(specimens: list[str]) -> int:
             interval, side = rec.name.split("_")
             root = RESULTS / "specimens" / spec
             cts.setdefault(spec, read_ct(root / "pct"))
+            p_ct, p_rec = true_landmarks(rec, root, interval, side)
             for name, opts in VARIANTS.items():
                 out = Path(tmp) / spec / rec.name / name[:20].replace(" ", "_")
-                register_files(root / "landmarks_ct.fcsv", lm, rec / "fuse/recon.stl", rec / "fuse/cameras.fcsv", out,
-                               pct=cts[spec], cameras_json=rec / "sfm/cameras.json", **opts)
-                q = recon_qc(rec / "sfm", rec / "nerf", rec / "fuse", root / "truth", interval=interval, side=side,
-                             register_dir=out, landmarks_ct=root / "landmarks_ct.fcsv")
-                tre[name].append(q["registration"]["tre_mean_mm"])
-                disp[name].append(q["registration"]["surface_displacement_mm"]["mean"])
+                report = register_files(root / "landmarks_ct.fcsv", lm, rec / "fuse/recon.stl",
+                                        rec / "fuse/cameras.fcsv", out, pct=cts[spec],
+                                        cameras_json=rec / "sfm/cameras.json", **opts)
+                err = np.linalg.norm(apply_transform(np.array(report["rec_to_ct"]), p_rec) - p_ct, axis=1)
+                tre[name].append(float(err.mean()))
+                worst[name].append(float(err.max()))
+            print(spec, rec.name, {k: round(v[-1], 2) for k, v in tre.items()}, flush=True)
         seconds = t()
     base = float(np.mean(tre["landmarks only"]))
     rows = []
@@ -71,8 +92,8 @@ def main(specimens: list[str]) -> int:
                         baseline=round(base, 3) if name != "landmarks only" else None,
                         note=f"± {v.std(ddof=1) if len(v) > 1 else 0:.2f}, median {np.median(v):.2f}, max "
                              f"{v.max():.2f} mm; better than landmarks alone in "
-                             f"{int(np.sum(v < np.array(tre['landmarks only'])))}/{len(v)} cases; surface "
-                             f"displacement {np.mean(disp[name]):.2f} mm"))
+                             f"{int(np.sum(v < np.array(tre['landmarks only'])))}/{len(v)} cases; worst landmark "
+                             f"{np.max(worst[name]):.2f} mm"))
     rows.append(row("cases", len(cases), "", note=f"{', '.join(sorted({c.parts[-3] for c in cases}))}; {seconds:.0f} s"))
     write("registration", rows)
     return 0

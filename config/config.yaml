@@ -94,7 +94,7 @@ register:
   # clicked landmark over 2 mm); or icp (similarity ICP at each icp_max_distance_mm in turn, then
   # point-to-plane). icp_near_factor: only the mesh vertices within this factor x the median
   # vertex-to-camera distance take part (null: all). Off by default: on the default study's 18 realistic
-  # reconstructions the true TRE was 5.06 mm with the landmarks, 5.00 robust (better in 5 cases, worse in 8)
+  # reconstructions the true TRE was 5.06 mm with the landmarks, 5.00 robust (better in 6 of 18 cases)
   # and 8.13 with icp, which drifts (`python bench/bench_registration.py`); on a held-out surface with
   # unbiased depth robust lowered it 0.54 -> 0.36 mm, but a depth bias toward the camera (as the NeRF's on
   # realistic video) turns both into a loss: the reconstruction, not the fit, limits the registration now.
