@@ -156,22 +156,19 @@ def _add(sub, name: str, func: Callable[[argparse.Namespace], int], help_: str) 
     return p
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of the ``vict`` command."""
-    parser = _Parser(prog="vict", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--version", action="version", version=f"vict {__version__}")
-    parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logging")
-    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-
+def _parser_info(sub) -> None:
+    """Subcommand `vict info`."""
     p = _add(sub, "info", _cmd_info, "describe a CT (DICOM folder, .nrrd, .nii.gz), an FCSV or a mesh")
     p.add_argument("paths", nargs="+", metavar="PATH")
 
+
+def _parser_simulate(sub) -> None:
+    """Subcommand `vict simulate`."""
     p = _add(sub, "simulate", _cmd_simulate, "make a synthetic specimen in the layout of a real one")
     p.add_argument("out", metavar="OUT", help="folder to create (replaced atomically when complete)")
     p.add_argument("--seed", type=int, default=0, help="seed of anatomy, surgery and video (default 0)")
     p.add_argument("--preset", default="default", choices=["default", "tiny"],
-                   help="size: default (0.5 mm CT, 1280x720 video) or tiny (1 mm, 320x180; for tests)")
+                   help="size: default (0.5 mm CT, 960x540 video) or tiny (1 mm, 320x180; for tests)")
     p.add_argument("--look", default=None, choices=["realistic", "textured"],
                    help="video appearance: realistic (field stop, sparse vessels, auto-exposure, motion blur, "
                         "noise; as hard as real endoscopy) or textured (the earlier dense full-frame texture); "
@@ -179,6 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--id", default=None, help="specimen id written into the DICOM identity (default: OUT's name)")
     p.add_argument("--workers", type=int, default=2, help="processes that render the videos (default 2)")
 
+
+def _parser_sfm(sub) -> None:
+    """Subcommand `vict sfm`."""
     p = _add(sub, "sfm", _cmd_sfm, "structure from motion (COLMAP) on a folder of frames; writes OUT/cameras.json")
     p.add_argument("frames", metavar="FRAMES", help="the frames stage's folder (its images/), or a folder of PNG/JPEG")
     p.add_argument("out", metavar="OUT")
@@ -197,6 +197,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--min-registered-fraction", type=float, default=sfm_defaults.min_registered_fraction,
                    help=f"fail below this fraction of registered frames (default {sfm_defaults.min_registered_fraction})")
 
+
+def _parser_frames(sub) -> None:
+    """Subcommand `vict frames`."""
     p = _add(sub, "frames", _cmd_frames, "keep sharp frames of a video (or image folder), mask highlights and border")
     p.add_argument("source", metavar="VIDEO_OR_DIR")
     p.add_argument("out", metavar="OUT", help="folder for images/, masks/ and frames.json")
@@ -207,6 +210,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="drop frames sharper than this fraction of the median sharpness only (default 0.35)")
     p.add_argument("--min-frames", type=int, default=8, help="fewest frames to keep (default 8)")
 
+
+def _parser_nerf(sub) -> None:
+    """Subcommand `vict nerf`."""
     p = _add(sub, "nerf", _cmd_nerf, "depth maps by a hash-grid NeRF refined with virtual stereo (OUT/depth.npz)")
     p.add_argument("frames", metavar="FRAMES", help="the frames stage's folder (images/, masks/)")
     p.add_argument("sfm", metavar="SFM", help="the SfM stage's folder (cameras.json)")
@@ -216,6 +222,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="auto: CUDA when torch sees a GPU, else the CPU")
     p.add_argument("--seed", type=int, default=0)
 
+
+def _parser_evaluate(sub) -> None:
+    """Subcommand `vict evaluate`."""
     p = _add(sub, "evaluate", _cmd_evaluate, "compare a viCT with the interval CT inside a side's ROI (metrics.json)")
     p.add_argument("vict", metavar="VICT", help="the viCT (DICOM folder, .nrrd)")
     p.add_argument("gt", metavar="GT", help="the interval CT; registered to the pCT (or the viCT) first")
@@ -233,6 +242,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gt-series", metavar="UID", help="SeriesInstanceUID of GT when its folder holds several")
     p.add_argument("--pct-series", metavar="UID", help="SeriesInstanceUID of the pCT when its folder holds several")
 
+
+def _parser_fuse(sub) -> None:
+    """Subcommand `vict fuse`."""
     p = _add(sub, "fuse", _cmd_fuse, "TSDF fusion of depth maps into recon.stl and cameras.fcsv")
     p.add_argument("depth", metavar="DEPTH", help="depth.npz or the NeRF stage's folder holding it")
     p.add_argument("sfm", metavar="SFM", help="cameras.json or the SfM stage's folder holding it")
@@ -257,6 +269,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", choices=["CPU:0", "CUDA:0"], default=fus.device,
                    help=f"Open3D device (default {fus.device})")
 
+
+def _parser_register(sub) -> None:
+    """Subcommand `vict register`."""
     p = _add(sub, "register", _cmd_register, "register a reconstruction to the pCT by landmarks (similarity by default)")
     p.add_argument("--fixed", required=True, metavar="CT.fcsv", help="landmarks on the pCT")
     p.add_argument("--moving", metavar="REC.fcsv", help="the same labels placed on the reconstruction")
@@ -276,6 +291,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "airway); needed for --icp / --automatic")
     p.add_argument("--pct-series", metavar="UID", help="SeriesInstanceUID of the pCT when its folder holds several")
 
+
+def _parser_landmarks_template(sub) -> None:
+    """Subcommand `vict landmarks-template`."""
     p = _add(sub, "landmarks-template", _cmd_landmarks_template,
              "the CT landmarks of one side as unplaced points of a Slicer point list (.mrk.json), to place on "
              "a reconstruction")
@@ -285,6 +303,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--side", required=True, choices=["L", "R"],
                    help="keep the landmarks of this side (label prefix L_/R_ or 'side L' in the description)")
 
+
+def _parser_update(sub) -> None:
+    """Subcommand `vict update`."""
     p = _add(sub, "update", _cmd_update, "set resected tissue to air: the viCT as a derived DICOM series")
     p.add_argument("pct", metavar="PCT", help="pCT: DICOM folder, .nrrd or .nii.gz (never written)")
     p.add_argument("out", metavar="OUT", help="folder of the viCT DICOM series")
@@ -318,6 +339,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--anonymize", action="store_true", default=upd.anonymize,
                    help="write the viCT without the pCT's patient identity (DICOM basic profile), for sharing "
                         "(default: the pCT's patient and study)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``vict`` command."""
+    parser = _Parser(prog="vict", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--version", action="version", version=f"vict {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logging")
+    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for add in (_parser_info, _parser_simulate, _parser_sfm, _parser_frames, _parser_nerf, _parser_evaluate,
+                _parser_fuse, _parser_register, _parser_landmarks_template, _parser_update):
+        add(sub)  # one function per subcommand, in the order of `vict --help`
     return parser
 
 
