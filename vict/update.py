@@ -370,6 +370,135 @@ def _check_points(name: str, points: Any, k: int) -> np.ndarray:
     return arr
 
 
+def _check_grid(hu: np.ndarray, mode: str, spacing_xyz: Sequence[float], origin_xyz: Sequence[float],
+                direction: np.ndarray, step_fraction: float, dilation_mm: float, closing_mm: float,
+                air_hu: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The volume, its geometry and the rule's settings, checked: (spacing, origin, D, air in hu's dtype)."""
+    if hu.ndim != 3:
+        raise ValueError(f"update_volume: hu must be a 3D [z, y, x] array, got shape {hu.shape}")
+    if mode not in ("paper", "occlusion"):
+        raise ValueError(f"update_volume: mode must be 'paper' or 'occlusion', got {mode!r}")
+    spacing = np.asarray(spacing_xyz, float)
+    origin = np.asarray(origin_xyz, float)
+    D = np.asarray(direction, float).reshape(3, 3)
+    if spacing.shape != (3,) or np.any(spacing <= 0) or not np.all(np.isfinite(spacing)):
+        raise ValueError(f"update_volume: spacing_xyz must be 3 positive numbers, got {spacing_xyz}")
+    if abs(np.linalg.det(D)) < 1e-6:
+        raise ValueError(f"update_volume: direction is singular: {D.tolist()}")
+    if not 0 < step_fraction <= 1:
+        raise ValueError(f"update_volume: step_fraction must be in (0, 1], got {step_fraction}")
+    if dilation_mm < 0 or closing_mm < 0:
+        raise ValueError("update_volume: dilation_mm and closing_mm must be >= 0")
+    air = np.asarray(air_hu).astype(hu.dtype)
+    if float(air) != float(air_hu):
+        raise ValueError(f"update_volume: air_hu {air_hu} does not fit the volume's dtype {hu.dtype}")
+    return spacing, origin, D, air
+
+
+def _check_sides(mode: str, meshes_vertices_lps: list[np.ndarray], origins_lps: list[np.ndarray] | None,
+                 meshes_faces: list[np.ndarray] | None, camera_poses: list[CameraPoses] | None,
+                 occlusion_pixels: tuple[int, int], occlusion_max_cameras: int,
+                 ) -> tuple[list[np.ndarray], list[Any], tuple[int, int] | None]:
+    """Each side's inputs, checked: (vertices, ray sources, pixel grid).
+
+    A side's ray source is its origin ``o_c`` as a (1, 3) array in paper mode, its cameras in occlusion
+    mode; the pixel grid ``(n_u, n_v)`` is None in paper mode.
+    """
+    n_sides = len(meshes_vertices_lps)
+    if n_sides == 0:
+        raise ValueError("update_volume: meshes_vertices_lps is empty; give one vertex array per side")
+    vertices = [_check_points("meshes_vertices_lps", v, k) for k, v in enumerate(meshes_vertices_lps)]
+    if mode == "paper":
+        if origins_lps is None or len(origins_lps) != n_sides:
+            raise ValueError(f"update_volume: paper mode needs one origin per mesh ({n_sides}), got "
+                             f"{None if origins_lps is None else len(origins_lps)}")
+        starts = [_check_points("origins_lps", np.reshape(o, (1, 3)), k) for k, o in enumerate(origins_lps)]
+        return vertices, starts, None
+    if meshes_faces is None or camera_poses is None or len(meshes_faces) != n_sides \
+            or len(camera_poses) != n_sides:
+        raise ValueError(f"update_volume: occlusion mode needs meshes_faces and camera_poses, one "
+                         f"per mesh ({n_sides})")
+    cameras = [_check_cameras(c, k) for k, c in enumerate(camera_poses)]
+    n_u, n_v = (int(n) for n in occlusion_pixels)
+    if n_u < 1 or n_v < 1 or occlusion_max_cameras < 1:
+        raise ValueError(f"update_volume: occlusion_pixels {occlusion_pixels} and occlusion_max_cameras "
+                         f"{occlusion_max_cameras} must be positive")
+    return vertices, cameras, (n_u, n_v)
+
+
+@dataclass(frozen=True)
+class _RayGrid:
+    """How rays map to the volume: LPS to index, sampling step, surface offset, ROI margin, grid size."""
+
+    origin_xyz: np.ndarray
+    index_from_offset: np.ndarray
+    step_mm: float
+    offset_mm: float
+    margin_xyz: np.ndarray
+    shape_xyz: np.ndarray
+
+
+def _side_rays(mode: str, vertices_lps: np.ndarray, faces: Any, source: Any, *, max_cameras: int,
+               pixels: tuple[int, int] | None, depth_filter: int) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """One side's rays as (starts, ends, info): ``o_c`` to every vertex (paper), or the cameras' pixel rays
+    up to the surface they saw (occlusion, info as :func:`_depth_segments`)."""
+    if mode == "paper":
+        return np.broadcast_to(source[0], vertices_lps.shape), vertices_lps, {}
+    return _depth_segments(vertices_lps, np.asarray(faces).reshape(-1, 3), source, max_cameras=max_cameras,
+                           pixels=pixels, depth_filter=depth_filter)
+
+
+def _carve_side(k: int, starts_lps: np.ndarray, ends_lps: np.ndarray, grid: _RayGrid,
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """One side's carve mask in its region of interest: (carve, box_lo_xyz, box_hi_xyz, samples per ray).
+
+    The rays stop ``offset_mm`` short of their ends; None when every ray lies outside the volume.
+    """
+    lengths = np.linalg.norm(ends_lps - starts_lps, axis=1)
+    if grid.offset_mm > 0:
+        keep = np.maximum(lengths - grid.offset_mm, 0.0) / np.maximum(lengths, 1e-12)
+        ends_lps = starts_lps + (ends_lps - starts_lps) * keep[:, None]
+        lengths = lengths * keep
+    a_idx = _index_from_lps(starts_lps, grid.origin_xyz, grid.index_from_offset)
+    b_idx = _index_from_lps(ends_lps, grid.origin_xyz, grid.index_from_offset)
+    counts = _samples_per_ray(lengths, grid.step_mm)
+    # Rays are straight, so their samples' voxels lie within the rounded bounding box of the ends.
+    lo = np.floor(np.minimum(a_idx.min(0), b_idx.min(0)) + 0.5).astype(np.int64)
+    hi = np.floor(np.maximum(a_idx.max(0), b_idx.max(0)) + 0.5).astype(np.int64)
+    shape_xyz = grid.shape_xyz
+    clip = bool(np.any(lo < 0) or np.any(hi >= shape_xyz))
+    box_lo = np.maximum(lo - grid.margin_xyz, 0)
+    box_hi = np.minimum(hi + grid.margin_xyz, shape_xyz - 1)
+    if np.any(np.maximum(lo, 0) > np.minimum(hi, shape_xyz - 1)):
+        log.warning("side %d: every ray lies outside the volume; nothing to carve", k)
+        return None
+    box_shape = tuple(int(v) for v in (box_hi - box_lo + 1)[::-1])
+    return _carve(a_idx, b_idx, counts, box_lo, box_shape, clip), box_lo, box_hi, counts
+
+
+def _morphology(carve: np.ndarray, se_dil: np.ndarray, se_close: np.ndarray, fill_holes: bool) -> np.ndarray:
+    """``M_rec = fill_holes(closing(dilation(carve, B_d), B_c))``, each step skipped when off."""
+    from scipy import ndimage
+
+    rec = carve
+    if se_dil.size > 1:
+        rec = ndimage.binary_dilation(rec, structure=se_dil)
+    if se_close.size > 1:
+        rec = ndimage.binary_closing(rec, structure=se_close)
+    if fill_holes:
+        rec = ndimage.binary_fill_holes(rec)
+    return rec
+
+
+def _roi_bbox(side_bboxes: list[tuple[int, ...]]) -> tuple[int, int, int, int, int, int]:
+    """The half-open box enclosing every side's box; all zeros when there is none."""
+    if not side_bboxes:
+        return (0, 0, 0, 0, 0, 0)
+    b = np.array(side_bboxes)
+    return (int(b[:, 0].min()), int(b[:, 1].max()), int(b[:, 2].min()), int(b[:, 3].max()),
+            int(b[:, 4].min()), int(b[:, 5].max()))
+
+
 def update_volume(
     hu: np.ndarray,
     *,
@@ -445,56 +574,21 @@ def update_volume(
     UpdateResult
         The viCT, ``M_rec``, the removed voxels, the region of interest and statistics.
     """
-    from scipy import ndimage
-
     t_start = time.perf_counter()
     hu = np.asarray(hu)
-    if hu.ndim != 3:
-        raise ValueError(f"update_volume: hu must be a 3D [z, y, x] array, got shape {hu.shape}")
-    if mode not in ("paper", "occlusion"):
-        raise ValueError(f"update_volume: mode must be 'paper' or 'occlusion', got {mode!r}")
-    spacing = np.asarray(spacing_xyz, float)
-    origin = np.asarray(origin_xyz, float)
-    D = np.asarray(direction, float).reshape(3, 3)
-    if spacing.shape != (3,) or np.any(spacing <= 0) or not np.all(np.isfinite(spacing)):
-        raise ValueError(f"update_volume: spacing_xyz must be 3 positive numbers, got {spacing_xyz}")
-    if abs(np.linalg.det(D)) < 1e-6:
-        raise ValueError(f"update_volume: direction is singular: {D.tolist()}")
-    if not 0 < step_fraction <= 1:
-        raise ValueError(f"update_volume: step_fraction must be in (0, 1], got {step_fraction}")
-    if dilation_mm < 0 or closing_mm < 0:
-        raise ValueError("update_volume: dilation_mm and closing_mm must be >= 0")
-    air = np.asarray(air_hu).astype(hu.dtype)
-    if float(air) != float(air_hu):
-        raise ValueError(f"update_volume: air_hu {air_hu} does not fit the volume's dtype {hu.dtype}")
-    n_sides = len(meshes_vertices_lps)
-    if n_sides == 0:
-        raise ValueError("update_volume: meshes_vertices_lps is empty; give one vertex array per side")
-    vertices = [_check_points("meshes_vertices_lps", v, k) for k, v in enumerate(meshes_vertices_lps)]
-    if mode == "paper":
-        if origins_lps is None or len(origins_lps) != n_sides:
-            raise ValueError(f"update_volume: paper mode needs one origin per mesh ({n_sides}), got "
-                             f"{None if origins_lps is None else len(origins_lps)}")
-        starts = [_check_points("origins_lps", np.reshape(o, (1, 3)), k) for k, o in enumerate(origins_lps)]
-    else:
-        if meshes_faces is None or camera_poses is None or len(meshes_faces) != n_sides \
-                or len(camera_poses) != n_sides:
-            raise ValueError(f"update_volume: occlusion mode needs meshes_faces and camera_poses, one "
-                             f"per mesh ({n_sides})")
-        cameras = [_check_cameras(c, k) for k, c in enumerate(camera_poses)]
-        n_u, n_v = (int(n) for n in occlusion_pixels)
-        if n_u < 1 or n_v < 1 or occlusion_max_cameras < 1:
-            raise ValueError(f"update_volume: occlusion_pixels {occlusion_pixels} and occlusion_max_cameras "
-                             f"{occlusion_max_cameras} must be positive")
-
-    index_from_offset = np.linalg.inv(D @ np.diag(spacing))
-    step_mm = step_fraction * float(spacing.min())
-    offset_mm = 0.5 * float(spacing.min()) if surface_offset_mm is None else float(surface_offset_mm)
+    spacing, origin, D, air = _check_grid(hu, mode, spacing_xyz, origin_xyz, direction, step_fraction,
+                                          dilation_mm, closing_mm, air_hu)
+    vertices, sources, pixels = _check_sides(mode, meshes_vertices_lps, origins_lps, meshes_faces, camera_poses,
+                                             occlusion_pixels, occlusion_max_cameras)
     spacing_zyx = spacing[::-1]
     se_dil = structuring_element(dilation_mm, spacing_zyx)
     se_close = structuring_element(closing_mm, spacing_zyx)
-    margin_xyz = (np.array(se_dil.shape[::-1]) // 2) + (np.array(se_close.shape[::-1]) // 2) + 1
-    shape_xyz = np.array(hu.shape[::-1])
+    grid = _RayGrid(
+        origin_xyz=origin, index_from_offset=np.linalg.inv(D @ np.diag(spacing)),
+        step_mm=step_fraction * float(spacing.min()),
+        offset_mm=0.5 * float(spacing.min()) if surface_offset_mm is None else float(surface_offset_mm),
+        margin_xyz=(np.array(se_dil.shape[::-1]) // 2) + (np.array(se_close.shape[::-1]) // 2) + 1,
+        shape_xyz=np.array(hu.shape[::-1]))
 
     out = hu.copy()
     m_rec = np.zeros(hu.shape, bool)
@@ -504,54 +598,28 @@ def update_volume(
     n_rays = n_samples = 0
     side_bboxes: list[tuple[int, ...]] = []
     extra: dict[str, Any] = {}
-    for k in range(n_sides):
+    for k in range(len(vertices)):
         t0 = time.perf_counter()
-        if mode == "paper":
-            ends_lps = vertices[k]
-            starts_lps = np.broadcast_to(starts[k][0], ends_lps.shape)
-        else:
-            faces = np.asarray(meshes_faces[k]).reshape(-1, 3)
-            starts_lps, ends_lps, info = _depth_segments(vertices[k], faces, cameras[k],
-                                                         max_cameras=occlusion_max_cameras, pixels=(n_u, n_v),
-                                                         depth_filter=int(occlusion_depth_filter))
-            for key, value in info.items():
-                extra[key] = extra.get(key, 0) + value
+        starts_lps, ends_lps, info = _side_rays(mode, vertices[k], meshes_faces[k] if mode == "occlusion" else None,
+                                                sources[k], max_cameras=occlusion_max_cameras, pixels=pixels,
+                                                depth_filter=int(occlusion_depth_filter))
+        for key, value in info.items():
+            extra[key] = extra.get(key, 0) + value
         t1 = time.perf_counter()
         timings["raycast_s"] += t1 - t0
         if len(ends_lps) == 0:
             log.warning("side %d: no ray to carve (no pixel ray hit the mesh's front faces)", k)
             continue
-        lengths = np.linalg.norm(ends_lps - starts_lps, axis=1)
-        if offset_mm > 0:
-            keep = np.maximum(lengths - offset_mm, 0.0) / np.maximum(lengths, 1e-12)
-            ends_lps = starts_lps + (ends_lps - starts_lps) * keep[:, None]
-            lengths = lengths * keep
-        a_idx = _index_from_lps(starts_lps, origin, index_from_offset)
-        b_idx = _index_from_lps(ends_lps, origin, index_from_offset)
-        counts = _samples_per_ray(lengths, step_mm)
-        # Rays are straight, so their samples' voxels lie within the rounded bounding box of the ends.
-        lo = np.floor(np.minimum(a_idx.min(0), b_idx.min(0)) + 0.5).astype(np.int64)
-        hi = np.floor(np.maximum(a_idx.max(0), b_idx.max(0)) + 0.5).astype(np.int64)
-        clip = bool(np.any(lo < 0) or np.any(hi >= shape_xyz))
-        box_lo = np.maximum(lo - margin_xyz, 0)
-        box_hi = np.minimum(hi + margin_xyz, shape_xyz - 1)
-        if np.any(np.maximum(lo, 0) > np.minimum(hi, shape_xyz - 1)):
-            log.warning("side %d: every ray lies outside the volume; nothing to carve", k)
+        carved = _carve_side(k, starts_lps, ends_lps, grid)
+        if carved is None:
             continue
-        box_shape = tuple(int(v) for v in (box_hi - box_lo + 1)[::-1])
-        carve = _carve(a_idx, b_idx, counts, box_lo, box_shape, clip)
+        carve, box_lo, box_hi, counts = carved
         n_rays += len(counts)
         n_samples += int(counts.sum())
         t2 = time.perf_counter()
         timings["rays_s"] += t2 - t1
 
-        rec = carve
-        if se_dil.size > 1:
-            rec = ndimage.binary_dilation(rec, structure=se_dil)
-        if se_close.size > 1:
-            rec = ndimage.binary_closing(rec, structure=se_close)
-        if fill_holes:
-            rec = ndimage.binary_fill_holes(rec)
+        rec = _morphology(carve, se_dil, se_close, fill_holes)
         t3 = time.perf_counter()
         timings["morphology_s"] += t3 - t2
 
@@ -564,12 +632,7 @@ def update_volume(
         side_bboxes.append((box[0].start, box[0].stop, box[1].start, box[1].stop, box[2].start, box[2].stop))
         timings["apply_s"] += time.perf_counter() - t3
 
-    if side_bboxes:
-        b = np.array(side_bboxes)
-        roi_bbox = (int(b[:, 0].min()), int(b[:, 1].max()), int(b[:, 2].min()), int(b[:, 3].max()),
-                    int(b[:, 4].min()), int(b[:, 5].max()))
-    else:
-        roi_bbox = (0, 0, 0, 0, 0, 0)
+    roi_bbox = _roi_bbox(side_bboxes)
     z0, z1, y0, y1, x0, x1 = roi_bbox
     n_removed = int(np.count_nonzero(removed[z0:z1, y0:y1, x0:x1]))
     timings["total_s"] = time.perf_counter() - t_start
