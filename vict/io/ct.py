@@ -310,9 +310,7 @@ def write_ct_dicom(ct: CT, folder: str | os.PathLike, *, source: CT | None = Non
     Path
         The folder.
     """
-    from pydicom.dataset import Dataset, FileMetaDataset
-    from pydicom.sequence import Sequence
-    from pydicom.uid import PYDICOM_IMPLEMENTATION_UID, ExplicitVRLittleEndian, generate_uid
+    from pydicom.uid import generate_uid
 
     if ct.hu.ndim != 3:
         raise ValueError(f"write_ct_dicom: expected a 3D [z, y, x] array, got shape {ct.hu.shape}")
@@ -323,6 +321,49 @@ def write_ct_dicom(ct: CT, folder: str | os.PathLike, *, source: CT | None = Non
     src_meta = dict(source.meta) if source is not None else {}
     now = datetime.datetime.now()
     today, clock = now.strftime("%Y%m%d"), now.strftime("%H%M%S")
+    ident = _series_identity(src_meta, identity, today, clock)
+    if anonymize:
+        ident = _anonymized_identity(ident)
+        src_meta = {k: v for k, v in src_meta.items() if k not in ("SeriesInstanceUID", "SOPInstanceUIDs")}
+        today = clock = ""
+
+    series_uid = generate_uid()
+    if series_number is None:
+        series_number = int(src_meta.get("SeriesNumber", 0) or 0) + 1000 if source is not None else 1
+    ds = _shared_dataset(ident, values.shape, direction, spacing, derived=source is not None,
+                         series_uid=series_uid, series_number=series_number, description=description,
+                         date_time=(today, clock), anonymize=anonymize)
+    source_sops = list(src_meta.get("SOPInstanceUIDs", []))
+    one_to_one = (source is not None and not src_meta.get("resampled", False)
+                  and len(source_sops) == values.shape[0] and source.hu.shape == ct.hu.shape)
+    has_series_ref = _reference_source_series(ds, src_meta, source_sops, one_to_one, description)
+
+    # The slices share every element but SOP instance, number, position and the references to their
+    # source slice. pydicom encodes the shared ones once; the few that vary are encoded here, and each
+    # file is the elements in tag order: byte for byte what pydicom.dcmwrite(..., enforce_file_format=
+    # True) writes (tests/test_io_ct.py), in a fifth of its time (its per-element checks were most of
+    # the update's run).
+    if one_to_one and has_series_ref:
+        del ds.ReferencedSeriesSequence  # it names each slice's own source instance
+    shared = _encoded_elements(ds, ds.SpecificCharacterSet)
+    shared_meta = _encoded_elements(_file_meta(), None)
+    source_refs = None
+    if one_to_one:
+        source_refs = (str(src_meta.get("SOPClassUID", _CT_IMAGE_STORAGE)), source_sops,
+                       str(src_meta.get("SeriesInstanceUID", "")) if has_series_ref else None)
+    target = Path(folder)
+    with atomic_dir(target) as tmp:
+        _write_slices(tmp, values, shared, shared_meta, origin=origin, direction=direction, spacing=spacing,
+                      source_refs=source_refs)
+    log.info("wrote %d DICOM slices to %s", values.shape[0], target)
+    return target
+
+
+def _series_identity(src_meta: dict[str, Any], identity: dict[str, Any] | None, today: str,
+                     clock: str) -> dict[str, Any]:
+    """Patient, study and frame of reference of the new series: defaults (a new study), then the
+    source's, then ``identity``'s."""
+    from pydicom.uid import generate_uid
 
     ident: dict[str, Any] = {
         "PatientName": "VICT^SYNTHETIC", "PatientID": "VICT", "PatientBirthDate": "", "PatientSex": "O",
@@ -338,19 +379,22 @@ def write_ct_dicom(ct: CT, folder: str | os.PathLike, *, source: CT | None = Non
         if kw in src_meta:
             ident[kw] = src_meta[kw]
     ident.update(identity or {})
-    if anonymize:
-        ident = _anonymized_identity(ident)
-        src_meta = {k: v for k, v in src_meta.items() if k not in ("SeriesInstanceUID", "SOPInstanceUIDs")}
-        today = clock = ""
+    return ident
 
-    series_uid = generate_uid()
-    if series_number is None:
-        series_number = int(src_meta.get("SeriesNumber", 0) or 0) + 1000 if source is not None else 1
 
+def _shared_dataset(ident: dict[str, Any], shape_zyx: tuple[int, ...], direction: np.ndarray,
+                    spacing: list[float], *, derived: bool, series_uid: str, series_number: int,
+                    description: str, date_time: tuple[str, str], anonymize: bool) -> Any:
+    """The elements every slice of the series shares: identity, series, geometry, pixel module, window
+    and, when anonymized, the de-identification record."""
+    from pydicom.dataset import Dataset
+    from pydicom.sequence import Sequence
+
+    today, clock = date_time
     ds = Dataset()
     ds.SpecificCharacterSet = "ISO_IR 192"
     ds.SOPClassUID = _CT_IMAGE_STORAGE
-    ds.ImageType = ["DERIVED", "SECONDARY", "AXIAL"] if source is not None else ["ORIGINAL", "PRIMARY", "AXIAL"]
+    ds.ImageType = ["DERIVED", "SECONDARY", "AXIAL"] if derived else ["ORIGINAL", "PRIMARY", "AXIAL"]
     for kw, value in ident.items():
         setattr(ds, kw, value)
     ds.Modality = "CT"
@@ -368,7 +412,7 @@ def write_ct_dicom(ct: CT, folder: str | os.PathLike, *, source: CT | None = Non
     ds.SpacingBetweenSlices = _ds(spacing[2])
     ds.SamplesPerPixel = 1
     ds.PhotometricInterpretation = "MONOCHROME2"
-    ds.Rows, ds.Columns = int(values.shape[1]), int(values.shape[2])
+    ds.Rows, ds.Columns = int(shape_zyx[1]), int(shape_zyx[2])
     ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 1
     ds.RescaleIntercept, ds.RescaleSlope, ds.RescaleType = "0", "1", "HU"
     ds.WindowCenter, ds.WindowWidth = "400", "2000"  # a bone window: sinus CT is read in one
@@ -381,27 +425,41 @@ def write_ct_dicom(ct: CT, folder: str | os.PathLike, *, source: CT | None = Non
         code.CodeMeaning = "Basic Application Confidentiality Profile"
         ds.DeidentificationMethodCodeSequence = Sequence([code])
         ds.BurnedInAnnotation = "NO"
+    return ds
 
-    source_sops = list(src_meta.get("SOPInstanceUIDs", []))
-    one_to_one = (source is not None and not src_meta.get("resampled", False)
-                  and len(source_sops) == values.shape[0] and source.hu.shape == ct.hu.shape)
+
+def _reference_source_series(ds: Any, src_meta: dict[str, Any], source_sops: list[str], one_to_one: bool,
+                             description: str) -> bool:
+    """Add DerivationDescription and ReferencedSeriesSequence to ``ds`` when the source is a DICOM series
+    (listing its instances unless each slice references its own); True when it is."""
+    from pydicom.dataset import Dataset
+    from pydicom.sequence import Sequence
+
+    if not src_meta.get("SeriesInstanceUID"):
+        return False
+
     def instance_ref(sop: str) -> Dataset:
         item = Dataset()
         item.ReferencedSOPClassUID = src_meta.get("SOPClassUID", _CT_IMAGE_STORAGE)
         item.ReferencedSOPInstanceUID = sop
         return item
 
-    series_ref = None
-    if src_meta.get("SeriesInstanceUID"):
-        ds.DerivationDescription = (f"{description}: derived by vict from series "
-                                    f"{src_meta.get('SeriesInstanceUID', 'unknown')}")
-        series_ref = Dataset()
-        series_ref.SeriesInstanceUID = src_meta.get("SeriesInstanceUID", "")
-        # Each slice references the source slice it derives from; listing every source
-        # instance in every file made writing 300 slices 10x slower (90,000 items).
-        if not one_to_one:
-            series_ref.ReferencedInstanceSequence = Sequence([instance_ref(sop) for sop in source_sops])
-        ds.ReferencedSeriesSequence = Sequence([series_ref])
+    ds.DerivationDescription = (f"{description}: derived by vict from series "
+                                f"{src_meta.get('SeriesInstanceUID', 'unknown')}")
+    series_ref = Dataset()
+    series_ref.SeriesInstanceUID = src_meta.get("SeriesInstanceUID", "")
+    # Each slice references the source slice it derives from; listing every source
+    # instance in every file made writing 300 slices 10x slower (90,000 items).
+    if not one_to_one:
+        series_ref.ReferencedInstanceSequence = Sequence([instance_ref(sop) for sop in source_sops])
+    ds.ReferencedSeriesSequence = Sequence([series_ref])
+    return True
+
+
+def _file_meta() -> Any:
+    """The file meta information every slice shares (all but MediaStorageSOPInstanceUID)."""
+    from pydicom.dataset import FileMetaDataset
+    from pydicom.uid import PYDICOM_IMPLEMENTATION_UID, ExplicitVRLittleEndian
 
     file_meta = FileMetaDataset()
     file_meta.FileMetaInformationVersion = b"\x00\x01"
@@ -409,43 +467,51 @@ def write_ct_dicom(ct: CT, folder: str | os.PathLike, *, source: CT | None = Non
     file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
     file_meta.ImplementationClassUID = PYDICOM_IMPLEMENTATION_UID
     file_meta.ImplementationVersionName = "VICT"
+    return file_meta
 
-    # The slices share every element but SOP instance, number, position and the references to their
-    # source slice. pydicom encodes the shared ones once; the few that vary are encoded here, and each
-    # file is the elements in tag order: byte for byte what pydicom.dcmwrite(..., enforce_file_format=
-    # True) writes (tests/test_io_ct.py), in a fifth of its time (its per-element checks were most of
-    # the update's run).
-    if one_to_one and series_ref is not None:
-        del ds.ReferencedSeriesSequence  # it names each slice's own source instance
-    shared = _encoded_elements(ds, ds.SpecificCharacterSet)
-    shared_meta = _encoded_elements(file_meta, None)
-    ref_class = str(src_meta.get("SOPClassUID", _CT_IMAGE_STORAGE))
-    ref_series = str(src_meta.get("SeriesInstanceUID", ""))
+
+def _slice_elements(k: int, sop_uid: str, position: np.ndarray, normal: np.ndarray,
+                    source_ref: tuple[str, str, str | None] | None) -> list[tuple[int, bytes]]:
+    """``(tag, bytes)`` of the elements of slice ``k`` alone: SOP instance, number, position, location and,
+    given ``(source SOP class, source slice's SOP instance, source series UID or None)``, its references."""
+    own = [(0x00080018, _element(0x00080018, "UI", sop_uid)),
+           (0x00200013, _element(0x00200013, "IS", str(k + 1))),
+           (0x00200032, _element(0x00200032, "DS", "\\".join(_ds(v) for v in position))),
+           (0x00201041, _element(0x00201041, "DS", _ds(position @ normal)))]
+    if source_ref is not None:
+        ref_class, ref_sop, ref_series = source_ref
+        ref = _instance_ref_item(ref_class, ref_sop)
+        own.append((0x00082112, _sequence(0x00082112, [ref])))
+        if ref_series is not None:
+            own.append((0x00081115, _sequence(0x00081115, [
+                _sequence(0x0008114A, [ref]) + _element(0x0020000E, "UI", ref_series)])))
+    return own
+
+
+def _write_slices(folder: Path, values: np.ndarray, shared: list[tuple[int, bytes]],
+                  shared_meta: list[tuple[int, bytes]], *, origin: np.ndarray, direction: np.ndarray,
+                  spacing: list[float], source_refs: tuple[str, list[str], str | None] | None) -> None:
+    """One file per slice, ``IM00001.dcm``, ...: preamble, file meta, the elements in tag order, pixels.
+
+    ``source_refs``: ``(source SOP class, the source slices' SOP instances, source series UID or None)``
+    when each slice references its own source slice.
+    """
+    from pydicom.uid import generate_uid
+
     pixel_header = _pixel_data_header(values[0].nbytes)
     slice_dir = direction[:, 2] * spacing[2]
     normal = np.cross(direction[:, 0], direction[:, 1])
-    target = Path(folder)
-    with atomic_dir(target) as tmp:
-        for k in range(values.shape[0]):
-            sop_uid = generate_uid()
-            position = origin + k * slice_dir
-            own = [(0x00080018, _element(0x00080018, "UI", sop_uid)),
-                   (0x00200013, _element(0x00200013, "IS", str(k + 1))),
-                   (0x00200032, _element(0x00200032, "DS", "\\".join(_ds(v) for v in position))),
-                   (0x00201041, _element(0x00201041, "DS", _ds(position @ normal)))]
-            if one_to_one:
-                ref = _instance_ref_item(ref_class, source_sops[k])
-                own.append((0x00082112, _sequence(0x00082112, [ref])))
-                if series_ref is not None:
-                    own.append((0x00081115, _sequence(0x00081115, [
-                        _sequence(0x0008114A, [ref]) + _element(0x0020000E, "UI", ref_series)])))
-            meta = b"".join(e for _, e in sorted([*shared_meta, (0x00020003, _element(0x00020003, "UI", sop_uid))]))
-            with open(tmp / f"IM{k + 1:05d}.dcm", "wb") as fh:
-                fh.write(b"".join([_PREAMBLE, struct.pack("<HH2sHI", 0x0002, 0x0000, b"UL", 4, len(meta)), meta,
-                                   *(e for _, e in sorted(shared + own)), pixel_header]))
-                fh.write(np.ascontiguousarray(values[k]).data)
-    log.info("wrote %d DICOM slices to %s", values.shape[0], target)
-    return target
+    for k in range(values.shape[0]):
+        sop_uid = generate_uid()
+        source_ref = None
+        if source_refs is not None:
+            source_ref = (source_refs[0], source_refs[1][k], source_refs[2])
+        own = _slice_elements(k, sop_uid, origin + k * slice_dir, normal, source_ref)
+        meta = b"".join(e for _, e in sorted([*shared_meta, (0x00020003, _element(0x00020003, "UI", sop_uid))]))
+        with open(folder / f"IM{k + 1:05d}.dcm", "wb") as fh:
+            fh.write(b"".join([_PREAMBLE, struct.pack("<HH2sHI", 0x0002, 0x0000, b"UL", 4, len(meta)), meta,
+                               *(e for _, e in sorted(shared + own)), pixel_header]))
+            fh.write(np.ascontiguousarray(values[k]).data)
 
 
 _PREAMBLE = b"\x00" * 128 + b"DICM"
