@@ -20,24 +20,16 @@ BENCHMARK_FILES = (
         if not awaiting_landmarks(s, i)
     ]
     + [
+        rules.register_interval_ct.benchmark.format(specimen=s, interval=i)
+        for s, i in dict.fromkeys((s, i) for s, i, _ in STUDY.cases())
+        if any(f"{RESULTS}/metrics/{s}/{i}_{side}.json" in METRIC_FILES for side in SPECIMENS[s].sides)
+    ]
+    + [
         rules.evaluate.benchmark.format(specimen=s, interval=i, side=side)
         for s, i, side in STUDY.cases()
         if f"{RESULTS}/metrics/{s}/{i}_{side}.json" in METRIC_FILES
     ]
 )
-
-
-def _case_inputs(kind):
-    """Per case of the study, the output `kind` (sfm, fuse, register, update) that case has in this run."""
-
-    def made(s, i, side):
-        if kind in ("sfm", "fuse"):
-            return f"{RESULTS}/recon/{s}/{i}_{side}/{kind}"
-        if kind == "register":
-            return None if awaiting_landmarks(s, i, side) else f"{RESULTS}/register/{s}/{i}_{side}"
-        return None if awaiting_landmarks(s, i) else f"{RESULTS}/update/{s}/{i}/removed.nrrd"
-
-    return [p for p in (made(*case) for case in STUDY.cases()) if p is not None]
 
 
 rule case_summary:
@@ -46,7 +38,7 @@ rule case_summary:
         fuse=_case_inputs("fuse"),
         register=_case_inputs("register"),
         removed=_case_inputs("update"),
-        benchmarks=[b for b in BENCHMARK_FILES if "/simulate/" not in b and "/evaluate/" not in b],
+        benchmarks=[b for b in BENCHMARK_FILES if Path(b).parent.name in ("frames", "sfm", "nerf", "fuse", "update")],
     output:
         csv=report(
             f"{TABLES}/cases.csv",
@@ -55,16 +47,16 @@ rule case_summary:
             labels={"type": "table", "name": "cases"},
         ),
         md=f"{TABLES}/cases.md",
-    params:
-        cases=STUDY.cases(),
     log:
         f"{RESULTS}/logs/case_summary.log",
+    conda:
+        "../envs/vict.yaml"
     threads: 1
     resources:
         mem_mb=2000,
         runtime=5,
-    conda:
-        "../envs/vict.yaml"
+    params:
+        cases=STUDY.cases(),
     script:
         "../scripts/case_summary.py"
 
@@ -112,12 +104,12 @@ rule aggregate_metrics:
         stratified_tex=f"{TABLES}/stratified.tex",
     log:
         f"{RESULTS}/logs/aggregate_metrics.log",
+    conda:
+        "../envs/vict.yaml"
     threads: 1
     resources:
         mem_mb=1000,
         runtime=5,
-    conda:
-        "../envs/vict.yaml"
     script:
         "../scripts/aggregate.py"
 
@@ -135,12 +127,12 @@ rule runtime_table:
         md=f"{TABLES}/runtime.md",
     log:
         f"{RESULTS}/logs/runtime_table.log",
+    conda:
+        "../envs/vict.yaml"
     threads: 1
     resources:
         mem_mb=1000,
         runtime=5,
-    conda:
-        "../envs/vict.yaml"
     script:
         "../scripts/aggregate.py"
 
@@ -165,11 +157,11 @@ rule study_figures:
         stratified_pdf=f"{STUDY_FIGURES}/stratified.pdf",
     log:
         f"{RESULTS}/logs/study_figures.log",
+    conda:
+        "../envs/vict.yaml"
     threads: 1
     resources:
         mem_mb=2000,
         runtime=5,
-    conda:
-        "../envs/vict.yaml"
     script:
         "../scripts/study_figures.py"

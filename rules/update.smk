@@ -9,17 +9,17 @@ rule place_landmarks:
     output:
         fcsv=f"{RESULTS}/recon/{{synthetic}}/{{interval}}_{{side}}/landmarks_rec.fcsv",
         report=f"{RESULTS}/recon/{{synthetic}}/{{interval}}_{{side}}/landmarks_rec.json",
-    params:
-        noise_mm=config["place_landmarks"]["noise_mm"],
-        seed=lambda wc: SPECIMENS[wc.synthetic].seed,
     log:
         f"{RESULTS}/logs/place_landmarks/{{synthetic}}_{{interval}}_{{side}}.log",
+    conda:
+        "../envs/vict.yaml"
     threads: 1
     resources:
         mem_mb=2000,
         runtime=5,
-    conda:
-        "../envs/vict.yaml"
+    params:
+        noise_mm=config["place_landmarks"]["noise_mm"],
+        seed=lambda wc: SPECIMENS[wc.synthetic].seed,
     script:
         "../scripts/place_landmarks.py"
 
@@ -30,17 +30,17 @@ rule landmarks_template:
         fuse=lambda wc: _recon(wc, "fuse"),
     output:
         f"{RESULTS}/recon/{{specimen}}/{{interval}}_{{side}}/landmarks_rec_template.mrk.json",
-    params:
-        side=lambda wc: wc.side,
-        target=lambda wc: f"{specimen_root(wc.specimen)}/landmarks_rec_{wc.interval}_{wc.side}.fcsv",
     log:
         f"{RESULTS}/logs/landmarks_template/{{specimen}}_{{interval}}_{{side}}.log",
+    conda:
+        "../envs/vict.yaml"
     threads: 1
     resources:
         mem_mb=500,
         runtime=5,
-    conda:
-        "../envs/vict.yaml"
+    params:
+        side=lambda wc: wc.side,
+        target=lambda wc: f"{specimen_root(wc.specimen)}/landmarks_rec_{wc.interval}_{wc.side}.fcsv",
     script:
         "../scripts/landmarks_template.py"
 
@@ -54,17 +54,17 @@ rule register:
         pct=pct,
     output:
         directory(f"{RESULTS}/register/{{specimen}}/{{interval}}_{{side}}"),
-    params:
-        **config["register"],
-        pct_series=series_of("pct"),
     log:
         f"{RESULTS}/logs/register/{{specimen}}_{{interval}}_{{side}}.log",
+    conda:
+        "../envs/vict.yaml"
     threads: 1
     resources:
         mem_mb=3000,
         runtime=10,
-    conda:
-        "../envs/vict.yaml"
+    params:
+        **config["register"],
+        pct_series=series_of("pct"),
     script:
         "../scripts/register.py"
 
@@ -73,8 +73,7 @@ rule update:
     input:
         source=update_source,
         registered=lambda wc: [
-            f"{RESULTS}/register/{wc.specimen}/{wc.interval}_{side}"
-            for side in SPECIMENS[wc.specimen].sides
+            f"{RESULTS}/register/{wc.specimen}/{wc.interval}_{side}" for side in SPECIMENS[wc.specimen].sides
         ],
     output:
         vict=directory(f"{RESULTS}/update/{{specimen}}/{{interval}}/vict"),
@@ -82,26 +81,51 @@ rule update:
         removed=f"{RESULTS}/update/{{specimen}}/{{interval}}/removed.nrrd",
         side_mrec=directory(f"{RESULTS}/update/{{specimen}}/{{interval}}/mrec_sides"),
         report=f"{RESULTS}/update/{{specimen}}/{{interval}}/update.json",
-    params:
-        sides=lambda wc: list(SPECIMENS[wc.specimen].sides),
-        options={k: v for k, v in config["update"].items() if k != "chain"},
-        series_uid=series_of("source"),
     log:
         f"{RESULTS}/logs/update/{{specimen}}_{{interval}}.log",
     benchmark:
         f"{RESULTS}/benchmarks/update/{{specimen}}_{{interval}}.tsv"
+    conda:
+        "../envs/vict.yaml"
     threads: 1
     resources:
         mem_mb=4000,
         runtime=10,
-    conda:
-        "../envs/vict.yaml"
+    params:
+        sides=lambda wc: list(SPECIMENS[wc.specimen].sides),
+        options={k: v for k, v in config["update"].items() if k != "chain"},
+        series_uid=series_of("source"),
     script:
         "../scripts/update.py"
 
 
+rule register_interval_ct:
+    input:
+        pct=pct,
+        gt=interval_ct,
+        truth=rescan_truth,
+    output:
+        f"{RESULTS}/register_ct/{{specimen}}/{{interval}}.json",
+    log:
+        f"{RESULTS}/logs/register_interval_ct/{{specimen}}_{{interval}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/register_interval_ct/{{specimen}}_{{interval}}.tsv"
+    conda:
+        "../envs/vict.yaml"
+    threads: 2
+    resources:
+        mem_mb=4000,
+        runtime=10,
+    params:
+        pct_series=series_of("pct"),
+        gt_series=series_of("interval"),
+    script:
+        "../scripts/register_interval_ct.py"
+
+
 rule evaluate:
     input:
+        ct_registration=f"{RESULTS}/register_ct/{{specimen}}/{{interval}}.json",
         vict=f"{RESULTS}/update/{{specimen}}/{{interval}}/vict",
         side_mrec=f"{RESULTS}/update/{{specimen}}/{{interval}}/mrec_sides",
         gt=interval_ct,
@@ -109,19 +133,19 @@ rule evaluate:
         truth=rescan_truth,
     output:
         f"{RESULTS}/metrics/{{specimen}}/{{interval}}_{{side}}.json",
-    params:
-        **config["evaluate"],
-        pct_series=series_of("pct"),
-        gt_series=series_of("interval"),
     log:
         f"{RESULTS}/logs/evaluate/{{specimen}}_{{interval}}_{{side}}.log",
     benchmark:
         f"{RESULTS}/benchmarks/evaluate/{{specimen}}_{{interval}}_{{side}}.tsv"
+    conda:
+        "../envs/vict.yaml"
     threads: 2
     resources:
         mem_mb=4000,
         runtime=10,
-    conda:
-        "../envs/vict.yaml"
+    params:
+        **config["evaluate"],
+        pct_series=series_of("pct"),
+        gt_series=series_of("interval"),
     script:
         "../scripts/evaluate.py"

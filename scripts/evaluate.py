@@ -13,4 +13,5 @@ truth = truth_dir / f"rescan_{wc.interval}.json" if truth_dir else None
 evaluate_files(inp.vict, inp.gt, inp.pct, Path(inp.side_mrec) / f"mrec_{wc.side}.nrrd", snakemake.output[0],  # noqa: F821
                specimen=wc.specimen, interval=wc.interval, side=wc.side, rescan_truth_json=truth, truth_dir=truth_dir,
                tau_hu=p.tau_hu, roi_margin_mm=p.roi_margin_mm, threads=snakemake.threads,  # noqa: F821
-               gt_series_uid=p.gt_series, pct_series_uid=p.pct_series)  # noqa: F821
+               gt_series_uid=p.gt_series, pct_series_uid=p.pct_series,
+               ct_registration_json=inp.ct_registration)  # one registration per interval, for both sides

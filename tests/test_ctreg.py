@@ -93,3 +93,22 @@ def test_roi_corners_and_bad_input(tmp_path):
     bad.write_text(json.dumps({"T_scan_from_world": [[1, 0], [0, 1]]}))
     with pytest.raises(VictError, match="4x4"):
         read_rescan_truth(bad)
+
+
+def test_register_ct_files_writes_what_evaluation_reads(tiny_case, tmp_path):
+    from vict.ctreg import read_ct_registration, register_ct_files
+    from vict.io import write_ct_nrrd
+
+    pct, interval, _, T_true, result = tiny_case
+    write_ct_nrrd(pct, tmp_path / "pct.nrrd")
+    write_ct_nrrd(interval, tmp_path / "ct_complete.nrrd")
+    (tmp_path / "rescan.json").write_text(json.dumps({"T_scan_from_world": T_true.tolist()}))
+    out = register_ct_files(tmp_path / "pct.nrrd", tmp_path / "ct_complete.nrrd", tmp_path / "reg.json",
+                            rescan_truth_json=tmp_path / "rescan.json")
+    back = read_ct_registration(tmp_path / "reg.json")
+    np.testing.assert_allclose(back["T_interval_from_pct"], result["T_interval_from_pct"], atol=1e-5)
+    np.testing.assert_array_equal(back["T_interval_from_pct"], np.asarray(out["T_interval_from_pct"]))
+    assert back["residual_vs_truth"]["volume"]["rms_mm"] < 0.3 and back["direction"] == "pct -> interval"
+    (tmp_path / "bad.json").write_text('{"T_interval_from_pct": [[1, 0], [0, 1]]}')
+    with pytest.raises(VictError, match="not an interval-CT registration .*rerun rule register_interval_ct"):
+        read_ct_registration(tmp_path / "bad.json")

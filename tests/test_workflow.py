@@ -36,6 +36,7 @@ def test_default_study_dag_lists_every_specimen(snakemake_bin):
     for rule in ("frames", "sfm", "nerf", "fuse", "place_landmarks", "register", "evaluate"):
         assert counts[rule] == 24, rule
     assert counts["update"] == 12  # one viCT per specimen and interval, both sides combined
+    assert counts["register_interval_ct"] == 12  # once per interval CT, read by both sides' evaluation
     assert counts["all"] == 1
 
 

@@ -97,7 +97,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     _print_json(evaluate_files(args.vict, args.gt, args.pct, args.roi, out_json, specimen=args.specimen,
                                interval=args.interval, side=args.side, tau_hu=args.tau_hu,
                                roi_margin_mm=args.roi_margin_mm, register=not args.no_register,
-                               gt_series_uid=args.gt_series, pct_series_uid=args.pct_series))
+                               gt_series_uid=args.gt_series, pct_series_uid=args.pct_series,
+                               ct_registration_json=args.ct_registration))
     return 0
 
 
@@ -239,6 +240,8 @@ def _parser_evaluate(sub) -> None:
     p.add_argument("--tau-hu", type=float, default=TAU_HU, help=f"cavity: HU <= tau (default {TAU_HU:g})")
     p.add_argument("--roi-margin-mm", type=float, default=3.0, help="ROI = MASK dilated by this (default 3 mm)")
     p.add_argument("--no-register", action="store_true", help="GT is already in the viCT's grid")
+    p.add_argument("--ct-registration", metavar="JSON",
+                   help="GT's registration to the pCT as rule register_interval_ct wrote it (default: register here)")
     p.add_argument("--gt-series", metavar="UID", help="SeriesInstanceUID of GT when its folder holds several")
     p.add_argument("--pct-series", metavar="UID", help="SeriesInstanceUID of the pCT when its folder holds several")
 

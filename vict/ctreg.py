@@ -37,7 +37,8 @@ from vict.errors import VictError
 from vict.io import CT
 from vict.io.ct import to_sitk
 
-__all__ = ["register_ct", "resample_to", "transform_residual", "read_rescan_truth", "roi_sample_points"]
+__all__ = ["register_ct", "register_ct_files", "read_ct_registration", "resample_to", "transform_residual",
+           "read_rescan_truth", "roi_sample_points"]
 
 log = logging.getLogger(__name__)
 
@@ -229,6 +230,47 @@ def register_ct(
     log.info("CT registration: metric %.4f after %d iterations (last level), %.1f s", out["metric"],
              out["iterations"], out["time_s"])
     return out
+
+
+def register_ct_files(pct_path: str | os.PathLike, interval_path: str | os.PathLike, out_json: str | os.PathLike, *,
+                      pct_series_uid: str | None = None, interval_series_uid: str | None = None,
+                      rescan_truth_json: str | os.PathLike | None = None, **options: Any) -> dict[str, Any]:
+    """Register an interval CT to the pCT (:func:`register_ct`) and write the transform as JSON.
+
+    One registration per specimen and interval (rule ``register_interval_ct``), read by the evaluation of
+    both sides. The JSON holds ``T_interval_from_pct`` (4x4, LPS mm), ``direction``, ``metric``,
+    ``iterations``, ``time_s``, the inputs and options, and for a synthetic specimen
+    (``rescan_truth_json``) ``residual_vs_truth`` over the whole pCT volume.
+    """
+    from vict.fsutil import atomic_file
+    from vict.io import read_ct
+
+    pct = read_ct(pct_path, series_uid=pct_series_uid)
+    interval = read_ct(interval_path, series_uid=interval_series_uid)
+    reg = register_ct(pct, interval, **options)
+    out = {**reg, "T_interval_from_pct": np.asarray(reg["T_interval_from_pct"]).tolist(),
+           "inputs": {"pct": str(pct_path), "interval_ct": str(interval_path), "pct_series_uid": pct_series_uid,
+                      "interval_series_uid": interval_series_uid},
+           "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in options.items()}}
+    if rescan_truth_json is not None:
+        out["residual_vs_truth"] = {"volume": transform_residual(reg["T_interval_from_pct"],
+                                                                 read_rescan_truth(rescan_truth_json),
+                                                                 roi_sample_points(pct))}
+    with atomic_file(out_json) as tmp:
+        Path(tmp).write_text(json.dumps(out, indent=2, default=float) + "\n", encoding="utf-8")
+    return out
+
+
+def read_ct_registration(path: str | os.PathLike) -> dict[str, Any]:
+    """The JSON :func:`register_ct_files` wrote, with ``T_interval_from_pct`` as a 4x4 array."""
+    try:
+        reg = json.loads(Path(path).read_text(encoding="utf-8"))
+        T = np.asarray(reg["T_interval_from_pct"], float)
+        if T.shape != (4, 4):
+            raise ValueError(f"T_interval_from_pct is {T.shape}, not 4x4")
+    except (OSError, ValueError, KeyError) as exc:
+        raise VictError(f"{path}: not an interval-CT registration ({exc}); rerun rule register_interval_ct") from exc
+    return {**reg, "T_interval_from_pct": T}
 
 
 def _box_mask(like: Any, roi_lps: np.ndarray) -> Any:

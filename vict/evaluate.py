@@ -220,12 +220,15 @@ def evaluate_files(
     distance_spacing: str = "exact",
     gt_series_uid: str | None = None,
     pct_series_uid: str | None = None,
+    ct_registration_json: str | os.PathLike | None = None,
     **ctreg_options: Any,
 ) -> dict[str, Any]:
     """Register the interval CT, evaluate one side, write ``metrics.json``; return what was written.
 
     ``gt_series_uid`` / ``pct_series_uid`` pick the series of the interval CT / pCT when their DICOM
-    folder holds several (the sheet's ``*_series`` columns in the study).
+    folder holds several (the sheet's ``*_series`` columns in the study). ``ct_registration_json``: the
+    interval CT's registration to the pCT as :func:`vict.ctreg.register_ct_files` wrote it (the study's
+    rule ``register_interval_ct``, one per interval for both sides); None registers here.
 
     Parameters
     ----------
@@ -263,6 +266,7 @@ def evaluate_files(
         distances are ``None`` (JSON null).
     """
     from vict.ctreg import (
+        read_ct_registration,
         read_rescan_truth,
         register_ct,
         resample_to,
@@ -281,7 +285,14 @@ def evaluate_files(
         raise VictError(f"{mrec_path} / {vict_path}: M_rec and the viCT must be on the pCT's grid; pass the "
                         "files that `vict update` wrote from this pCT")
 
-    if register:
+    if register and ct_registration_json is not None:
+        if pct is None:
+            raise VictError("a stored interval-CT registration maps the pCT; pass the pCT too")
+        reg = read_ct_registration(ct_registration_json)
+        T = reg.pop("T_interval_from_pct")
+        reg = {k: v for k, v in reg.items() if k not in ("inputs", "residual_vs_truth")}
+        reg["from"] = str(ct_registration_json)
+    elif register:
         reg = register_ct(fixed, gt_raw, **ctreg_options)
         T = reg["T_interval_from_pct"]
     else:

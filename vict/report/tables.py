@@ -70,7 +70,7 @@ _STAT_COLUMNS = ["n", "n_null", "mean", "sd"]
 _RECON_STEPS = ("frames", "sfm", "nerf", "fuse")
 _TOTAL = "total per video (frames + sfm + nerf + fuse)"
 _STAGES = {"simulate": "input", **dict.fromkeys([*_RECON_STEPS, _TOTAL], "reconstruction"), "update": "update",
-           "evaluate": "evaluation"}
+           "register_interval_ct": "evaluation", "evaluate": "evaluation"}
 # The paper's times: reconstruction under 10 min, CT update under 2 min (on two desktop GPUs).
 _PAPER_RUNTIME = {_TOTAL: "< 10 min (600 s)", "update": "< 2 min (120 s)"}
 
@@ -231,7 +231,7 @@ def runtime_table(benchmark_paths: Iterable[str | Path]) -> pd.DataFrame:
     jobs = pd.concat([jobs, recon.assign(step=_TOTAL)], ignore_index=True)
     out = jobs.groupby("step").agg(n_jobs=("s", "size"), median_s=("s", "median"), max_s=("s", "max"),
                                    max_rss_mb=("max_rss_mb", "max"))
-    order = ["simulate", *_RECON_STEPS, _TOTAL, "update", "evaluate"]
+    order = ["simulate", *_RECON_STEPS, _TOTAL, "update", "register_interval_ct", "evaluate"]
     order += sorted(set(out.index) - set(order))
     out = out.reindex([s for s in order if s in out.index]).reset_index()
     out.insert(0, "stage", out["step"].map(_STAGES).fillna("other"))
