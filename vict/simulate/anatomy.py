@@ -301,24 +301,21 @@ def _global_parts(an: Anatomy) -> list[Part]:
     ]
 
 
-def _side_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
-    S = sa.side
-    y_sf = sa.sph_y[0]
-    y_e0, y_e1 = sa.y_e
-    x_lp1 = float(sa.x_lp(y_e1))
-    zsb_e0 = float(an.z_sb(y_e0))
-    parts: list[Part] = []
+def _side_part(sa: SideAnatomy, name: str, lo, hi, fn) -> Part:
+    """A part of side ``sa`` named ``<side>_<name>``, its box as floats."""
+    return Part(f"{sa.side}_{name}", sa.side, tuple(map(float, lo)), tuple(map(float, hi)), fn)
 
-    def add(name, lo, hi, fn):
-        parts.append(Part(f"{S}_{name}", S, tuple(map(float, lo)), tuple(map(float, hi)), fn))
+
+def _nasal_cavity_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
+    """Vestibule, nasal airway (to the nasopharynx) and the nasal bone over its anterior roof."""
+    y_sf = sa.sph_y[0]
+    y_e0 = sa.y_e[0]
+    zsb_e0 = float(an.z_sb(y_e0))
 
     def vestibule(x, y, z, h):
         d2 = ellipse_sdf(x - sa.vest_c[0], z - sa.vest_c[1], *sa.vest_ab)
         d = intersect(d2, -8.0 - y, y - (an.y_pa + 1.5))
         return _cavity(d, h, 0.2)
-
-    add("vestibule", (sa.vest_c[0] - 5, -9, sa.vest_c[1] - 7), (sa.vest_c[0] + 5, an.y_pa + 2.5, sa.vest_c[1] + 7),
-        vestibule)
 
     def airway(x, y, z, h):
         ya = an.y_pa - 1.0
@@ -333,8 +330,6 @@ def _side_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
         )
         return _cavity(d, h, MUCOSA_NASAL)
 
-    add("nasal_airway", (-5, an.y_pa - 2, an.z_floor - 1), (sa.lw + 1, 78.5, zsb_e0 + 1), airway)
-
     def nasal_bone(x, y, z, h):
         # under-surface follows the anterior nasal roof; a 2 mm plate above it
         k = 0.9
@@ -342,20 +337,31 @@ def _side_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
         b = _plane_box(x, y, z, (-1.0, an.y_pa - 2.5, -99), (sa.lw + 1.0, y_e0 + 0.5, 99))
         return {"W": slab(u, 1.0, h) * ramp(b, h)}
 
-    add("nasal_bone", (-1.5, an.y_pa - 3, an.z_ceil_ant(an.y_pa - 3, sa) - 1), (sa.lw + 1.5, y_e0 + 1, zsb_e0 + 2),
-        nasal_bone)
+    return [
+        _side_part(sa, "vestibule", (sa.vest_c[0] - 5, -9, sa.vest_c[1] - 7),
+                   (sa.vest_c[0] + 5, an.y_pa + 2.5, sa.vest_c[1] + 7), vestibule),
+        _side_part(sa, "nasal_airway", (-5, an.y_pa - 2, an.z_floor - 1), (sa.lw + 1, 78.5, zsb_e0 + 1), airway),
+        _side_part(sa, "nasal_bone", (-1.5, an.y_pa - 3, an.z_ceil_ant(an.y_pa - 3, sa) - 1),
+                   (sa.lw + 1.5, y_e0 + 1, zsb_e0 + 2), nasal_bone),
+    ]
 
-    def turbinate_body(x, y, z, ab, c, y_range):
-        """A turbinate's elliptic cross-section (in x, z) extruded along y: (section sdf, |y| excess, body sdf)."""
-        d2 = ellipse_sdf(x - c[0], z - c[1], ab[0], ab[1])
-        yc, hl = (y_range[0] + y_range[1]) / 2, (y_range[1] - y_range[0]) / 2
-        dy = np.abs(y - yc) - hl
-        return d2, dy, extrude(d2, dy, 2.0)
+
+def _turbinate_body(x, y, z, ab, c, y_range):
+    """A turbinate's elliptic cross-section (in x, z) extruded along y: (section sdf, |y| excess, body sdf)."""
+    d2 = ellipse_sdf(x - c[0], z - c[1], ab[0], ab[1])
+    yc, hl = (y_range[0] + y_range[1]) / 2, (y_range[1] - y_range[0]) / 2
+    dy = np.abs(y - yc) - hl
+    return d2, dy, extrude(d2, dy, 2.0)
+
+
+def _turbinate_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
+    """Inferior turbinate (scroll on a stalk from the lateral wall) and middle turbinate (on its lamella)."""
+    zsb_e0 = float(an.z_sb(sa.y_e[0]))
 
     def turbinate_it(x, y, z, h):
         ax, az = sa.it_ab
         cx, cz = sa.it_c
-        d2, dy, body = turbinate_body(x, y, z, sa.it_ab, sa.it_c, sa.it_y)
+        d2, dy, body = _turbinate_body(x, y, z, sa.it_ab, sa.it_c, sa.it_y)
         z_st = cz + az - 1.2
         stalk_b = _plane_box(x, y, z, (cx, sa.it_y[0] + 2, -99), (sa.lw + 0.5, sa.it_y[1] - 2, 99))
         solid = np.maximum(ramp(body, h), slab(z - z_st, 0.9, h) * ramp(stalk_b, h))
@@ -365,21 +371,28 @@ def _side_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
         bone = np.maximum(ring, slab(z - z_st, 0.3, h) * ramp(stalk_b, h))
         return {"S": solid, "K": bone}
 
-    add("inferior_turbinate", (sa.it_c[0] - sa.it_ab[0] - 1, sa.it_y[0] - 1, sa.it_c[1] - sa.it_ab[1] - 1),
-        (sa.lw + 1.5, sa.it_y[1] + 1, sa.it_c[1] + sa.it_ab[1] + 1), turbinate_it)
-
     def turbinate_mt(x, y, z, h):
         ax, az = sa.mt_ab
         cx, cz = sa.mt_c
-        d2, dy, body = turbinate_body(x, y, z, sa.mt_ab, sa.mt_c, sa.mt_y)
+        d2, dy, body = _turbinate_body(x, y, z, sa.mt_ab, sa.mt_c, sa.mt_y)
         lam_b = intersect(dy, cz - z, z - (an.z_sb(y) - 1.2))
         solid = np.maximum(ramp(body, h), slab(x - cx, 0.9, h) * ramp(lam_b, h))
         ring = slab(ellipse_sdf(x - cx, z - cz, ax - 0.9, az - 0.9), 0.3, h) * ramp(extrude(d2, dy + 1.5, 1.0), h)
         lam = slab(x - cx, 0.3, h) * ramp(intersect(dy + 0.8, cz - z, z - (an.z_sb(y) - 1.0)), h)
         return {"S": solid, "K": np.maximum(ring, lam)}
 
-    add("middle_turbinate", (sa.mt_c[0] - sa.mt_ab[0] - 1, sa.mt_y[0] - 1, sa.mt_c[1] - sa.mt_ab[1] - 1),
-        (sa.mt_c[0] + sa.mt_ab[0] + 1, sa.mt_y[1] + 1, zsb_e0 + 1), turbinate_mt)
+    return [
+        _side_part(sa, "inferior_turbinate",
+                   (sa.it_c[0] - sa.it_ab[0] - 1, sa.it_y[0] - 1, sa.it_c[1] - sa.it_ab[1] - 1),
+                   (sa.lw + 1.5, sa.it_y[1] + 1, sa.it_c[1] + sa.it_ab[1] + 1), turbinate_it),
+        _side_part(sa, "middle_turbinate",
+                   (sa.mt_c[0] - sa.mt_ab[0] - 1, sa.mt_y[0] - 1, sa.mt_c[1] - sa.mt_ab[1] - 1),
+                   (sa.mt_c[0] + sa.mt_ab[0] + 1, sa.mt_y[1] + 1, zsb_e0 + 1), turbinate_mt),
+    ]
+
+
+def _maxillary_parts(sa: SideAnatomy) -> list[Part]:
+    """The maxillary drainage path and sinus: uncinate process, maxillary ostium, maxillary sinus."""
 
     def uncinate(x, y, z, h):
         k = 0.5
@@ -389,16 +402,10 @@ def _side_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
         inplane = ramp(plane, h)
         return {"S": slab(x - sa.unc_x, 0.6, h) * inplane, "K": slab(x - sa.unc_x, 0.22, h) * inplane}
 
-    add("uncinate", (sa.unc_x - 1.5, sa.unc_y0 - 1, sa.unc_z0 - 1),
-        (sa.unc_x + 1.5, sa.unc_y0 + 0.5 * (sa.z_ef - sa.unc_z0) + sa.unc_len + 1, sa.z_ef + 1.5), uncinate)
-
     def max_ostium(x, y, z, h):
         d = intersect(np.sqrt((y - sa.os_yz[0]) ** 2 + (z - sa.os_yz[1]) ** 2) - sa.os_r,
                       (sa.lw - 2.0) - x, x - (sa.lw + 2.5))
         return _cavity(d, h, MUCOSA_SINUS)
-
-    add("maxillary_ostium", (sa.lw - 3.0, sa.os_yz[0] - 3, sa.os_yz[1] - 3), (sa.lw + 3.5, sa.os_yz[0] + 3,
-                                                                               sa.os_yz[1] + 3), max_ostium)
 
     def maxillary(x, y, z, h):
         # coronal taper: wide under the orbit, narrowing toward the alveolar recess; the medial
@@ -412,7 +419,41 @@ def _side_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
 
     lo = tuple(c - a - WALL - 1 for c, a in zip(sa.max_c, sa.max_a))
     hi = tuple(c + a * (1.15 if k == 0 else 1.0) + WALL + 1 for k, (c, a) in enumerate(zip(sa.max_c, sa.max_a)))
-    add("maxillary_sinus", lo, hi, maxillary)
+    return [
+        _side_part(sa, "uncinate", (sa.unc_x - 1.5, sa.unc_y0 - 1, sa.unc_z0 - 1),
+                   (sa.unc_x + 1.5, sa.unc_y0 + 0.5 * (sa.z_ef - sa.unc_z0) + sa.unc_len + 1, sa.z_ef + 1.5),
+                   uncinate),
+        _side_part(sa, "maxillary_ostium", (sa.lw - 3.0, sa.os_yz[0] - 3, sa.os_yz[1] - 3),
+                   (sa.lw + 3.5, sa.os_yz[0] + 3, sa.os_yz[1] + 3), max_ostium),
+        _side_part(sa, "maxillary_sinus", lo, hi, maxillary),
+    ]
+
+
+def _voronoi_septum_u(x, y, z, yb, trees, seeds) -> np.ndarray:
+    """Distance to the bisector of the two nearest cell seeds, per ethmoid half (in front of / behind ``yb``)."""
+    vor_u = np.full(x.shape, 99.0, np.float32)
+    pts = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
+    for half, sel in enumerate((y.ravel() < yb.ravel(), y.ravel() >= yb.ravel())):
+        if not sel.any() or len(seeds[half]) < 2:
+            continue
+        _, idx = trees[half].query(pts[sel], k=2)
+        p1, p2 = seeds[half][idx[:, 0]], seeds[half][idx[:, 1]]
+        q = pts[sel]
+        n = p2 - p1
+        u = (np.sum((q - p2) ** 2, 1) - np.sum((q - p1) ** 2, 1)) / (2 * np.linalg.norm(n, axis=1))
+        vor_u.ravel()[sel] = u
+    return vor_u
+
+
+def _ethmoid_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
+    """The ethmoid labyrinth: its air region, then its bony lamellae (cell septa, basal lamella, bulla)."""
+    from scipy.spatial import cKDTree
+
+    y_e0, y_e1 = sa.y_e
+    x_lp1 = float(sa.x_lp(y_e1))
+    zsb_e0 = float(an.z_sb(y_e0))
+    trees = (cKDTree(sa.cells_ant), cKDTree(sa.cells_post))
+    seeds = (sa.cells_ant, sa.cells_post)
 
     def eth_box(x, y, z):
         return intersect(sa.xl_e0 - x, x - sa.x_lp(y), y_e0 - y, y - y_e1, sa.z_ef - z, z - an.z_sb(y))
@@ -420,36 +461,13 @@ def _side_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
     def ethmoid(x, y, z, h):
         return _cavity(eth_box(x, y, z), h, 0.25)
 
-    add("ethmoid_region", (sa.xl_e0 - 1, y_e0 - 1, sa.z_ef - 1), (x_lp1 + 1, y_e1 + 1, zsb_e0 + 1), ethmoid)
-
-    from scipy.spatial import cKDTree
-
-    trees = (cKDTree(sa.cells_ant), cKDTree(sa.cells_post))
-    seeds = (sa.cells_ant, sa.cells_post)
-
-    def bulla_d(x, y, z):
-        return _ellipsoid_sdf(x, y, z, sa.bulla_c, sa.bulla_ab)
-
     def ethmoid_lamellae(x, y, z, h):
         x, y, z = np.broadcast_arrays(x, y, z)
         box = eth_box(x, y, z)
-        db = bulla_d(x, y, z)
+        db = _ellipsoid_sdf(x, y, z, sa.bulla_c, sa.bulla_ab)
         not_bulla = ramp(-db, h)  # outside the bulla
-        w = sa.septa_w
-        # Voronoi septa: distance to the bisector of the two nearest seeds, per ethmoid half
         yb = sa.y_bl(z)
-        vor_u = np.full(x.shape, 99.0, np.float32)
-        pts = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
-        for half, sel in enumerate((y.ravel() < yb.ravel(), y.ravel() >= yb.ravel())):
-            if not sel.any() or len(seeds[half]) < 2:
-                continue
-            _, idx = trees[half].query(pts[sel], k=2)
-            p1, p2 = seeds[half][idx[:, 0]], seeds[half][idx[:, 1]]
-            q = pts[sel]
-            n = p2 - p1
-            u = (np.sum((q - p2) ** 2, 1) - np.sum((q - p1) ** 2, 1)) / (2 * np.linalg.norm(n, axis=1))
-            vor_u.ravel()[sel] = u
-        septa = slab(vor_u, w, h) * not_bulla
+        septa = slab(_voronoi_septum_u(x, y, z, yb, trees, seeds), sa.septa_w, h) * not_bulla
         floor = slab(z - sa.z_ef, 0.25, h) * not_bulla
         medial = slab(x - sa.xl_e0, 0.25, h) * ramp(intersect(y_e0 - y, y - y_e1, sa.z_ef - 0.3 - z,
                                                                  z - an.z_sb(y) - 0.3), h)
@@ -463,8 +481,20 @@ def _side_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
         bulla_soft = slab(db, 0.7, h) * ramp(z - sa.z_ef, h) * ramp(x - sa.x_lp(y) + 0.3, h)
         return {"S": np.maximum(bone, bulla_soft), "K": bone}
 
-    add("ethmoid_lamellae", (sa.xl_e0 - 1, y_e0 - 1, sa.z_ef - sa.bulla_ab[2] - 1),
-        (x_lp1 + 1, y_e1 + 1, zsb_e0 + 1), ethmoid_lamellae)
+    return [
+        _side_part(sa, "ethmoid_region", (sa.xl_e0 - 1, y_e0 - 1, sa.z_ef - 1), (x_lp1 + 1, y_e1 + 1, zsb_e0 + 1),
+                   ethmoid),
+        _side_part(sa, "ethmoid_lamellae", (sa.xl_e0 - 1, y_e0 - 1, sa.z_ef - sa.bulla_ab[2] - 1),
+                   (x_lp1 + 1, y_e1 + 1, zsb_e0 + 1), ethmoid_lamellae),
+    ]
+
+
+def _protected_wall_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
+    """The walls a surgeon keeps (lamina papyracea, skull base roof and cribriform plate), with their margin."""
+    y_sf = sa.sph_y[0]
+    y_e0, y_e1 = sa.y_e
+    x_lp1 = float(sa.x_lp(y_e1))
+    zsb_e0 = float(an.z_sb(y_e0))
 
     def lamina(x, y, z, h):
         u = x - (sa.x_lp(y) + sa.lp_t / 2)
@@ -473,8 +503,6 @@ def _side_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
         grow = safety_margin_mm(h)
         q = ramp(intersect(np.abs(u) - sa.lp_t / 2, b) - grow, h)
         return {"W": occ, "P": occ, "Q": q}
-
-    add("lamina_papyracea", (sa.x_lp0 - 3, y_e0 - 3, sa.z_ef - 3), (x_lp1 + 3, y_e1 + 3.5, zsb_e0 + 3), lamina)
 
     def skull_base(x, y, z, h):
         zsb = an.z_sb(y)
@@ -488,8 +516,17 @@ def _side_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
         occ = np.maximum(roof, crib)
         return {"W": occ, "P": occ, "Q": q}
 
-    add("skull_base", (-1.5, y_e0 - 4, float(an.z_sb(y_sf)) - 4), (x_lp1 + 6, y_sf + 3, zsb_e0 + 4), skull_base)
+    return [
+        _side_part(sa, "lamina_papyracea", (sa.x_lp0 - 3, y_e0 - 3, sa.z_ef - 3), (x_lp1 + 3, y_e1 + 3.5, zsb_e0 + 3),
+                   lamina),
+        _side_part(sa, "skull_base", (-1.5, y_e0 - 4, float(an.z_sb(y_sf)) - 4), (x_lp1 + 6, y_sf + 3, zsb_e0 + 4),
+                   skull_base),
+    ]
 
+
+def _orbit_part(an: Anatomy, sa: SideAnatomy) -> Part:
+    """The orbit: fat lateral to the lamina above the maxillary roof, the medial rectus in it, grown margin."""
+    y_e0, y_e1 = sa.y_e
     z_of = sa.max_c[2] + sa.max_a[2] + WALL
 
     def orbit(x, y, z, h):
@@ -498,23 +535,41 @@ def _side_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
                      np.abs(y - (y_e0 + y_e1) / 2 - 3) - (y_e1 - y_e0) / 2, 2.0)
         return {"F": ramp(d, h), "M": ramp(mr, h), "Q": ramp(d - safety_margin_mm(h), h)}
 
-    add("orbit", (sa.x_lp0 - 1, y_e0 - 9, z_of - 1), (45, y_e1 + 7, an.z_sb0 + 6), orbit)
+    return _side_part(sa, "orbit", (sa.x_lp0 - 1, y_e0 - 9, z_of - 1), (45, y_e1 + 7, an.z_sb0 + 6), orbit)
+
+
+def _sphenoid_parts(sa: SideAnatomy) -> list[Part]:
+    """The sphenoid sinus and its ostium in the sphenoid face."""
+    y_sf = sa.sph_y[0]
 
     def sphenoid(x, y, z, h):
         d = box_sdf(x, y, z, (sa.sph_xl0, y_sf, sa.sph_z[0]), (15.5, sa.sph_y[1], sa.sph_z[1]), 3.0)
         return _cavity(d, h, MUCOSA_SINUS, WALL)
-
-    add("sphenoid_sinus", (sa.sph_xl0 - 3, y_sf - 3, sa.sph_z[0] - 3), (18.5, sa.sph_y[1] + 3, sa.sph_z[1] + 3),
-        sphenoid)
 
     def sph_ostium(x, y, z, h):
         d = intersect(np.sqrt((x - sa.sph_os[0]) ** 2 + (z - sa.sph_os[1]) ** 2) - sa.sph_os_r,
                       (y_sf - 3.5) - y, y - (y_sf + 2.5))
         return _cavity(d, h, MUCOSA_SINUS)
 
-    add("sphenoid_ostium", (sa.sph_os[0] - 3, y_sf - 4.5, sa.sph_os[1] - 3), (sa.sph_os[0] + 3, y_sf + 3.5,
-                                                                              sa.sph_os[1] + 3), sph_ostium)
-    return parts
+    return [
+        _side_part(sa, "sphenoid_sinus", (sa.sph_xl0 - 3, y_sf - 3, sa.sph_z[0] - 3),
+                   (18.5, sa.sph_y[1] + 3, sa.sph_z[1] + 3), sphenoid),
+        _side_part(sa, "sphenoid_ostium", (sa.sph_os[0] - 3, y_sf - 4.5, sa.sph_os[1] - 3),
+                   (sa.sph_os[0] + 3, y_sf + 3.5, sa.sph_os[1] + 3), sph_ostium),
+    ]
+
+
+def _side_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
+    """The parts of one side, in compositing order (later parts overwrite earlier ones in the phantom)."""
+    return [
+        *_nasal_cavity_parts(an, sa),
+        *_turbinate_parts(an, sa),
+        *_maxillary_parts(sa),
+        *_ethmoid_parts(an, sa),
+        *_protected_wall_parts(an, sa),
+        _orbit_part(an, sa),
+        *_sphenoid_parts(sa),
+    ]
 
 
 def _ellipsoid_sdf(x, y, z, c, ab):
