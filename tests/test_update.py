@@ -4,7 +4,6 @@ occlusion, both sides, direction matrices, and the file-level update that never 
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -12,12 +11,7 @@ import pytest
 
 from vict.errors import VictError
 from vict.update import structuring_element, update_ct_files, update_volume
-
-REPO = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("bench_update", REPO / "bench" / "bench_update.py")
-bench_update = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(bench_update)
-reference_update_volume = bench_update.reference_update_volume
+from vict.update_reference import reference_update_volume
 
 SHAPE = (40, 64, 60)  # z, y, x
 SPACING = (0.55, 0.6, 0.8)  # x, y, z mm
@@ -382,8 +376,9 @@ def test_update_ct_files_writes_derived_series_and_never_the_pct(tmp_path, fmt):
 
 
 def test_update_ct_files_refuses_bad_inputs(tmp_path):
-    from vict.io import CT, Markups, write_ct_dicom, write_fcsv, write_stl
     import trimesh
+
+    from vict.io import CT, Markups, write_ct_dicom, write_fcsv, write_stl
 
     hu = np.zeros((6, 8, 8), np.int16)
     pct = write_ct_dicom(CT(hu=hu, spacing=(1, 1, 1), origin=(0, 0, 0)), tmp_path / "pct")

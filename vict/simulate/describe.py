@@ -26,10 +26,10 @@ def _bbox(side: str, lo, hi) -> list[list[float]]:
 
 def _region(ph: Phantom, name: str) -> np.ndarray:
     """Cavity-region occupancy (channel C) of the part called ``name`` on the pCT grid."""
-    from vict.simulate.phantom import _evaluate
+    from vict.simulate.voxelize import evaluate_parts
 
     parts = [p for p in anatomy_parts(ph.params) if p.name == name]
-    return _evaluate(parts, ph.origin_lps, ph.spacing_mm, ph.shape_zyx, None, ("C",))["C"]
+    return evaluate_parts(parts, ph.origin_lps, ph.spacing_mm, ph.shape_zyx, None, ("C",))["C"]
 
 
 def ethmoid_cell_diameters(ph: Phantom, side: str) -> np.ndarray:
