@@ -30,7 +30,7 @@ import json
 import logging
 import os
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -38,8 +38,8 @@ from typing import Any
 import numpy as np
 
 from vict.errors import VictError
-from vict.geometry import backproject, camera_centres
 from vict.fsutil import atomic_dir
+from vict.geometry import backproject, camera_centres
 
 __all__ = ["FuseConfig", "fuse_depth", "camera_origin"]
 
@@ -203,18 +203,84 @@ def fuse_depth(depth_npz: str | os.PathLike, cameras_json: str | os.PathLike, ou
     VictError
         Unreadable inputs, no frame in both files, no valid depth, an empty mesh.
     """
-    import open3d as o3d
-    import trimesh
-    from scipy.spatial import cKDTree
-
-    from vict.io import Markups, write_fcsv, write_stl
-
     t_start = time.perf_counter()
     cfg = FuseConfig.from_options({**asdict(config or FuseConfig()), **options})
-    voxel_size, voxels_across, sdf_trunc_voxels = cfg.voxel_size, cfg.voxels_across, cfg.sdf_trunc_voxels
-    depth_max, min_observations, block_count = cfg.depth_max, cfg.min_observations, cfg.block_count
-    min_component_fraction, keep_components, device = cfg.min_component_fraction, cfg.keep_components, cfg.device
     depth_path, cam_path = Path(depth_npz), Path(cameras_json)
+    inp = _load_inputs(depth_path, cam_path, cfg.depth_max)
+    d_max = float(cfg.depth_max) if cfg.depth_max is not None else float(inp.depth.max()) * 1.01
+    voxel_size = cfg.voxel_size
+    if voxel_size is None:
+        voxel_size = _auto_voxel_size(inp.depth, inp.ok, inp.K, inp.fused_poses, cfg.voxels_across)
+    if not voxel_size > 0:
+        raise VictError(f"voxel_size must be positive, got {voxel_size}")
+
+    block_count = cfg.block_count
+    if block_count is None:
+        block_count = _needed_block_count(inp, voxel_size, d_max, cfg)
+    w, h = inp.size
+    log.info("fusing %d depth maps %dx%d, voxel %.4g %s, %d blocks (%.0f MB)", len(inp.fused_poses), w, h,
+             voxel_size, inp.units, block_count, block_count * _BLOCK_RESOLUTION**3 * 8 / 1e6)
+    grid = _tsdf_grid(voxel_size, block_count, cfg.device)
+    t0 = time.perf_counter()
+    _integrate(grid, inp, d_max, cfg)
+    t_integrate = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    vertices, faces = _extract_mesh(grid, cfg.min_observations)
+    t_extract = time.perf_counter() - t0
+    if vertices is None or faces is None or len(faces) == 0:
+        raise VictError(f"{depth_path}: fusion produced an empty mesh (voxel {voxel_size:.4g} {inp.units}); the "
+                        "depth maps and poses may disagree: check the cameras, or lower min_observations")
+
+    t0 = time.perf_counter()
+    mesh, sizes, keep = _largest_components(vertices, faces, cfg.min_component_fraction, cfg.keep_components)
+    toward = _wind_toward_cameras(mesh, inp.fused_poses)
+    t_clean = time.perf_counter() - t0
+
+    markups, origin = _camera_markups(inp.poses)
+    report = {
+        "depth": str(depth_path), "cameras": str(cam_path), "units": inp.units, "config": asdict(cfg),
+        "note": f"recon.stl and cameras.fcsv are in the cameras' frame and units ({inp.units}), not LPS mm, "
+                "until registration maps them",
+        "frames_fused": len(inp.fused_poses), "depth_maps": inp.n_maps, "cameras_total": len(inp.poses),
+        "depth_size": [w, h], "valid_depth_fraction": round(float(inp.ok.mean()), 4),
+        "voxel_size": float(voxel_size), "sdf_trunc": float(voxel_size * cfg.sdf_trunc_voxels),
+        "depth_max": d_max, "min_observations": int(cfg.min_observations), "block_count": int(block_count),
+        "blocks_used": int(grid.hashmap().size()), "vertices": int(len(mesh.vertices)),
+        "faces": int(len(mesh.faces)), "components_found": int(len(sizes)),
+        "components_kept": int(len(keep)), "faces_in_dropped_components": int(sizes.sum() - sizes[keep].sum()),
+        "normals_toward_cameras": round(float(toward.mean()), 4),
+        "origin": origin,
+    }
+    _write_outputs(out_dir, mesh, markups, report, t_start,
+                   {"integrate": t_integrate, "extract": t_extract, "clean": t_clean})
+    log.info("fused %d maps: %d vertices, %d faces, %d of %d components kept", len(inp.fused_poses),
+             len(mesh.vertices), len(mesh.faces), len(keep), len(sizes))
+    return report
+
+
+@dataclass(frozen=True)
+class _FuseInputs:
+    """The depth maps to fuse and their cameras, checked and matched by frame name."""
+
+    K: np.ndarray
+    """Intrinsics at the depth maps' size."""
+    poses: dict[str, np.ndarray]
+    """Every camera of cameras.json: name -> cam_from_world."""
+    units: str
+    n_maps: int
+    """Depth maps in depth.npz, fused or not."""
+    fused_poses: list[np.ndarray]
+    depth: np.ndarray
+    """The fused maps [N, H, W], float32, 0 where invalid (Open3D skips zero depth)."""
+    ok: np.ndarray
+    """Valid depth [N, H, W]."""
+    size: tuple[int, int]
+    """Depth map width, height."""
+
+
+def _load_inputs(depth_path: Path, cam_path: Path, depth_max: float | None) -> _FuseInputs:
+    """Read both files, keep the maps that have a camera, scale K to the maps' size, mask invalid depth."""
     for p in (depth_path, cam_path):
         if not p.is_file():
             raise VictError(f"{p}: no such file; run the previous stage first")
@@ -242,45 +308,55 @@ def fuse_depth(depth_npz: str | os.PathLike, cameras_json: str | os.PathLike, ou
     if not ok.any():
         raise VictError(f"{depth_path}: no valid depth (all {len(use)} fused maps are NaN, <= 0 or masked); "
                         "check the NeRF / stereo stage")
-    fused_names = [names[k] for k in use]
-    fused_poses = [poses[n] for n in fused_names]
+    fused_poses = [poses[names[k]] for k in use]
     depth = np.where(ok, depth, 0.0).astype(np.float32)  # Open3D skips zero depth
-    d_max = float(depth_max) if depth_max is not None else float(depth.max()) * 1.01
-    if voxel_size is None:
-        voxel_size = _auto_voxel_size(depth, ok, K, fused_poses, voxels_across)
-    if not voxel_size > 0:
-        raise VictError(f"voxel_size must be positive, got {voxel_size}")
+    return _FuseInputs(K=K, poses=poses, units=units, n_maps=len(names), fused_poses=fused_poses, depth=depth,
+                       ok=ok, size=(w, h))
+
+
+def _tsdf_grid(voxel_size: float, capacity: int, device: str) -> Any:
+    """An empty voxel-block grid holding a TSDF value and a weight per voxel."""
+    import open3d as o3d
+
+    return o3d.t.geometry.VoxelBlockGrid(
+        attr_names=("tsdf", "weight"), attr_dtypes=(o3d.core.float32, o3d.core.float32),
+        attr_channels=((1), (1)), voxel_size=float(voxel_size), block_resolution=_BLOCK_RESOLUTION,
+        block_count=int(capacity), device=o3d.core.Device(device))
+
+
+def _frames(inp: _FuseInputs, device: str) -> Iterator[tuple[Any, Any]]:
+    """(depth image on ``device``, cam_from_world tensor) of each fused map."""
+    import open3d as o3d
 
     dev = o3d.core.Device(device)
-    K_t = o3d.core.Tensor(K, o3d.core.float64)
+    for d, T in zip(inp.depth, inp.fused_poses):
+        yield o3d.t.geometry.Image(o3d.core.Tensor(d).to(dev)), o3d.core.Tensor(T, o3d.core.float64)
 
-    def frames():
-        for d, T in zip(depth, fused_poses):
-            yield o3d.t.geometry.Image(o3d.core.Tensor(d).to(dev)), o3d.core.Tensor(T, o3d.core.float64)
 
-    def make_grid(capacity: int):
-        return o3d.t.geometry.VoxelBlockGrid(
-            attr_names=("tsdf", "weight"), attr_dtypes=(o3d.core.float32, o3d.core.float32),
-            attr_channels=((1), (1)), voxel_size=float(voxel_size), block_resolution=_BLOCK_RESOLUTION,
-            block_count=int(capacity), device=dev)
+def _needed_block_count(inp: _FuseInputs, voxel_size: float, d_max: float, cfg: FuseConfig) -> int:
+    """Capacity of the hash map: the blocks the depth maps touch, plus a margin."""
+    import open3d as o3d
 
-    if block_count is None:
-        probe = make_grid(1024)
-        coords = [probe.compute_unique_block_coordinates(img, K_t, T, 1.0, d_max, sdf_trunc_voxels).cpu().numpy()
-                  for img, T in frames()]
-        n_blocks = len(np.unique(np.concatenate(coords, axis=0), axis=0))
-        block_count = int(n_blocks * 1.2) + 256
-        del probe
-    log.info("fusing %d depth maps %dx%d, voxel %.4g %s, %d blocks (%.0f MB)", len(use), w, h, voxel_size,
-             units, block_count, block_count * _BLOCK_RESOLUTION**3 * 8 / 1e6)
-    grid = make_grid(block_count)
-    t0 = time.perf_counter()
-    for img, T in frames():
-        blocks = grid.compute_unique_block_coordinates(img, K_t, T, 1.0, d_max, sdf_trunc_voxels)
-        grid.integrate(blocks, img, K_t, T, 1.0, d_max, sdf_trunc_voxels)
-    t_integrate = time.perf_counter() - t0
+    K_t = o3d.core.Tensor(inp.K, o3d.core.float64)
+    probe = _tsdf_grid(voxel_size, 1024, cfg.device)
+    coords = [probe.compute_unique_block_coordinates(img, K_t, T, 1.0, d_max, cfg.sdf_trunc_voxels).cpu().numpy()
+              for img, T in _frames(inp, cfg.device)]
+    n_blocks = len(np.unique(np.concatenate(coords, axis=0), axis=0))
+    return int(n_blocks * 1.2) + 256
 
-    t0 = time.perf_counter()
+
+def _integrate(grid: Any, inp: _FuseInputs, d_max: float, cfg: FuseConfig) -> None:
+    """Integrate every fused depth map into ``grid``'s TSDF (Curless and Levoy's weighted running average)."""
+    import open3d as o3d
+
+    K_t = o3d.core.Tensor(inp.K, o3d.core.float64)
+    for img, T in _frames(inp, cfg.device):
+        blocks = grid.compute_unique_block_coordinates(img, K_t, T, 1.0, d_max, cfg.sdf_trunc_voxels)
+        grid.integrate(blocks, img, K_t, T, 1.0, d_max, cfg.sdf_trunc_voxels)
+
+
+def _extract_mesh(grid: Any, min_observations: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(vertices, faces) of the TSDF's zero level set by marching cubes; (None, None) when it has none."""
     vertices = faces = None
     try:
         # Each map adds 1 to a voxel's weight and Open3D keeps weights above the threshold
@@ -291,12 +367,15 @@ def fuse_depth(depth_npz: str | os.PathLike, cameras_json: str | os.PathLike, ou
             faces = tmesh.triangle.indices.cpu().numpy().astype(np.int64)
     except RuntimeError as exc:  # open3d 0.20 raises on zero triangles instead of returning an empty mesh
         log.debug("extract_triangle_mesh: %s", exc)
-    t_extract = time.perf_counter() - t0
-    if vertices is None or faces is None or len(faces) == 0:
-        raise VictError(f"{depth_path}: fusion produced an empty mesh (voxel {voxel_size:.4g} {units}); the depth "
-                        "maps and poses may disagree: check the cameras, or lower min_observations")
+    return vertices, faces
 
-    t0 = time.perf_counter()
+
+def _largest_components(vertices: np.ndarray, faces: np.ndarray, min_component_fraction: float,
+                        keep_components: int | None) -> tuple[Any, np.ndarray, np.ndarray]:
+    """The cleaned mesh (duplicates merged, degenerate and duplicate faces removed) reduced to its largest
+    components: (mesh, faces per component found, labels of the components kept)."""
+    import trimesh
+
     mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=True)
     mesh.update_faces(mesh.nondegenerate_faces())
     mesh.update_faces(mesh.unique_faces())
@@ -309,41 +388,45 @@ def fuse_depth(depth_npz: str | os.PathLike, cameras_json: str | os.PathLike, ou
         keep = order[:1]
     mesh.update_faces(np.isin(labels, keep))
     mesh.remove_unreferenced_vertices()
-    all_centres = camera_centres(np.stack(list(poses.values())))
-    # Wind faces so that normals point into air: towards the nearest fused camera.
+    return mesh, sizes, keep
+
+
+def _wind_toward_cameras(mesh: Any, fused_poses: list[np.ndarray]) -> np.ndarray:
+    """Wind faces so that normals point into air, towards the nearest fused camera (in place); per face,
+    whether its normal then faces that camera."""
+    from scipy.spatial import cKDTree
+
     fused_centres = camera_centres(np.stack(fused_poses))
     _, nearest = cKDTree(fused_centres).query(mesh.triangles_center)
     toward = np.einsum("ij,ij->i", mesh.face_normals, fused_centres[nearest] - mesh.triangles_center) > 0
     if toward.mean() < 0.5:
         mesh.invert()
         toward = ~toward
-    t_clean = time.perf_counter() - t0
+    return toward
 
+
+def _camera_markups(poses: dict[str, np.ndarray]) -> tuple[Any, dict[str, Any]]:
+    """cameras.fcsv's points (every camera centre, then the origin o_c) and the report's ``origin``."""
+    from vict.io import Markups
+
+    all_centres = camera_centres(np.stack(list(poses.values())))
     cam_names = list(poses)
     o_idx = camera_origin(all_centres)
-    report = {
-        "depth": str(depth_path), "cameras": str(cam_path), "units": units, "config": asdict(cfg),
-        "note": f"recon.stl and cameras.fcsv are in the cameras' frame and units ({units}), not LPS mm, "
-                "until registration maps them",
-        "frames_fused": len(use), "depth_maps": len(names), "cameras_total": len(poses),
-        "depth_size": [w, h], "valid_depth_fraction": round(float(ok.mean()), 4),
-        "voxel_size": float(voxel_size), "sdf_trunc": float(voxel_size * sdf_trunc_voxels),
-        "depth_max": d_max, "min_observations": int(min_observations), "block_count": int(block_count),
-        "blocks_used": int(grid.hashmap().size()), "vertices": int(len(mesh.vertices)),
-        "faces": int(len(mesh.faces)), "components_found": int(len(sizes)),
-        "components_kept": int(len(keep)), "faces_in_dropped_components": int(sizes.sum() - sizes[keep].sum()),
-        "normals_toward_cameras": round(float(toward.mean()), 4),
-        "origin": {"frame": cam_names[o_idx], "point": all_centres[o_idx].tolist(),
-                   "rule": "camera centre nearest the centroid of all camera centres"},
-    }
     markups = Markups(labels=[*cam_names, "origin"], points_lps=np.vstack([all_centres, all_centres[o_idx]]),
                       descriptions=[""] * len(cam_names) + [f"camera origin o_c (centre of {cam_names[o_idx]})"])
+    origin = {"frame": cam_names[o_idx], "point": all_centres[o_idx].tolist(),
+              "rule": "camera centre nearest the centroid of all camera centres"}
+    return markups, origin
+
+
+def _write_outputs(out_dir: str | os.PathLike, mesh: Any, markups: Any, report: dict, t_start: float,
+                   timings: dict[str, float]) -> None:
+    """recon.stl, cameras.fcsv and fuse_report.json (with the timings, total included), atomically."""
+    from vict.io import write_fcsv, write_stl
+
     with atomic_dir(out_dir) as tmp:
         write_stl(mesh, tmp / "recon.stl")
         write_fcsv(markups, tmp / "cameras.fcsv")
-        report["timing_s"] = {"integrate": round(t_integrate, 3), "extract": round(t_extract, 3),
-                              "clean": round(t_clean, 3), "total": round(time.perf_counter() - t_start, 3)}
+        report["timing_s"] = {**{k: round(v, 3) for k, v in timings.items()},
+                              "total": round(time.perf_counter() - t_start, 3)}
         (tmp / "fuse_report.json").write_text(json.dumps(report, indent=2))
-    log.info("fused %d maps: %d vertices, %d faces, %d of %d components kept", len(use), len(mesh.vertices),
-             len(mesh.faces), len(keep), len(sizes))
-    return report
