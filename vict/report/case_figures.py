@@ -24,6 +24,7 @@ import json
 import logging
 import os
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -240,6 +241,192 @@ def _read_T(metrics_jsons: Mapping[str, PathLike]) -> tuple[np.ndarray | None, d
     return None, records
 
 
+def _save(plt, fig, out: PathLike, dpi: int) -> None:
+    with atomic_file(out) as tmp:
+        fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)
+
+
+def _read_comparison_volumes(pct: PathLike, vict: PathLike, interval_ct: PathLike, removed: PathLike,
+                             side_mrecs: Mapping[str, PathLike], T_interval_from_pct: np.ndarray | None,
+                             truth_dir: PathLike | None, pct_series_uid: str | None,
+                             gt_series_uid: str | None) -> dict[str, CT]:
+    """The comparison's volumes on the pCT grid, axis-aligned: ``pct``, ``vict``, ``gt`` (the interval CT
+    resampled through ``T_interval_from_pct``, registered here if None), ``valid`` (where ``gt`` was
+    measured), ``removed``, ``mrec_<side>`` and, with ``truth_dir``, ``protected``."""
+    from vict.ctreg import register_ct, resample_to
+    from vict.io import read_ct, read_image
+
+    pct_ct = read_ct(pct, series_uid=pct_series_uid)
+    vict_ct = read_ct(vict)
+    gt_raw = read_ct(interval_ct, series_uid=gt_series_uid)
+    if T_interval_from_pct is None:
+        log.info("no metrics with the interval CT's registration: registering %s to the pCT", interval_ct)
+        T_interval_from_pct = register_ct(pct_ct, gt_raw)["T_interval_from_pct"]
+    gt_ct = resample_to(gt_raw, pct_ct, np.asarray(T_interval_from_pct, float))
+    ones = CT(hu=np.ones(gt_raw.hu.shape, np.uint8), spacing=gt_raw.spacing, origin=gt_raw.origin,
+              direction=gt_raw.direction)
+    valid = resample_to(ones, pct_ct, T_interval_from_pct, default_hu=0, interpolation="nearest").hu > 0
+    removed_ct = read_image(removed)
+    mrecs = {side: read_image(p) for side, p in side_mrecs.items()}
+    grids = [("viCT", vict_ct), ("removed mask", removed_ct), *((f"M_rec {s}", m) for s, m in mrecs.items())]
+    for name, other in grids:
+        if other.hu.shape != pct_ct.hu.shape or not np.allclose(other.origin, pct_ct.origin, atol=1e-3):
+            raise VictError(f"{other.source}: the {name} is not on the pCT's grid {pct_ct.hu.shape}; give the "
+                            "files that `vict update` wrote from this pCT")
+
+    vols = {"pct": pct_ct, "vict": vict_ct, "gt": gt_ct, "valid": pct_ct.with_values(valid),
+            "removed": removed_ct, **{f"mrec_{s}": m for s, m in mrecs.items()}}
+    if truth_dir is not None:
+        from vict.simulate.specimen import read_protected
+
+        vols["protected"] = pct_ct.with_values(read_protected(truth_dir, like=pct_ct))
+    return {k: axis_aligned(v) for k, v in vols.items()}
+
+
+@dataclass(frozen=True)
+class _Comparison:
+    """The masks the comparison figure draws ([z, y, x] on the axis-aligned pCT grid) and its crop."""
+
+    grid: _Grid
+    box: tuple[slice, slice, slice]
+    """The views' crop: the union of the sides' ROIs plus the pad."""
+    removed: np.ndarray
+    truth_change: np.ndarray
+    """Interval CT air where the pCT has tissue."""
+    roi: np.ndarray
+    side_roi: dict[str, np.ndarray]
+    false_air: np.ndarray
+    missed: np.ndarray
+    protected: np.ndarray | None
+    protected_air: np.ndarray | None
+    """Protected structures that the viCT made air (pCT tissue), anywhere in the grid."""
+
+
+def _comparison_masks(vols: Mapping[str, CT], sides: Sequence[str], *, tau_hu: float, roi_margin_mm: float,
+                      pad_mm: float) -> _Comparison:
+    """Each side's evaluation ROI (:func:`vict.evaluate.roi_mask` of its ``M_rec``, where the interval CT was
+    measured), the removed voxels and the viCT's disagreement with the interval CT."""
+    from vict.evaluate import roi_mask
+
+    grid = _Grid(vols["pct"])
+    spacing_zyx = tuple(float(v) for v in vols["pct"].spacing[::-1])
+    gt_air = vols["gt"].hu <= tau_hu
+    vict_air = vols["vict"].hu <= tau_hu
+
+    roi = np.zeros(grid.shape, bool)
+    side_roi, boxes = {}, []
+    for side in sides:
+        m = vols[f"mrec_{side}"].hu != 0
+        sub, box = roi_mask(m, spacing_zyx, roi_margin_mm)
+        full = np.zeros(grid.shape, bool)
+        full[box] = sub
+        side_roi[side] = full & vols["valid"].hu.astype(bool)
+        roi |= side_roi[side]
+        boxes.append(_bbox(full))
+    box = _union_box(*boxes) or tuple(slice(0, n) for n in grid.shape)
+    false_air, missed = disagreement(vict_air, gt_air, roi)
+    protected = vols["protected"].hu > 0 if "protected" in vols else None
+    return _Comparison(
+        grid=grid, box=grid.grow(box, pad_mm), removed=vols["removed"].hu != 0,
+        truth_change=gt_air & (vols["pct"].hu > tau_hu), roi=roi, side_roi=side_roi, false_air=false_air,
+        missed=missed, protected=protected,
+        protected_air=None if protected is None else protected & vict_air & (vols["pct"].hu > tau_hu))
+
+
+def _comparison_rows(cmp: _Comparison, vols: Mapping[str, CT], sides: Sequence[str]
+                     ) -> tuple[list[tuple[str, int, str]], tuple[int, int, int], dict[str, int]]:
+    """The slices: ``[(view, index, label)]`` (axial, coronal, one sagittal per side), ``index_zyx`` of the
+    axial / coronal slices and each side's sagittal ``x`` index."""
+    grid = cmp.grid
+    k, j, i_mid = slice_index(cmp.removed, fallback=cmp.truth_change & cmp.roi)
+    rows = [("axial", k, f"axial, z = {grid.mm(2, k):.1f} mm"),
+            ("coronal", j, f"coronal, y = {grid.mm(1, j):.1f} mm")]
+    sag = {}
+    for side in sides:
+        i = slice_index(cmp.removed & (vols[f"mrec_{side}"].hu != 0),
+                        fallback=cmp.truth_change & cmp.side_roi[side])[2]
+        sag[side] = i
+        rows.append(("sagittal", i, f"sagittal {side}, x = {grid.mm(0, i):.1f} mm"))
+    return rows, (k, j, i_mid), sag
+
+
+def _draw_vict_overlays(ax, cmp: _Comparison, view: str, at: int, shape: tuple[int, int],
+                        extent: Sequence[float]) -> None:
+    """Removed, false air, missed (and protected false air) filled; protected structures and ROI outlined."""
+    grid, box = cmp.grid, cmp.box
+    layers = [(grid.view(cmp.removed, view, at, box)[0], REMOVED_RGBA),
+              (grid.view(cmp.false_air, view, at, box)[0], FALSE_AIR_RGBA),
+              (grid.view(cmp.missed, view, at, box)[0], MISSED_RGBA)]
+    if cmp.protected_air is not None:
+        layers.append((grid.view(cmp.protected_air, view, at, box)[0], PROTECTED_AIR_RGBA))
+    ax.imshow(_rgba(shape, layers), extent=extent, interpolation="nearest")
+    if cmp.protected is not None:
+        _contour(ax, grid.view(cmp.protected, view, at, box)[0], extent, colors=PROTECTED_COLOUR,
+                 linewidths=0.9, linestyles="dotted")
+    _contour(ax, grid.view(cmp.roi, view, at, box)[0], extent, colors=ROI_COLOUR, linewidths=0.8,
+             linestyles="dashed")
+
+
+def _draw_comparison_panels(plt, cmp: _Comparison, vols: Mapping[str, CT], rows: Sequence[tuple[str, int, str]],
+                            window: Sequence[float]):
+    """One row per slice, columns pCT, viCT with its overlays, interval CT; returns the figure."""
+    grid, box = cmp.grid, cmp.box
+    vmin, vmax = _window(window)
+    columns = [("pct", "pCT"), ("vict", "viCT + update and errors"), ("gt", "interval CT (registered to pCT)")]
+    # Row heights follow each view's height / width in mm, so no row is mostly margin.
+    aspects = []
+    for view, at, _ in rows:
+        ext = grid.view(cmp.removed, view, at, box)[1]
+        aspects.append(float(np.clip(abs(ext[3] - ext[2]) / abs(ext[1] - ext[0]), 0.3, 1.6)))
+    panel_w = 3.6
+    fig, axes = plt.subplots(len(rows), 3, figsize=(3 * panel_w + 1.7, panel_w * sum(aspects) + 1.0 * len(rows) + 1.6),
+                             squeeze=False, gridspec_kw={"height_ratios": aspects})
+    for r, (view, at, label) in enumerate(rows):
+        for c, (key, title) in enumerate(columns):
+            ax = axes[r, c]
+            img, extent = grid.view(vols[key].hu, view, at, box)
+            ax.imshow(img, cmap="gray", vmin=vmin, vmax=vmax, extent=extent, interpolation="nearest")
+            if key == "vict":
+                _draw_vict_overlays(ax, cmp, view, at, img.shape, extent)
+            ax.set_title(f"{title}\n{label}", fontsize=9)
+            _decorate(ax, view, extent)
+            if c == 0:
+                _scale_bar(ax, extent)
+    return fig
+
+
+def _comparison_legend(fig, cmp: _Comparison, roi_margin_mm: float) -> None:
+    """The overlays' colours with their volumes (mL) at the bottom of the figure."""
+    from matplotlib.patches import Patch
+
+    mm3 = float(np.prod(cmp.grid.spacing))
+    legend = [Patch(color=REMOVED_RGBA, label=f"removed by the update ({cmp.removed.sum() * mm3 / 1000:.2f} mL)"),
+              Patch(color=FALSE_AIR_RGBA, label=f"false air: viCT air, interval CT tissue "
+                                                f"({cmp.false_air.sum() * mm3 / 1000:.2f} mL in ROI)"),
+              Patch(color=MISSED_RGBA, label=f"missed: viCT tissue, interval CT air "
+                                             f"({cmp.missed.sum() * mm3 / 1000:.2f} mL in ROI)"),
+              Patch(facecolor="none", edgecolor=ROI_COLOUR, linestyle="--",
+                    label=f"evaluation ROI (M_rec + {roi_margin_mm:g} mm)")]
+    if cmp.protected_air is not None:
+        legend += [Patch(color=PROTECTED_AIR_RGBA, label=f"false air on protected structures: viCT air on kept "
+                                                         f"pCT tissue ({cmp.protected_air.sum() * mm3 / 1000:.3f} mL)"),
+                   Patch(facecolor="none", edgecolor=PROTECTED_COLOUR, linestyle=":", linewidth=1.2,
+                         label="protected: lamina papyracea, skull base, orbit (truth)")]
+    fig.legend(handles=legend, loc="lower center", ncol=2, fontsize=9, frameon=False)
+
+
+def _comparison_title(fig, records: Mapping[str, dict], specimen: str, interval: str,
+                      window: Sequence[float]) -> None:
+    """Case, window and, from the metrics, each side's DSC of the viCT and the static pCT."""
+    scores = "; ".join(
+        f"{s}: DSC viCT {rec['viCT']['dsc']:.3f}, static pCT {rec['static_pCT']['dsc']:.3f}"
+        for s, rec in records.items() if "viCT" in rec and "static_pCT" in rec)
+    level, width = (float(v) for v in window)
+    fig.suptitle(f"{specimen} {interval}: pCT, viCT and interval CT (window L {level:g} / W {width:g} HU; "
+                 f"patient left on the image right)" + (f"\n{scores}" if scores else ""), fontsize=11)
+
+
 def comparison_figure(
     pct: PathLike,
     vict: PathLike,
@@ -304,134 +491,28 @@ def comparison_figure(
         ``removed_voxels``, ``false_air_voxels``, ``missed_voxels`` (whole ROI, not only the slices) and,
         with ``truth_dir``, ``protected_false_air_voxels`` (whole grid).
     """
-    from vict.ctreg import register_ct, resample_to
-    from vict.evaluate import roi_mask
-    from vict.io import read_ct, read_image
-
     if not side_mrecs:
         raise VictError("comparison_figure: give at least one side's M_rec (mrec_sides/mrec_<side>.nrrd)")
     records: dict[str, dict] = {}
     if T_interval_from_pct is None and metrics_jsons:
         T_interval_from_pct, records = _read_T(metrics_jsons)
-    pct_ct = read_ct(pct, series_uid=pct_series_uid)
-    vict_ct = read_ct(vict)
-    gt_raw = read_ct(interval_ct, series_uid=gt_series_uid)
-    if T_interval_from_pct is None:
-        log.info("no metrics with the interval CT's registration: registering %s to the pCT", interval_ct)
-        T_interval_from_pct = register_ct(pct_ct, gt_raw)["T_interval_from_pct"]
-    gt_ct = resample_to(gt_raw, pct_ct, np.asarray(T_interval_from_pct, float))
-    ones = CT(hu=np.ones(gt_raw.hu.shape, np.uint8), spacing=gt_raw.spacing, origin=gt_raw.origin,
-              direction=gt_raw.direction)
-    valid = resample_to(ones, pct_ct, T_interval_from_pct, default_hu=0, interpolation="nearest").hu > 0
-    removed_ct = read_image(removed)
-    mrecs = {side: read_image(p) for side, p in side_mrecs.items()}
-    grids = [("viCT", vict_ct), ("removed mask", removed_ct), *((f"M_rec {s}", m) for s, m in mrecs.items())]
-    for name, other in grids:
-        if other.hu.shape != pct_ct.hu.shape or not np.allclose(other.origin, pct_ct.origin, atol=1e-3):
-            raise VictError(f"{other.source}: the {name} is not on the pCT's grid {pct_ct.hu.shape}; give the "
-                            "files that `vict update` wrote from this pCT")
-
-    vols = {"pct": pct_ct, "vict": vict_ct, "gt": gt_ct, "valid": pct_ct.with_values(valid),
-            "removed": removed_ct, **{f"mrec_{s}": m for s, m in mrecs.items()}}
-    if truth_dir is not None:
-        from vict.simulate.specimen import read_protected
-
-        vols["protected"] = pct_ct.with_values(read_protected(truth_dir, like=pct_ct))
-    vols = {k: axis_aligned(v) for k, v in vols.items()}
-    grid = _Grid(vols["pct"])
-    spacing_zyx = tuple(float(v) for v in vols["pct"].spacing[::-1])
-    removed_m = vols["removed"].hu != 0
-    gt_air = vols["gt"].hu <= tau_hu
-    vict_air = vols["vict"].hu <= tau_hu
-    truth_change = gt_air & (vols["pct"].hu > tau_hu)
-
-    roi = np.zeros(grid.shape, bool)
-    side_roi, boxes = {}, []
-    for side in mrecs:
-        m = vols[f"mrec_{side}"].hu != 0
-        sub, box = roi_mask(m, spacing_zyx, roi_margin_mm)
-        full = np.zeros(grid.shape, bool)
-        full[box] = sub
-        side_roi[side] = full & vols["valid"].hu.astype(bool)
-        roi |= side_roi[side]
-        boxes.append(_bbox(full))
-    box = _union_box(*boxes) or tuple(slice(0, n) for n in grid.shape)
-    box = grid.grow(box, pad_mm)
-    false_air, missed = disagreement(vict_air, gt_air, roi)
-    protected = vols["protected"].hu > 0 if "protected" in vols else None
-    protected_air = None if protected is None else protected & vict_air & (vols["pct"].hu > tau_hu)
-
-    k, j, i_mid = slice_index(removed_m, fallback=truth_change & roi)
-    rows = [("axial", k, f"axial, z = {grid.mm(2, k):.1f} mm"),
-            ("coronal", j, f"coronal, y = {grid.mm(1, j):.1f} mm")]
-    sag = {}
-    for side in mrecs:
-        i = slice_index(removed_m & (vols[f"mrec_{side}"].hu != 0), fallback=truth_change & side_roi[side])[2]
-        sag[side] = i
-        rows.append(("sagittal", i, f"sagittal {side}, x = {grid.mm(0, i):.1f} mm"))
+    vols = _read_comparison_volumes(pct, vict, interval_ct, removed, side_mrecs, T_interval_from_pct, truth_dir,
+                                    pct_series_uid, gt_series_uid)
+    sides = list(side_mrecs)
+    cmp = _comparison_masks(vols, sides, tau_hu=tau_hu, roi_margin_mm=roi_margin_mm, pad_mm=pad_mm)
+    rows, index_zyx, sag = _comparison_rows(cmp, vols, sides)
 
     plt = _plt()
-    from matplotlib.patches import Patch
-
-    vmin, vmax = _window(window)
-    columns = [("pct", "pCT"), ("vict", "viCT + update and errors"), ("gt", "interval CT (registered to pCT)")]
-    # Row heights follow each view's height / width in mm, so no row is mostly margin.
-    aspects = []
-    for view, at, _ in rows:
-        ext = grid.view(removed_m, view, at, box)[1]
-        aspects.append(float(np.clip(abs(ext[3] - ext[2]) / abs(ext[1] - ext[0]), 0.3, 1.6)))
-    panel_w = 3.6
-    fig, axes = plt.subplots(len(rows), 3, figsize=(3 * panel_w + 1.7, panel_w * sum(aspects) + 1.0 * len(rows) + 1.6),
-                             squeeze=False, gridspec_kw={"height_ratios": aspects})
-    for r, (view, at, label) in enumerate(rows):
-        for c, (key, title) in enumerate(columns):
-            ax = axes[r, c]
-            img, extent = grid.view(vols[key].hu, view, at, box)
-            ax.imshow(img, cmap="gray", vmin=vmin, vmax=vmax, extent=extent, interpolation="nearest")
-            if key == "vict":
-                layers = [(grid.view(removed_m, view, at, box)[0], REMOVED_RGBA),
-                          (grid.view(false_air, view, at, box)[0], FALSE_AIR_RGBA),
-                          (grid.view(missed, view, at, box)[0], MISSED_RGBA)]
-                if protected_air is not None:
-                    layers.append((grid.view(protected_air, view, at, box)[0], PROTECTED_AIR_RGBA))
-                ax.imshow(_rgba(img.shape, layers), extent=extent, interpolation="nearest")
-                if protected is not None:
-                    _contour(ax, grid.view(protected, view, at, box)[0], extent, colors=PROTECTED_COLOUR,
-                             linewidths=0.9, linestyles="dotted")
-                _contour(ax, grid.view(roi, view, at, box)[0], extent, colors=ROI_COLOUR, linewidths=0.8,
-                         linestyles="dashed")
-            ax.set_title(f"{title}\n{label}", fontsize=9)
-            _decorate(ax, view, extent)
-            if c == 0:
-                _scale_bar(ax, extent)
-    mm3 = float(np.prod(grid.spacing))
-    legend = [Patch(color=REMOVED_RGBA, label=f"removed by the update ({removed_m.sum() * mm3 / 1000:.2f} mL)"),
-              Patch(color=FALSE_AIR_RGBA, label=f"false air: viCT air, interval CT tissue "
-                                                f"({false_air.sum() * mm3 / 1000:.2f} mL in ROI)"),
-              Patch(color=MISSED_RGBA, label=f"missed: viCT tissue, interval CT air "
-                                             f"({missed.sum() * mm3 / 1000:.2f} mL in ROI)"),
-              Patch(facecolor="none", edgecolor=ROI_COLOUR, linestyle="--",
-                    label=f"evaluation ROI (M_rec + {roi_margin_mm:g} mm)")]
-    if protected_air is not None:
-        legend += [Patch(color=PROTECTED_AIR_RGBA, label=f"false air on protected structures: viCT air on kept "
-                                                         f"pCT tissue ({protected_air.sum() * mm3 / 1000:.3f} mL)"),
-                   Patch(facecolor="none", edgecolor=PROTECTED_COLOUR, linestyle=":", linewidth=1.2,
-                         label="protected: lamina papyracea, skull base, orbit (truth)")]
-    fig.legend(handles=legend, loc="lower center", ncol=2, fontsize=9, frameon=False)
-    scores = "; ".join(
-        f"{s}: DSC viCT {rec['viCT']['dsc']:.3f}, static pCT {rec['static_pCT']['dsc']:.3f}"
-        for s, rec in records.items() if "viCT" in rec and "static_pCT" in rec)
-    level, width = (float(v) for v in window)
-    fig.suptitle(f"{specimen} {interval}: pCT, viCT and interval CT (window L {level:g} / W {width:g} HU; "
-                 f"patient left on the image right)" + (f"\n{scores}" if scores else ""), fontsize=11)
+    fig = _draw_comparison_panels(plt, cmp, vols, rows, window)
+    _comparison_legend(fig, cmp, roi_margin_mm)
+    _comparison_title(fig, records, specimen, interval, window)
     fig.tight_layout(rect=(0, 0.045, 1, 0.965))
-    with atomic_file(out) as tmp:
-        fig.savefig(tmp, dpi=dpi)
-    plt.close(fig)
-    result = {"path": str(out), "index_zyx": (k, j, i_mid), "sagittal_x": sag,
-              "removed_voxels": int(removed_m.sum()), "false_air_voxels": int(false_air.sum()),
-              "missed_voxels": int(missed.sum()),
-              **({"protected_false_air_voxels": int(protected_air.sum())} if protected_air is not None else {})}
+    _save(plt, fig, out, dpi)
+    result = {"path": str(out), "index_zyx": index_zyx, "sagittal_x": sag,
+              "removed_voxels": int(cmp.removed.sum()), "false_air_voxels": int(cmp.false_air.sum()),
+              "missed_voxels": int(cmp.missed.sum()),
+              **({"protected_false_air_voxels": int(cmp.protected_air.sum())}
+                 if cmp.protected_air is not None else {})}
     log.info("%s %s comparison figure: %s", specimen, interval, result)
     return result
 
