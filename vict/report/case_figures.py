@@ -545,6 +545,149 @@ def _in_plane_rays(starts: np.ndarray, ends: np.ndarray, z_mm: float, tol_mm: fl
     return out
 
 
+def _read_update_volumes(source: PathLike, removed: PathLike, mrec: PathLike, source_series_uid: str | None
+                         ) -> tuple[CT, np.ndarray, np.ndarray]:
+    """The volume the update carved, axis-aligned, and its removed and ``M_rec`` masks (checked on its grid)."""
+    from vict.io import read_ct, read_image
+
+    src = read_ct(source, series_uid=source_series_uid)
+    rem_ct, mrec_ct = read_image(removed), read_image(mrec)
+    for name, other in (("removed mask", rem_ct), ("M_rec", mrec_ct)):
+        if other.hu.shape != src.hu.shape or not np.allclose(other.origin, src.origin, atol=1e-3):
+            raise VictError(f"{other.source}: the {name} is not on the grid of {source}; give the files of "
+                            "one `vict update` run")
+    src, rem_ct, mrec_ct = (axis_aligned(c) for c in (src, rem_ct, mrec_ct))
+    return src, rem_ct.hu != 0, mrec_ct.hu != 0
+
+
+def _side_rays(folder: Path, z_mm: float, *, mode: str, opts: Mapping[str, Any], plane_tol_mm: float,
+               near_mm: float, max_starts: int, rays_per_start: int) -> dict[str, Any]:
+    """One side's register folder in the plane ``z = z_mm``: ``section`` (the registered surface cut by it),
+    ``centres`` of the cameras and the ``near`` ones, the ``origin`` (or None) and the update's ``rays`` in
+    the plane (:func:`_in_plane_rays`)."""
+    import trimesh
+
+    from vict.io import read_fcsv, read_stl
+    from vict.update import _camera_poses, _depth_segments
+
+    mesh = read_stl(folder / "registered.stl")
+    cams = read_fcsv(folder / "registered_cameras.fcsv")
+    is_origin = np.array([lab == "origin" for lab in cams.labels])
+    centres = cams.points_lps[~is_origin]
+    origin = cams.points_lps[is_origin][0] if is_origin.any() else None
+    section = trimesh.intersections.mesh_plane(mesh, plane_normal=[0, 0, 1], plane_origin=[0, 0, z_mm])
+    if mode == "occlusion":
+        # The update's own ray casting (same cameras, pixel grid and depth filter).
+        starts, ends, _ = _depth_segments(
+            np.asarray(mesh.vertices, float), np.asarray(mesh.faces),
+            _camera_poses(folder / "registered_cameras.json"), max_cameras=int(opts["occlusion_max_cameras"]),
+            pixels=tuple(int(n) for n in opts["occlusion_pixels"]),
+            depth_filter=int(opts["occlusion_depth_filter"]))
+    else:
+        if origin is None:
+            raise VictError(f"{folder / 'registered_cameras.fcsv'}: no point labelled 'origin' for the "
+                            "paper mode's rays")
+        ends = np.asarray(mesh.vertices, float)
+        starts = np.broadcast_to(origin, ends.shape)
+    rays = _in_plane_rays(starts, ends, z_mm, plane_tol_mm, max_starts=1 if mode == "paper" else max_starts,
+                          per_start=rays_per_start * (max_starts if mode == "paper" else 1))
+    near = np.abs(centres[:, 2] - z_mm) <= near_mm
+    return {"section": section, "centres": centres, "near": near, "origin": origin, "rays": rays}
+
+
+def _rays_crop(grid: _Grid, k: int, mrec_m: np.ndarray, sides: Mapping[str, dict[str, Any]], pad_mm: float
+               ) -> tuple[slice, slice, slice]:
+    """Crop of slice ``k``: M_rec's box in this slice and the sections and near cameras, plus the margin."""
+    xy_pts = []
+    for s in sides.values():
+        xy_pts += [s["section"].reshape(-1, 3)[:, :2], s["centres"][s["near"], :2]]
+    pts = np.concatenate([p for p in xy_pts if len(p)] or [np.zeros((0, 2))])
+    mrec_box = _bbox(mrec_m[k:k + 1]) or _bbox(mrec_m)
+    ys = [grid.mm(1, mrec_box[1].start), grid.mm(1, mrec_box[1].stop - 1)] if mrec_box else []
+    xs = [grid.mm(0, mrec_box[2].start), grid.mm(0, mrec_box[2].stop - 1)] if mrec_box else []
+    xs += pts[:, 0].tolist()
+    ys += pts[:, 1].tolist()
+    if not xs:
+        return (slice(k, k + 1), slice(0, grid.shape[1]), slice(0, grid.shape[2]))
+    box = (slice(k, k + 1), slice(grid.index(1, min(ys)), grid.index(1, max(ys)) + 1),
+           slice(grid.index(0, min(xs)), grid.index(0, max(xs)) + 1))
+    return (slice(k, k + 1), *grid.grow(box, pad_mm)[1:])
+
+
+def _draw_update_slice(plt, grid: _Grid, src: CT, mrec_m: np.ndarray, removed_m: np.ndarray, k: int,
+                       box: tuple[slice, slice, slice], window: Sequence[float]):
+    """The axial slice ``k`` in ``box`` with M_rec and the removed voxels over it: ``(fig, ax, extent)``."""
+    vmin, vmax = _window(window)
+    img, extent = grid.view(src.hu, "axial", k, box)
+    w_mm, h_mm = abs(extent[1] - extent[0]), abs(extent[2] - extent[3])
+    fig_w = 11.0
+    fig, ax = plt.subplots(figsize=(fig_w, min(max(fig_w * h_mm / w_mm, 5.0), 14.0) + 1.2))
+    ax.imshow(img, cmap="gray", vmin=vmin, vmax=vmax, extent=extent, interpolation="nearest")
+    overlay = _rgba(img.shape, [(grid.view(mrec_m, "axial", k, box)[0], MREC_RGBA),
+                                (grid.view(removed_m, "axial", k, box)[0], REMOVED_RGBA)])
+    ax.imshow(overlay, extent=extent, interpolation="nearest")
+    return fig, ax, extent
+
+
+def _draw_side_rays(ax, side: str, s: Mapping[str, Any], z_mm: float, near_mm: float
+                    ) -> tuple[list, dict[str, int]]:
+    """One side's section, in-plane rays, camera path and origin; its legend handles and counts."""
+    from matplotlib.collections import LineCollection
+    from matplotlib.lines import Line2D
+
+    colour = SIDE_COLOURS.get(side, "white")
+    if len(s["section"]):
+        ax.add_collection(LineCollection(s["section"][:, :, :2], colors=colour, linewidths=1.2))
+    segs = [np.stack([start[:2], e[:2]]) for start, ends in s["rays"] for e in ends]
+    if segs:
+        ax.add_collection(LineCollection(segs, colors="gold", linewidths=0.7, alpha=0.9))
+    c = s["centres"]
+    ax.plot(c[:, 0], c[:, 1], "-", color=colour, lw=0.6, alpha=0.35)
+    ax.plot(c[s["near"], 0], c[s["near"], 1], "o", ms=4, mfc=colour, mec="white", mew=0.5)
+    for start, _ in s["rays"]:
+        ax.plot(start[0], start[1], "o", ms=6, mfc="gold", mec="black", mew=0.6)
+    if s["origin"] is not None:
+        o = s["origin"]
+        ax.plot(o[0], o[1], "*", ms=14, mfc=colour, mec="white", mew=0.8)
+        ax.annotate(f"origin {side} ({o[2] - z_mm:+.1f} mm off the plane)", (o[0], o[1]), xytext=(6, 6),
+                    textcoords="offset points", color="white", fontsize=8)
+    handles = [Line2D([], [], color=colour, lw=1.2, label=f"{side}: registered surface in this plane"),
+               Line2D([], [], ls="", marker="o", ms=5, mfc=colour, mec="white",
+                      label=f"{side}: camera centres within {near_mm:g} mm ({int(s['near'].sum())}; "
+                            "line: whole path, projected)")]
+    return handles, {"cameras_near": int(s["near"].sum()), "rays_drawn": len(segs)}
+
+
+def _update_axes_title(ax, extent: Sequence[float], *, specimen: str, interval: str, mode: str, z_mm: float,
+                       source_label: str, window: Sequence[float]) -> None:
+    """Limits, LPS labels and letters, scale bar and the title (case, mode, slice, window)."""
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
+    _decorate(ax, "axial", extent)
+    _scale_bar(ax, extent)
+    level, width = (float(v) for v in window)
+    ax.set_title(f"{specimen} {interval}: ray-based update ({mode} mode) on the axial slice z = {z_mm:.1f} mm\n"
+                 f"under: {source_label}; window L {level:g} / W {width:g} HU; patient left on the image right",
+                 fontsize=10)
+
+
+def _update_legend(ax, side_handles: Sequence, mode: str, plane_tol_mm: float) -> None:
+    """The overlays, each side's handles, the rays and the origin, under the axes."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    ray_text = ("pixel rays of the update's cameras (gold dots) to the first surface hit"
+                if mode == "occlusion" else "rays from the origin o_c to mesh vertices")
+    handles = [Patch(color=MREC_RGBA, label="M_rec (reconstructed cavity)"),
+               Patch(color=REMOVED_RGBA, label="removed: tissue set to air"),
+               *side_handles,
+               Line2D([], [], color="gold", lw=1, label=f"{ray_text}, within {plane_tol_mm:g} mm of the plane"),
+               Line2D([], [], ls="", marker="*", ms=10, mfc="white", mec="black",
+                      label="camera origin o_c (its distance from the plane, + superior)")]
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=8,
+              frameon=False)
+
+
 def update_rays_figure(
     source: PathLike,
     removed: PathLike,
@@ -594,130 +737,32 @@ def update_rays_figure(
         ``path``, ``index_zyx`` of the slice, and per side the number of ``cameras_near`` the plane and
         of ``rays_drawn``.
     """
-    import trimesh
-
-    from vict.io import read_ct, read_fcsv, read_image, read_stl
-    from vict.update import _camera_poses, _depth_segments
-
     opts = {**_update_defaults(), **dict(update_options or {})}
     mode = mode or opts["mode"]
     if mode not in ("paper", "occlusion"):
         raise ValueError(f"update_rays_figure: mode must be 'paper' or 'occlusion', got {mode!r}")
     if not registered:
         raise VictError("update_rays_figure: give at least one side's register folder")
-    src = read_ct(source, series_uid=source_series_uid)
-    rem_ct, mrec_ct = read_image(removed), read_image(mrec)
-    for name, other in (("removed mask", rem_ct), ("M_rec", mrec_ct)):
-        if other.hu.shape != src.hu.shape or not np.allclose(other.origin, src.origin, atol=1e-3):
-            raise VictError(f"{other.source}: the {name} is not on the grid of {source}; give the files of "
-                            "one `vict update` run")
-    src, rem_ct, mrec_ct = (axis_aligned(c) for c in (src, rem_ct, mrec_ct))
+    src, removed_m, mrec_m = _read_update_volumes(source, removed, mrec, source_series_uid)
     grid = _Grid(src)
-    removed_m, mrec_m = rem_ct.hu != 0, mrec_ct.hu != 0
     k = slice_index(removed_m, fallback=mrec_m)[0]
     z_mm = grid.mm(2, k)
-
-    sides: dict[str, dict[str, Any]] = {}
-    xy_pts = []
-    for side, folder in registered.items():
-        folder = Path(folder)
-        mesh = read_stl(folder / "registered.stl")
-        cams = read_fcsv(folder / "registered_cameras.fcsv")
-        is_origin = np.array([lab == "origin" for lab in cams.labels])
-        centres = cams.points_lps[~is_origin]
-        origin = cams.points_lps[is_origin][0] if is_origin.any() else None
-        section = trimesh.intersections.mesh_plane(mesh, plane_normal=[0, 0, 1], plane_origin=[0, 0, z_mm])
-        if mode == "occlusion":
-            # The update's own ray casting (same cameras, pixel grid and depth filter).
-            starts, ends, _ = _depth_segments(
-                np.asarray(mesh.vertices, float), np.asarray(mesh.faces),
-                _camera_poses(folder / "registered_cameras.json"), max_cameras=int(opts["occlusion_max_cameras"]),
-                pixels=tuple(int(n) for n in opts["occlusion_pixels"]),
-                depth_filter=int(opts["occlusion_depth_filter"]))
-        else:
-            if origin is None:
-                raise VictError(f"{folder / 'registered_cameras.fcsv'}: no point labelled 'origin' for the "
-                                "paper mode's rays")
-            ends = np.asarray(mesh.vertices, float)
-            starts = np.broadcast_to(origin, ends.shape)
-        rays = _in_plane_rays(starts, ends, z_mm, plane_tol_mm, max_starts=1 if mode == "paper" else max_starts,
-                              per_start=rays_per_start * (max_starts if mode == "paper" else 1))
-        near = np.abs(centres[:, 2] - z_mm) <= near_mm
-        sides[side] = {"section": section, "centres": centres, "near": near, "origin": origin, "rays": rays}
-        xy_pts += [section.reshape(-1, 3)[:, :2], centres[near, :2]]
-
-    # Crop: M_rec's box in this slice and everything drawn in it, plus the margin.
-    pts = np.concatenate([p for p in xy_pts if len(p)] or [np.zeros((0, 2))])
-    mrec_box = _bbox(mrec_m[k:k + 1]) or _bbox(mrec_m)
-    ys = [grid.mm(1, mrec_box[1].start), grid.mm(1, mrec_box[1].stop - 1)] if mrec_box else []
-    xs = [grid.mm(0, mrec_box[2].start), grid.mm(0, mrec_box[2].stop - 1)] if mrec_box else []
-    xs += pts[:, 0].tolist()
-    ys += pts[:, 1].tolist()
-    if xs:
-        box = (slice(k, k + 1), slice(grid.index(1, min(ys)), grid.index(1, max(ys)) + 1),
-               slice(grid.index(0, min(xs)), grid.index(0, max(xs)) + 1))
-        box = (slice(k, k + 1), *grid.grow(box, pad_mm)[1:])
-    else:
-        box = (slice(k, k + 1), slice(0, grid.shape[1]), slice(0, grid.shape[2]))
+    sides = {side: _side_rays(Path(folder), z_mm, mode=mode, opts=opts, plane_tol_mm=plane_tol_mm, near_mm=near_mm,
+                              max_starts=max_starts, rays_per_start=rays_per_start)
+             for side, folder in registered.items()}
+    box = _rays_crop(grid, k, mrec_m, sides, pad_mm)
 
     plt = _plt()
-    from matplotlib.collections import LineCollection
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
-
-    vmin, vmax = _window(window)
-    img, extent = grid.view(src.hu, "axial", k, box)
-    w_mm, h_mm = abs(extent[1] - extent[0]), abs(extent[2] - extent[3])
-    fig_w = 11.0
-    fig, ax = plt.subplots(figsize=(fig_w, min(max(fig_w * h_mm / w_mm, 5.0), 14.0) + 1.2))
-    ax.imshow(img, cmap="gray", vmin=vmin, vmax=vmax, extent=extent, interpolation="nearest")
-    overlay = _rgba(img.shape, [(grid.view(mrec_m, "axial", k, box)[0], MREC_RGBA),
-                                (grid.view(removed_m, "axial", k, box)[0], REMOVED_RGBA)])
-    ax.imshow(overlay, extent=extent, interpolation="nearest")
-    handles = [Patch(color=MREC_RGBA, label="M_rec (reconstructed cavity)"),
-               Patch(color=REMOVED_RGBA, label="removed: tissue set to air")]
-    counts = {}
+    fig, ax, extent = _draw_update_slice(plt, grid, src, mrec_m, removed_m, k, box, window)
+    side_handles, counts = [], {}
     for side, s in sides.items():
-        colour = SIDE_COLOURS.get(side, "white")
-        if len(s["section"]):
-            ax.add_collection(LineCollection(s["section"][:, :, :2], colors=colour, linewidths=1.2))
-        segs = [np.stack([start[:2], e[:2]]) for start, ends in s["rays"] for e in ends]
-        if segs:
-            ax.add_collection(LineCollection(segs, colors="gold", linewidths=0.7, alpha=0.9))
-        c = s["centres"]
-        ax.plot(c[:, 0], c[:, 1], "-", color=colour, lw=0.6, alpha=0.35)
-        ax.plot(c[s["near"], 0], c[s["near"], 1], "o", ms=4, mfc=colour, mec="white", mew=0.5)
-        for start, _ in s["rays"]:
-            ax.plot(start[0], start[1], "o", ms=6, mfc="gold", mec="black", mew=0.6)
-        if s["origin"] is not None:
-            o = s["origin"]
-            ax.plot(o[0], o[1], "*", ms=14, mfc=colour, mec="white", mew=0.8)
-            ax.annotate(f"origin {side} ({o[2] - z_mm:+.1f} mm off the plane)", (o[0], o[1]), xytext=(6, 6),
-                        textcoords="offset points", color="white", fontsize=8)
-        handles += [Line2D([], [], color=colour, lw=1.2, label=f"{side}: registered surface in this plane"),
-                    Line2D([], [], ls="", marker="o", ms=5, mfc=colour, mec="white",
-                           label=f"{side}: camera centres within {near_mm:g} mm ({int(s['near'].sum())}; "
-                                 "line: whole path, projected)")]
-        counts[side] = {"cameras_near": int(s["near"].sum()), "rays_drawn": len(segs)}
-    ray_text = ("pixel rays of the update's cameras (gold dots) to the first surface hit"
-                if mode == "occlusion" else "rays from the origin o_c to mesh vertices")
-    handles += [Line2D([], [], color="gold", lw=1, label=f"{ray_text}, within {plane_tol_mm:g} mm of the plane"),
-                Line2D([], [], ls="", marker="*", ms=10, mfc="white", mec="black",
-                       label="camera origin o_c (its distance from the plane, + superior)")]
-    ax.set_xlim(extent[0], extent[1])
-    ax.set_ylim(extent[2], extent[3])
-    _decorate(ax, "axial", extent)
-    _scale_bar(ax, extent)
-    level, width = (float(v) for v in window)
-    ax.set_title(f"{specimen} {interval}: ray-based update ({mode} mode) on the axial slice z = {z_mm:.1f} mm\n"
-                 f"under: {source_label}; window L {level:g} / W {width:g} HU; patient left on the image right",
-                 fontsize=10)
-    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=8,
-              frameon=False)
+        handles, counts[side] = _draw_side_rays(ax, side, s, z_mm, near_mm)
+        side_handles += handles
+    _update_axes_title(ax, extent, specimen=specimen, interval=interval, mode=mode, z_mm=z_mm,
+                       source_label=source_label, window=window)
+    _update_legend(ax, side_handles, mode, plane_tol_mm)
     fig.tight_layout()
-    with atomic_file(out) as tmp:
-        fig.savefig(tmp, dpi=dpi)
-    plt.close(fig)
+    _save(plt, fig, out, dpi)
     result = {"path": str(out), "index_zyx": (k, *slice_index(removed_m, fallback=mrec_m)[1:]), "sides": counts}
     log.info("%s %s update figure: %s", specimen, interval, result)
     return result
