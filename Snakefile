@@ -12,9 +12,8 @@ configfile: "config/config.yaml"
 
 
 # Scripts import the vict library from this checkout, also in conda envs and on cluster nodes.
-os.environ["PYTHONPATH"] = os.pathsep.join(
-    p for p in (workflow.basedir, os.environ.get("PYTHONPATH")) if p
-)
+# (Set, not read: so no `envvars:` assertion; os.environ.update keeps snakemake --lint from taking it for one.)
+os.environ.update(PYTHONPATH=os.pathsep.join(p for p in (workflow.basedir, os.environ.get("PYTHONPATH")) if p))
 
 
 include: "rules/common.smk"
@@ -29,10 +28,10 @@ include: "rules/provenance.smk"
 
 
 rule all:
+    default_target: True
     input:
         all_targets(),
         qc_targets(),
         STUDY_TARGETS,
         case_figure_targets(),
         f"{RESULTS}/provenance.json",
-    default_target: True

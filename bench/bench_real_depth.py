@@ -104,8 +104,8 @@ def draw_surface(stl: Path, png: Path, title: str) -> None:
 
 
 def main() -> None:
-    from vict.io.published_sfm import read_published_sfm
     from vict.geometry import camera_centres, similarity_align
+    from vict.io.published_sfm import read_published_sfm
     from vict.qc import depth_against_points, visible_points
     from vict.recon.fuse import fuse_depth
     from vict.recon.nerf_stage import run_nerf_stage

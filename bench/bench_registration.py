@@ -22,9 +22,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 sys.path.insert(0, str(Path(__file__).parents[1]))
 
-from common import row, timer, write  # noqa: E402
-
 import json  # noqa: E402
+
+from common import row, timer, write  # noqa: E402
 
 from vict.geometry import camera_centres, similarity_align  # noqa: E402
 from vict.io import read_ct, read_fcsv  # noqa: E402

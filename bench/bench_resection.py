@@ -62,7 +62,6 @@ def case_metrics(metrics_json: Path, results: Path) -> dict:
     from vict.ctreg import resample_to
     from vict.evaluate import evaluate_case
     from vict.io import CT, read_ct, read_image
-    from vict.metrics import resection_metrics
     from vict.simulate.specimen import read_protected
 
     t0 = time.perf_counter()

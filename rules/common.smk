@@ -172,3 +172,51 @@ def all_targets():
         # metrics where an interval CT exists to compare with; else the viCT itself
         targets.append(f"{RESULTS}/metrics/{s}/{i}_{side}.json" if has_ct else f"{RESULTS}/update/{s}/{i}/vict")
     return targets
+
+
+# Targets of rule all beyond the metrics (rules/qc.smk, rules/case_figures.smk) and per-case inputs of the
+# summary (rules/aggregate.smk).
+
+
+def qc_targets():
+    """One QC report per synthetic specimen x interval x side of the study."""
+    return [f"{RESULTS}/qc/{s}/{i}_{side}.json" for s, i, side in STUDY.cases() if SPECIMENS[s].synthetic]
+
+
+def _has_interval_ct(specimen, interval):
+    """Whether a case has a ground-truth CT to compare with (as rule all's metrics targets decide)."""
+    spec = SPECIMENS[specimen]
+    return spec.synthetic or Path(_existing_ct(specimen_root(specimen), f"ct_{interval}")).exists()
+
+
+def _update_source_label(wc):
+    source = update_source(wc)
+    if source == pct(wc):
+        return "pCT"
+    return f"viCT after the {Path(source).parent.name} interval (sequential chain)"
+
+
+def case_figure_targets():
+    """The per-case figures of the default target (QC per interval x side, update and comparison per interval)."""
+    targets = []
+    for s, i, side in STUDY.cases():
+        if awaiting_landmarks(s, i):  # not registered yet: nothing to draw past the reconstruction
+            continue
+        targets.append(f"{RESULTS}/figures/{s}/{i}_{side}_qc.png")
+        targets.append(f"{RESULTS}/figures/{s}/{i}_update_rays.png")
+        if _has_interval_ct(s, i):
+            targets.append(f"{RESULTS}/figures/{s}/{i}_comparison.png")
+    return list(dict.fromkeys(targets))
+
+
+def _case_inputs(kind):
+    """Per case of the study, the output `kind` (sfm, fuse, register, update) that case has in this run."""
+
+    def made(s, i, side):
+        if kind in ("sfm", "fuse"):
+            return f"{RESULTS}/recon/{s}/{i}_{side}/{kind}"
+        if kind == "register":
+            return None if awaiting_landmarks(s, i, side) else f"{RESULTS}/register/{s}/{i}_{side}"
+        return None if awaiting_landmarks(s, i) else f"{RESULTS}/update/{s}/{i}/removed.nrrd"
+
+    return [p for p in (made(*case) for case in STUDY.cases()) if p is not None]

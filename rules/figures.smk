@@ -19,21 +19,19 @@ rule specimen_figures:
             category="Specimens",
             labels={"specimen": "{specimen}", "figure": "video frames"},
         ),
-    params:
-        window=config["figures"]["window"],
-        montage_frames=config["figures"]["montage_frames"],
-        pct_series=series_of("pct"),
-        ct_series=lambda wc: [
-            SPECIMENS[wc.specimen].series_uid(Path(ct).name.split(".")[0]) for ct in interval_cts(wc)
-        ],
-        specimen=lambda wc: wc.specimen,
     log:
         f"{RESULTS}/logs/specimen_figures/{{specimen}}.log",
+    conda:
+        "../envs/vict.yaml"
     threads: 1
     resources:
         mem_mb=3000,
         runtime=10,
-    conda:
-        "../envs/vict.yaml"
+    params:
+        window=config["figures"]["window"],
+        montage_frames=config["figures"]["montage_frames"],
+        pct_series=series_of("pct"),
+        ct_series=lambda wc: [SPECIMENS[wc.specimen].series_uid(Path(ct).name.split(".")[0]) for ct in interval_cts(wc)],
+        specimen=lambda wc: wc.specimen,
     script:
         "../scripts/specimen_figures.py"

@@ -13,16 +13,16 @@ rule provenance:
             category="Study",
             labels={"type": "table", "name": "software versions"},
         ),
-    params:
-        config_sha256=config_hash(config),
-        repo=workflow.basedir,
     log:
         f"{RESULTS}/logs/provenance.log",
+    conda:
+        "../envs/vict.yaml"
     threads: 1
     resources:
         mem_mb=1000,
         runtime=5,
-    conda:
-        "../envs/vict.yaml"
+    params:
+        config_sha256=config_hash(config),
+        repo=lambda wc, input: os.path.dirname(os.path.abspath(input.requirements)),
     script:
         "../scripts/provenance.py"

@@ -14,16 +14,11 @@ rule recon_qc:
         f"{RESULTS}/qc/{{synthetic}}/{{interval}}_{{side}}.json",
     log:
         f"{RESULTS}/logs/recon_qc/{{synthetic}}_{{interval}}_{{side}}.log",
+    conda:
+        "../envs/vict.yaml"
     threads: 1
     resources:
         mem_mb=3000,
         runtime=10,
-    conda:
-        "../envs/vict.yaml"
     script:
         "../scripts/recon_qc.py"
-
-
-def qc_targets():
-    """One QC report per synthetic specimen x interval x side of the study."""
-    return [f"{RESULTS}/qc/{s}/{i}_{side}.json" for s, i, side in STUDY.cases() if SPECIMENS[s].synthetic]

@@ -14,19 +14,19 @@ rule simulate:
         intrinsics=f"{RESULTS}/specimens/{{synthetic}}/intrinsics.json",
         truth=directory(f"{RESULTS}/specimens/{{synthetic}}/truth"),
         summary=f"{RESULTS}/specimens/{{synthetic}}/simulate.json",
-    params:
-        seed=lambda wc: SPECIMENS[wc.synthetic].seed,
-        preset=lambda wc: SPECIMENS[wc.synthetic].preset,
-        look=config["simulate"]["look"],
     log:
         f"{RESULTS}/logs/simulate/{{synthetic}}.log",
     benchmark:
         f"{RESULTS}/benchmarks/simulate/{{synthetic}}.tsv"
+    conda:
+        "../envs/vict.yaml"
     threads: 2
     resources:
         mem_mb=4000,
         runtime=10,
-    conda:
-        "../envs/vict.yaml"
+    params:
+        seed=lambda wc: SPECIMENS[wc.synthetic].seed,
+        preset=lambda wc: SPECIMENS[wc.synthetic].preset,
+        look=config["simulate"]["look"],
     script:
         "../scripts/simulate.py"

@@ -11,8 +11,14 @@ import pytest
 from vict.errors import VictError
 from vict.io import CT, write_ct_nrrd, write_fcsv, write_stl
 from vict.io.fcsv import Markups
-from vict.report.case_figures import (axis_aligned, comparison_figure, disagreement, recon_qc_figure,
-                                      slice_index, update_rays_figure)
+from vict.report.case_figures import (
+    axis_aligned,
+    comparison_figure,
+    disagreement,
+    recon_qc_figure,
+    slice_index,
+    update_rays_figure,
+)
 
 SHAPE = (24, 40, 44)  # z, y, x
 SPACING = (0.8, 0.7, 1.2)  # x, y, z mm

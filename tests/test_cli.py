@@ -7,7 +7,6 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import BIN, REPO
 
 VICT = [sys.executable, "-m", "vict.cli"]

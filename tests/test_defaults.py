@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-
 from conftest import REPO
+
 from vict.ct_constants import TAU_HU
 from vict.recon.fuse import FuseConfig
 from vict.update import UpdateConfig

@@ -13,7 +13,6 @@ import subprocess
 
 import numpy as np
 import pytest
-
 from conftest import REPO
 
 METRICS = "results/metrics/tiny01/complete_L.json"

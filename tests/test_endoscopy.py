@@ -10,8 +10,15 @@ import pytest
 
 from vict.errors import VictError
 from vict.geometry import camera_centres
-from vict.simulate.endoscopy import (field_stop_radius, intrinsics_matrix, read_mp4, render_video, scope_intrinsics,
-                                     tube_cavity, write_mp4)
+from vict.simulate.endoscopy import (
+    field_stop_radius,
+    intrinsics_matrix,
+    read_mp4,
+    render_video,
+    scope_intrinsics,
+    tube_cavity,
+    write_mp4,
+)
 
 SPACING = 1.0
 PLANE_Y = 30.0  # mm: the wall of the plane scene

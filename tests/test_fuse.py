@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from vict.errors import VictError
-from vict.io import read_fcsv, read_stl
 from vict.geometry import camera_centres
+from vict.io import read_fcsv, read_stl
 from vict.recon.fuse import fuse_depth
 
 W, H = 80, 60

@@ -6,6 +6,7 @@ import json
 from importlib import metadata
 
 from conftest import REPO
+
 from vict.provenance import config_hash, write_provenance
 
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from vict.io import Markups, write_fcsv
 from vict.geometry import backproject
+from vict.io import Markups, write_fcsv
 from vict.qc import recon_qc, rotation_errors_deg
 
 W, H, Z = 64, 48, 10.0  # image size and the wall's distance, mm

@@ -11,9 +11,18 @@ from scipy.spatial.transform import Rotation
 
 from vict.errors import VictError
 from vict.io import CT, Markups, read_fcsv, read_stl, write_fcsv, write_stl
-from vict.register import (apply_transform, ct_surface, estimate_transform, pair_landmarks, refine_icp,
-                           register_automatic, register_files, registration_report, write_itk_transform,
-                           cameras_to_ct)
+from vict.register import (
+    apply_transform,
+    cameras_to_ct,
+    ct_surface,
+    estimate_transform,
+    pair_landmarks,
+    refine_icp,
+    register_automatic,
+    register_files,
+    registration_report,
+    write_itk_transform,
+)
 
 LABELS = ["nasion", "ANS", "L-MO", "R-MO", "L-EB", "R-EB", "sella", "PNS"]
 
@@ -215,7 +224,7 @@ def test_registered_cameras_json_poses_in_ct_mm(tmp_path):
     K = [[300.0, 0.0, 160.0], [0.0, 310.0, 120.0], [0.0, 0.0, 1.0]]
     rng = np.random.default_rng(3)
     poses = []
-    for k in range(3):
+    for _ in range(3):
         pose = np.eye(4)
         pose[:3, :3] = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
         pose[:3, 3] = rng.normal(size=3)

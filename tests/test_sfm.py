@@ -113,7 +113,7 @@ def test_umeyama_recovers_a_similarity():
 def test_flow_sfm_is_reproducible(video, tmp_path):
     _write_frames(video.frames[:12], tmp_path / "frames")
     a = run_sfm(tmp_path / "frames", tmp_path / "a", seed=0)
-    b = run_sfm(tmp_path / "frames", tmp_path / "b", seed=0)
+    run_sfm(tmp_path / "frames", tmp_path / "b", seed=0)
     assert a["camera"] == "estimated" and a["camera_model"] == "SIMPLE_RADIAL"
     assert (tmp_path / "a" / "cameras.json").read_bytes() == (tmp_path / "b" / "cameras.json").read_bytes()
     assert json.loads((tmp_path / "a" / "sfm_report.json").read_text())["camera"] == "estimated"

@@ -5,10 +5,8 @@ from __future__ import annotations
 import re
 import subprocess
 import tempfile
-from pathlib import Path
 
 import pytest
-
 from conftest import REPO
 
 

@@ -255,7 +255,7 @@ def load_study(config: dict[str, Any], basedir: str | Path) -> Study:
     specimens: dict[str, Specimen] = {}
     waiting: set[tuple[str, str, str]] = set()
     for rec in sheet.to_dict("records"):
-        def cell(key):
+        def cell(key, rec=rec):
             value = rec.get(key)
             return None if value is None or (isinstance(value, float) and value != value) else value
 

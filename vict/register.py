@@ -403,7 +403,7 @@ def refine_anchored(points_ct: np.ndarray, surface: Any, moving_ct: np.ndarray, 
     d0 = tree.query(src)[0]
     T = np.eye(4)
     it = 0
-    for it in range(1, settings.iterations + 1):
+    for it in range(1, settings.iterations + 1):  # noqa: B007 - `it` is the count reported after the loop
         p = apply_transform(T, src)
         d, j = tree.query(p)
         r = ((p - tgt[j]) * normals[j]).sum(1)

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vict.simulate.anatomy import SIDES, SIGN, Anatomy, anatomy_parts, sample_anatomy
+from vict.simulate.anatomy import SIDES, Anatomy, anatomy_parts, sample_anatomy
 from vict.simulate.surgery import STAGES, resection_parts
 from vict.simulate.voxelize import evaluate_parts as _evaluate
 
