@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 CORES  ?= 2
 
-.PHONY: study test test-slurm bench dry-run lint clean-results system-deps
+.PHONY: study test test-slurm bench dry-run lint format clean-results system-deps
 
 # The virtual environment, with vict installed in editable mode; rebuilt when the pins change.
 $(BIN)/vict: requirements.txt requirements-test.txt pyproject.toml
@@ -46,8 +46,18 @@ test-slurm: $(BIN)/vict
 bench: $(BIN)/vict
 	$(BIN)/python bench/run_all.py
 
+# ruff (lint + format check) on the Python, snakefmt on the Snakemake files, then Snakemake's own lint; pinned in
+# requirements-test.txt and configured in pyproject.toml. `make format` applies both formatters.
 lint: $(BIN)/vict
-	$(BIN)/snakemake --lint
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/snakefmt --check Snakefile rules
+	$(BIN)/snakemake --lint --configfile config/config.yaml -d $$(mktemp -d)
+
+format: $(BIN)/vict
+	$(BIN)/ruff check --fix .
+	$(BIN)/ruff format .
+	$(BIN)/snakefmt Snakefile rules
 
 clean-results:
 	rm -rf results/* .snakemake

@@ -52,7 +52,8 @@ import numpy as np
 from vict.ct_constants import AIR_HU, TAU_HU
 from vict.errors import VictError
 
-__all__ = ["UpdateConfig", "UpdateResult", "update_volume", "update_ct_files", "structuring_element", "TAU_HU"]
+__all__ = ["UpdateConfig", "UpdateResult", "update_volume", "update_ct_files", "structuring_element", "depth_segments",
+           "camera_poses", "TAU_HU"]
 
 log = logging.getLogger(__name__)
 
@@ -267,7 +268,7 @@ def _pixel_grid(width: int, height: int, n_u: int, n_v: int) -> np.ndarray:
     return np.column_stack([uu.ravel(), vv.ravel(), np.ones(uu.size)])
 
 
-def _depth_segments(vertices_lps: np.ndarray, faces: np.ndarray, cameras: CameraPoses, *, max_cameras: int,
+def depth_segments(vertices_lps: np.ndarray, faces: np.ndarray, cameras: CameraPoses, *, max_cameras: int,
                     pixels: tuple[int, int], depth_filter: int) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """Observed free space: (starts, ends) of the pixel rays of the chosen cameras up to their first hit.
 
@@ -441,10 +442,10 @@ class _RayGrid:
 def _side_rays(mode: str, vertices_lps: np.ndarray, faces: Any, source: Any, *, max_cameras: int,
                pixels: tuple[int, int] | None, depth_filter: int) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """One side's rays as (starts, ends, info): ``o_c`` to every vertex (paper), or the cameras' pixel rays
-    up to the surface they saw (occlusion, info as :func:`_depth_segments`)."""
+    up to the surface they saw (occlusion, info as :func:`depth_segments`)."""
     if mode == "paper":
         return np.broadcast_to(source[0], vertices_lps.shape), vertices_lps, {}
-    return _depth_segments(vertices_lps, np.asarray(faces).reshape(-1, 3), source, max_cameras=max_cameras,
+    return depth_segments(vertices_lps, np.asarray(faces).reshape(-1, 3), source, max_cameras=max_cameras,
                            pixels=pixels, depth_filter=depth_filter)
 
 
@@ -655,7 +656,7 @@ def _origin(path: Path) -> np.ndarray:
     return markups.point("origin")
 
 
-def _camera_poses(path: Path) -> CameraPoses:
+def camera_poses(path: Path) -> CameraPoses:
     """``(cam_from_world [K, 4, 4], K, width, height)`` of a cameras.json in the CT frame (mm).
 
     A cameras.fcsv stands for the ``registered_cameras.json`` that ``vict register`` writes beside it.
@@ -767,7 +768,7 @@ def update_ct_files(
         faces.append(mesh_faces)
         cam_path = Path(cam_path)
         if mode == "occlusion":
-            poses.append(_camera_poses(cam_path))
+            poses.append(camera_poses(cam_path))
         else:
             origins.append(_origin(cam_path.with_suffix(".fcsv") if cam_path.suffix.lower() == ".json"
                                    else cam_path))

@@ -568,7 +568,7 @@ def _side_rays(folder: Path, z_mm: float, *, mode: str, opts: Mapping[str, Any],
     import trimesh
 
     from vict.io import read_fcsv, read_stl
-    from vict.update import _camera_poses, _depth_segments
+    from vict.update import camera_poses, depth_segments
 
     mesh = read_stl(folder / "registered.stl")
     cams = read_fcsv(folder / "registered_cameras.fcsv")
@@ -578,9 +578,9 @@ def _side_rays(folder: Path, z_mm: float, *, mode: str, opts: Mapping[str, Any],
     section = trimesh.intersections.mesh_plane(mesh, plane_normal=[0, 0, 1], plane_origin=[0, 0, z_mm])
     if mode == "occlusion":
         # The update's own ray casting (same cameras, pixel grid and depth filter).
-        starts, ends, _ = _depth_segments(
+        starts, ends, _ = depth_segments(
             np.asarray(mesh.vertices, float), np.asarray(mesh.faces),
-            _camera_poses(folder / "registered_cameras.json"), max_cameras=int(opts["occlusion_max_cameras"]),
+            camera_poses(folder / "registered_cameras.json"), max_cameras=int(opts["occlusion_max_cameras"]),
             pixels=tuple(int(n) for n in opts["occlusion_pixels"]),
             depth_filter=int(opts["occlusion_depth_filter"]))
     else:

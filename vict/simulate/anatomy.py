@@ -27,7 +27,8 @@ import numpy as np
 
 from vict.simulate.shapes import box_sdf, ellipse_sdf, extrude, intersect, ramp, slab, superellipsoid_sdf, union
 
-__all__ = ["SIDES", "SideAnatomy", "Anatomy", "Part", "sample_anatomy", "anatomy_parts", "safety_margin_mm"]
+__all__ = ["SIDES", "SideAnatomy", "Anatomy", "Part", "sample_anatomy", "anatomy_parts", "safety_margin_mm",
+           "ellipsoid_sdf"]
 
 SIDES = ("L", "R")
 SIGN = {"L": 1.0, "R": -1.0}
@@ -464,7 +465,7 @@ def _ethmoid_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
     def ethmoid_lamellae(x, y, z, h):
         x, y, z = np.broadcast_arrays(x, y, z)
         box = eth_box(x, y, z)
-        db = _ellipsoid_sdf(x, y, z, sa.bulla_c, sa.bulla_ab)
+        db = ellipsoid_sdf(x, y, z, sa.bulla_c, sa.bulla_ab)
         not_bulla = ramp(-db, h)  # outside the bulla
         yb = sa.y_bl(z)
         septa = slab(_voronoi_septum_u(x, y, z, yb, trees, seeds), sa.septa_w, h) * not_bulla
@@ -572,7 +573,7 @@ def _side_parts(an: Anatomy, sa: SideAnatomy) -> list[Part]:
     ]
 
 
-def _ellipsoid_sdf(x, y, z, c, ab):
+def ellipsoid_sdf(x, y, z, c, ab):
     """First-order signed distance to an axis-aligned ellipsoid."""
     return superellipsoid_sdf(x, y, z, c, ab, 2.0)
 

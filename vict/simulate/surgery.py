@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vict.simulate.anatomy import Anatomy, Part, SideAnatomy, _ellipsoid_sdf
+from vict.simulate.anatomy import Anatomy, Part, SideAnatomy, ellipsoid_sdf
 from vict.simulate.shapes import intersect, ramp, union
 
 __all__ = ["STAGES", "POSTOP_STAGES", "resection_parts"]
@@ -61,7 +61,7 @@ def _ethmoid(an: Anatomy, sa: SideAnatomy) -> list[Part]:
     def anterior(x, y, z, h):
         d = intersect(x0 - x, x - sa.x_lp(y), (y_e0 - 0.6) - y, y - (sa.y_bl(z) - sa.eth_keep_bl),
                       (sa.z_ef - 1.2) - z, z - (an.z_sb(y) - sa.eth_sb_gap))
-        db = _ellipsoid_sdf(x, y, z, sa.bulla_c, sa.bulla_ab) - 0.8
+        db = ellipsoid_sdf(x, y, z, sa.bulla_c, sa.bulla_ab) - 0.8
         return {"R": ramp(intersect(union(d, db), x0 - x), h)}
 
     bc, ba = sa.bulla_c, sa.bulla_ab
