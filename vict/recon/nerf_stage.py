@@ -126,8 +126,9 @@ class NerfConfig:
     """A stereo depth supervises the next round only where it is within this fraction of the
     field's own depth at the pixel (|z_stereo - z_nerf| <= this z_nerf): a mismatch of the
     rendered view gives stereo depths far off, which the depth term would pull the field to. Ungated,
-    the stereo round made the realistic synthetic video's depth worse (median 1.53 -> 1.80 mm);
-    at 0.05 it helps (1.47 -> 1.32 mm). inf turns the gate off."""
+    the stereo round made the realistic synthetic video's depth worse (median 1.53 -> 1.80 mm, without
+    the opacity term); at 0.05 it helps (1.47 -> 1.32 mm), and on the real sequence the stereo maps'
+    error at the SfM's points fell from 31.9% to 6.8%. inf turns the gate off."""
     max_depth_spread: float = 0.25
     """Depth is kept for fusion only where the interquartile spread of the ray's weights, over its
     median depth, is below this (rays through a fog of low density carry no surface; they are
