@@ -7,7 +7,7 @@ cameras.json carries the renderer's poses (mm) and per frame 200 sparse observat
 true depth with 1% relative noise (about COLMAP's points against truth on synth01), so the NeRF's
 errors are its own, not the SfM's. The NeRF runs twice: with the stage's defaults and with the
 static-radiance model of before (no tip light, no per-frame exposure, no opacity term, stereo depth
-ungated). Reported over the pixels the stage marks valid (those fusion uses): median, 90th
+and rays ungated), the latter also scored with the spread gate alone. Reported over the pixels the stage marks valid (those fusion uses): median, 90th
 percentile and median signed z-depth error (mm, negative = seen too close), the same for the
 NeRF-only round 0, held-out PSNR, rounds and the stage's wall time.
 
@@ -32,8 +32,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from common import row, write  # noqa: E402
 
-# The stage's settings before the tip light, exposure, opacity term and stereo gate.
-STATIC = {"light_falloff": 0.0, "exposure": False, "lambda_opaque": 0.0, "stereo_max_rel_diff": float("inf")}
+# The stage's settings before the tip light, exposure, opacity term, stereo gate and spread gate.
+STATIC = {"light_falloff": 0.0, "exposure": False, "lambda_opaque": 0.0, "stereo_max_rel_diff": float("inf"),
+          "max_depth_spread": float("inf")}
 
 
 def make_scene(root: Path, *, seed: int = 1, stage: str = "maxillary", side: str = "L") -> np.ndarray:
@@ -90,7 +91,7 @@ def depth_errors(depth: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> dic
             "signed": float(np.median(err)), "pixels": int(ok.sum())}
 
 
-def run_case(root: Path, tag: str, cfg, truth: np.ndarray) -> dict:
+def run_case(root: Path, tag: str, cfg, truth: np.ndarray, gate_spread: float) -> dict:
     from vict.recon.nerf_stage import run_nerf_stage
 
     out_dir = root / f"out_{tag}"
@@ -103,7 +104,9 @@ def run_case(root: Path, tag: str, cfg, truth: np.ndarray) -> dict:
         rep = run_nerf_stage(root / "frames", root / "sfm", out_dir, config=cfg, truth_depth=truth)
         wall = time.perf_counter() - t0
     out = np.load(out_dir / "depth.npz")
+    gated = out["valid"] & (out["spread"] < gate_spread)
     return {"final": depth_errors(out["depth"], truth, out["valid"]),
+            "final_gated": depth_errors(out["depth"], truth, gated), "gated_fraction": float(gated.mean()),
             "nerf_only": depth_errors(out["depth_nerf"], truth, out["valid"]),
             "valid_fraction": float(out["valid"].mean()), "psnr": rep["rounds"][-1]["heldout_psnr_db"],
             "rounds": len(rep["rounds"]), "change": rep["rounds"][-1].get("median_rel_depth_change"),
@@ -124,8 +127,9 @@ def main() -> None:
         root = Path(args.work or scratch)
         root.mkdir(parents=True, exist_ok=True)
         truth = make_scene(root)
-        new = run_case(root, "default", NerfConfig(), truth)
-        old = run_case(root, "static", replace(NerfConfig(), **STATIC), truth)
+        gate = NerfConfig().max_depth_spread
+        new = run_case(root, "default", NerfConfig(), truth, gate)
+        old = run_case(root, "static", replace(NerfConfig(), **STATIC), truth, gate)
     rows = []
     for key, label in (("final", "final"), ("nerf_only", "NeRF only (round 0)")):
         for stat, unit in (("median", "mm"), ("p90", "mm"), ("signed", "mm")):
@@ -133,6 +137,11 @@ def main() -> None:
                             baseline=round(old[key][stat], 3) if stat != "signed" else None,
                             note=f"static radiance: {old[key][stat]:.3f} mm" + (
                                 "; negative = too close" if stat == "signed" else "")))
+    g = old["final_gated"]
+    rows.append(row("realistic: static radiance with the spread gate alone, final median / p90 / signed",
+                    round(g["median"], 3), "mm", note=f"p90 {g['p90']:.3f} mm, signed {g['signed']:.3f} mm over "
+                                                      f"{old['gated_fraction']:.3f} of the pixels (the colour model's "
+                                                      "share of the change)"))
     rows += [
         row("realistic: valid depth fraction (fused pixels)", round(new["valid_fraction"], 3), "",
             note=f"static radiance: {old['valid_fraction']:.3f}"),
