@@ -75,7 +75,11 @@ def test_study_tables_and_report(study):
     work, cmd = study
     m = json.loads((work / METRICS).read_text())
     tidy = pd.read_csv(work / "results/tables/metrics.csv")
-    assert len(tidy) == 2 * 7 and not tidy.duplicated(["method", "metric"]).any()  # one case: method x metric
+    from vict.report.tables import METRICS as TABLE_METRICS
+
+    # one case: method x metric, the ROI metrics and the resection metrics
+    assert len(tidy) == 2 * len(TABLE_METRICS) and not tidy.duplicated(["method", "metric"]).any()
+    assert {"dsc", "removed_dsc", "false_air_deep_ml", "false_air_protected_ml"} <= set(tidy["metric"])
     assert set(tidy["specimen"]) == {"tiny01"} and set(tidy["interval"]) == {"complete"}
     dsc = tidy[(tidy["method"] == "viCT") & (tidy["metric"] == "dsc")]["value"].item()
     assert dsc == pytest.approx(m["viCT"]["dsc"])

@@ -9,8 +9,7 @@ import pytest
 
 cv2 = pytest.importorskip("cv2")
 
-from vict.recon.stereo import (best_baseline_angle, stereo_depth, stereo_depth_rotated,  # noqa: E402
-                               virtual_camera, zncc)
+from vict.recon.stereo import best_baseline_angle, stereo_depth, stereo_depth_rotated, virtual_camera, zncc  # noqa: E402
 
 
 def _shift(img, dx, dy):

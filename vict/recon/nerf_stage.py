@@ -299,6 +299,53 @@ def _scene_box(poses: np.ndarray, points: np.ndarray | None):
     return SceneBox.from_points(np.concatenate([centres - ext, centres + ext]))
 
 
+def _renderer(model, occ, light, box, near: float, cfg: NerfConfig):
+    """``render_many(K, cams, w, h, gains=None)``: several cameras rendered in one batch (exposure ``gains``
+    [C], default 1) -> rgb [C, h, w, 3], z-depth [C, h, w], opacity, weight spread."""
+    from vict.recon import nerf as N
+
+    def render_many(K_, cams, ww, hh, gains=None):
+        rays = [N.pixel_rays(K_, c, box, ww, hh, near=near) for c in cams]
+        if gains is not None:
+            for r, g in zip(rays, gains):
+                r["gain"] = np.full(len(r["dirs"]), g, np.float32)
+        out = N.render_image(model, {k: np.concatenate([r[k] for r in rays]) for k in rays[0]},
+                             n_samples=cfg.samples, occupancy=occ, light=light)
+        if not np.all(np.isfinite(out["rgb"])):
+            raise VictError("NeRF rendering produced NaN values; training diverged: lower NerfConfig.lr")
+        z = out["depth" if cfg.depth_estimator == "expected" else "depth_median"]
+        c = len(cams)
+        return (out["rgb"].reshape(c, hh, ww, 3), z.reshape(c, hh, ww), out["opacity"].reshape(c, hh, ww),
+                out["spread"].reshape(c, hh, ww))
+
+    return render_many
+
+
+def _round_entry(rnd: int, res, t_train: float, t_render: float, rgb_all, images, masks, held, occ, depth,
+                 prev_depth, stereo, baseline, stereo_views, truth_depth, full_size) -> tuple[dict, float | None]:
+    """One round's qc.json entry (timings, PSNR, occupancy, depth change and, with truth, depth errors) and
+    the median relative depth change against the previous round (None in round 0)."""
+    from vict.recon import nerf as N
+
+    psnr_held = [N.psnr(rgb_all[i], images[i], masks[i]) for i in np.flatnonzero(held)]
+    entry = {"round": rnd, "iterations": res.iterations, "train_seconds": round(t_train, 2),
+             "render_seconds": round(t_render, 2), "train_psnr_db": round(res.train_psnr, 3),
+             "heldout_psnr_db": round(float(np.mean(psnr_held)), 3) if psnr_held else None,
+             "occupied_fraction": round(occ.occupied_fraction, 4), "depth_supervised": stereo is not None}
+    if stereo is not None:
+        entry["baseline"] = float(baseline)
+    change = None
+    if prev_depth is not None:
+        change = float(np.median(np.abs(depth - prev_depth) / np.maximum(prev_depth, 1e-12)))
+        entry["median_rel_depth_change"] = round(change, 5)
+    if truth_depth is not None:
+        entry["median_rel_depth_error_nerf"] = _rel_err(full_size(depth), truth_depth)
+        if stereo is not None:
+            entry["median_rel_depth_error_stereo"] = _rel_err(full_size(stereo), truth_depth)
+            entry["stereo_valid_fraction"] = round(float(np.isfinite(stereo[stereo_views]).mean()), 4)
+    return entry, change
+
+
 def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | Path, *,
                    config: NerfConfig | None = None, truth_depth: np.ndarray | None = None) -> dict:
     """Train the NeRF with virtual-stereo depth rounds and write OUT/depth.npz, qc.json, qc.png.
@@ -364,21 +411,7 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     sw, sh = cfg.search_width, max(int(round(h * s_small)), 8)
     K_small = np.diag([sw / w, sh / h, 1.0]) @ K
 
-    def render_many(K_, cams, ww, hh, gains=None):
-        """Render several cameras in one batch (exposure ``gains`` [C], default 1) -> rgb [C, hh, ww, 3],
-        z-depth [C, hh, ww], opacity, spread."""
-        rays = [N.pixel_rays(K_, c, box, ww, hh, near=near) for c in cams]
-        if gains is not None:
-            for r, g in zip(rays, gains):
-                r["gain"] = np.full(len(r["dirs"]), g, np.float32)
-        out = N.render_image(model, {k: np.concatenate([r[k] for r in rays]) for k in rays[0]},
-                             n_samples=cfg.samples, occupancy=occ, light=light)
-        if not np.all(np.isfinite(out["rgb"])):
-            raise VictError("NeRF rendering produced NaN values; training diverged: lower NerfConfig.lr")
-        z = out["depth" if cfg.depth_estimator == "expected" else "depth_median"]
-        c = len(cams)
-        return (out["rgb"].reshape(c, hh, ww, 3), z.reshape(c, hh, ww), out["opacity"].reshape(c, hh, ww),
-                out["spread"].reshape(c, hh, ww))
+    render_many = _renderer(model, occ, light, box, near, cfg)
 
     def full_size(a):
         return a if (w, h) == (w_full, h_full) else np.stack(
@@ -411,22 +444,8 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
         t_render = time.perf_counter() - t_round - t_train
         if not np.all(np.isfinite(depth)):
             raise VictError(f"NeRF depth is NaN after round {rnd}; training diverged: lower NerfConfig.lr")
-        psnr_held = [N.psnr(rgb_all[i], images[i], masks[i]) for i in np.flatnonzero(held)]
-        entry = {"round": rnd, "iterations": res.iterations, "train_seconds": round(t_train, 2),
-                 "render_seconds": round(t_render, 2), "train_psnr_db": round(res.train_psnr, 3),
-                 "heldout_psnr_db": round(float(np.mean(psnr_held)), 3) if psnr_held else None,
-                 "occupied_fraction": round(occ.occupied_fraction, 4), "depth_supervised": stereo is not None}
-        if stereo is not None:
-            entry["baseline"] = float(baseline)
-        change = None
-        if prev_depth is not None:
-            change = float(np.median(np.abs(depth - prev_depth) / np.maximum(prev_depth, 1e-12)))
-            entry["median_rel_depth_change"] = round(change, 5)
-        if truth_depth is not None:
-            entry["median_rel_depth_error_nerf"] = _rel_err(full_size(depth), truth_depth)
-            if stereo is not None:
-                entry["median_rel_depth_error_stereo"] = _rel_err(full_size(stereo), truth_depth)
-                entry["stereo_valid_fraction"] = round(float(np.isfinite(stereo[stereo_views]).mean()), 4)
+        entry, change = _round_entry(rnd, res, t_train, t_render, rgb_all, images, masks, held, occ, depth,
+                                     prev_depth, stereo, baseline, stereo_views, truth_depth, full_size)
         if rnd == 0:
             depth_nerf = depth.copy()
         prev_depth = depth.copy()
