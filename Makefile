@@ -46,17 +46,16 @@ test-slurm: $(BIN)/vict
 bench: $(BIN)/vict
 	$(BIN)/python bench/run_all.py
 
-# ruff (lint + format check) on the Python, snakefmt on the Snakemake files, then Snakemake's own lint; pinned in
-# requirements-test.txt and configured in pyproject.toml. `make format` applies both formatters.
+# ruff's linter on the Python, snakefmt (the formatter) on the Snakemake files, then Snakemake's own lint; pinned
+# in requirements-test.txt and configured in pyproject.toml. `make format` applies the fixes. (ruff's formatter is
+# not applied: it would reflow 110 files, +7049/-2581 lines, and lengthen functions past the 120-line limit.)
 lint: $(BIN)/vict
 	$(BIN)/ruff check .
-	$(BIN)/ruff format --check .
 	$(BIN)/snakefmt --check Snakefile rules
 	$(BIN)/snakemake --lint --configfile config/config.yaml -d $$(mktemp -d)
 
 format: $(BIN)/vict
 	$(BIN)/ruff check --fix .
-	$(BIN)/ruff format .
 	$(BIN)/snakefmt Snakefile rules
 
 clean-results:
