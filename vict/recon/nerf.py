@@ -635,8 +635,7 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
                 lr: float, lambda_d: float, occupancy: OccupancyGrid | None, generator: "torch.Generator",
                 lambda_sparse: float = 0.0, optimizer=None, start_iteration: int = 0, occ_every: int = 16,
                 occ_warmup: int = 256,
-                log_every: int = 100, time_limit_s: float | None = None, step_fn=None,
-                callback=None, light: TipLight | None = None, exposure: "Exposure | None" = None,
+                log_every: int = 100, light: TipLight | None = None, exposure: "Exposure | None" = None,
                 lambda_opaque: float = 0.0) -> TrainResult:
     """Optimise ``field_`` on ``rays`` with L = MSE(rgb) + lambda_d L_depth + lambda_sparse L_sparse.
 
@@ -668,7 +667,7 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
     n_rays = rays.origins.shape[0]
     has_depth = rays.depth is not None and lambda_d > 0
     has_sparse = rays.sparse_depth is not None and lambda_sparse > 0
-    step = step_fn or _make_step(field_, n_samples, light, lambda_opaque)
+    step = _make_step(field_, n_samples, light, lambda_opaque)
     result = TrainResult(iterations=0, seconds=0.0)
     start = time.perf_counter()
     mse_acc, n_acc = 0.0, 0
@@ -702,10 +701,6 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
                      occupancy.occupied_fraction if occupancy is not None else 1.0)
             mse_acc, n_acc = 0.0, 0
         result.iterations += 1
-        if callback is not None:
-            callback(it + 1, time.perf_counter() - start)
-        if time_limit_s is not None and time.perf_counter() - start > time_limit_s:
-            break
     if n_acc:
         result.train_psnr = -10.0 * math.log10(max(mse_acc / n_acc, 1e-12))
     result.seconds = time.perf_counter() - start
