@@ -46,6 +46,7 @@ rule update_figure:
         source=update_source,
         removed=f"{RESULTS}/update/{{specimen}}/{{interval}}/removed.nrrd",
         mrec=f"{RESULTS}/update/{{specimen}}/{{interval}}/mrec.nrrd",
+        rays=f"{RESULTS}/update/{{specimen}}/{{interval}}/rays.npz",
         registered=lambda wc: [
             f"{RESULTS}/register/{wc.specimen}/{wc.interval}_{side}" for side in SPECIMENS[wc.specimen].sides
         ],

@@ -80,6 +80,7 @@ rule update:
         mrec=f"{RESULTS}/update/{{specimen}}/{{interval}}/mrec.nrrd",
         removed=f"{RESULTS}/update/{{specimen}}/{{interval}}/removed.nrrd",
         side_mrec=directory(f"{RESULTS}/update/{{specimen}}/{{interval}}/mrec_sides"),
+        rays=f"{RESULTS}/update/{{specimen}}/{{interval}}/rays.npz",
         report=f"{RESULTS}/update/{{specimen}}/{{interval}}/update.json",
     log:
         f"{RESULTS}/logs/update/{{specimen}}_{{interval}}.log",

@@ -20,7 +20,7 @@ elif rule == "update_figure":
     update_rays_figure(inp.source, inp.removed, inp.mrec, dict(zip(p.sides, inp.registered)), out,
                        update_options=p.update_options, specimen=wc.specimen, interval=wc.interval,
                        source_label=p.source_label, window=p.window,
-                       source_series_uid=p.source_series)
+                       source_series_uid=p.source_series, rays=inp.rays)
 else:
     recon_qc_figure(inp.nerf, inp.sfm, inp.register, out, specimen=wc.specimen, interval=wc.interval,
                     side=wc.side)

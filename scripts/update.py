@@ -19,6 +19,7 @@ report = update_ct_files(
     side_mrec_paths=[Path(out.side_mrec) / f"mrec_{side}.nrrd" for side in p.sides],
     description=f"vict viCT after {wc.interval}",
     series_uid=p.series_uid,
+    rays_path=out.rays,  # the rays carved, which the update figure draws
     config=UpdateConfig.from_options(p.options),  # config.yaml's `update`; unset keys: the same defaults
 )
 Path(out.report).write_text(json.dumps(report, indent=2, default=str))

@@ -260,3 +260,26 @@ def test_recon_qc_figure_names_a_qc_without_rounds(tmp_path):
     qc, sfm, reg = _qc_inputs(tmp_path, [])
     with pytest.raises(VictError, match="no rounds"):
         recon_qc_figure(qc, sfm, reg, tmp_path / "qc.png")
+
+
+def test_update_rays_figure_draws_the_rays_the_update_wrote(case, tmp_path):
+    """The study's figure reads the update's rays.npz instead of casting the rays again: same rays drawn."""
+    from vict.update import read_rays, update_ct_files
+
+    opts = {"mode": "occlusion", "occlusion_max_cameras": 6, "occlusion_pixels": (32, 24)}
+    folders = [case["register_L"], case["register_R"]]
+    update_ct_files(case["pct"], tmp_path / "vict", meshes=[f / "registered.stl" for f in folders],
+                    cameras=[f / "registered_cameras.json" for f in folders], rays_path=tmp_path / "rays.npz",
+                    mrec_path=tmp_path / "mrec.nrrd", removed_path=tmp_path / "removed.nrrd", **opts)
+    mode, rays = read_rays(tmp_path / "rays.npz")
+    assert mode == "occlusion" and len(rays) == 2 and all(len(s) == len(e) > 0 for s, e in rays)
+    kw = dict(update_options={k: v for k, v in opts.items() if k != "mode"}, mode="occlusion", dpi=40)
+    regs = {"L": case["register_L"], "R": case["register_R"]}
+    read = update_rays_figure(case["pct"], tmp_path / "removed.nrrd", tmp_path / "mrec.nrrd", regs,
+                              tmp_path / "read.png", rays=tmp_path / "rays.npz", **kw)
+    cast = update_rays_figure(case["pct"], tmp_path / "removed.nrrd", tmp_path / "mrec.nrrd", regs,
+                              tmp_path / "cast.png", **kw)
+    assert read["sides"] == cast["sides"] and read["sides"]["L"]["rays_drawn"] > 0
+    with pytest.raises(VictError, match="rays of a occlusion-mode update of 2 side"):
+        update_rays_figure(case["pct"], tmp_path / "removed.nrrd", tmp_path / "mrec.nrrd", {"L": case["register_L"]},
+                           tmp_path / "x.png", rays=tmp_path / "rays.npz", **kw)

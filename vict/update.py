@@ -53,7 +53,7 @@ from vict.ct_constants import AIR_HU, TAU_HU
 from vict.errors import VictError
 
 __all__ = ["UpdateConfig", "UpdateResult", "update_volume", "update_ct_files", "structuring_element", "depth_segments",
-           "camera_poses", "TAU_HU"]
+           "camera_poses", "read_rays", "TAU_HU"]
 
 log = logging.getLogger(__name__)
 
@@ -156,6 +156,9 @@ class UpdateResult:
     side_masks
         Per input mesh (side): ``(box, mask)``, that side's ``M_rec`` inside its box (a tuple of
         slices of the full grid); :meth:`side_m_rec` expands one to the full grid.
+    rays
+        Per input mesh (side): ``(starts, ends)`` of the rays carved, float32 LPS mm, (R, 3) each; in
+        paper mode ``starts`` is the one origin, (1, 3). What the update figure draws.
     """
 
     hu: np.ndarray
@@ -164,6 +167,7 @@ class UpdateResult:
     roi_bbox: tuple[int, int, int, int, int, int]
     stats: dict[str, Any] = field(default_factory=dict)
     side_masks: list[tuple[tuple[slice, ...], np.ndarray]] = field(default_factory=list)
+    rays: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
 
     def side_m_rec(self, k: int) -> np.ndarray:
         """``M_rec`` of side ``k`` alone on the full grid (each side is evaluated in its own ROI)."""
@@ -599,6 +603,7 @@ def update_volume(
     n_rays = n_samples = 0
     side_bboxes: list[tuple[int, ...]] = []
     extra: dict[str, Any] = {}
+    rays: list[tuple[np.ndarray, np.ndarray]] = []
     for k in range(len(vertices)):
         t0 = time.perf_counter()
         starts_lps, ends_lps, info = _side_rays(mode, vertices[k], meshes_faces[k] if mode == "occlusion" else None,
@@ -606,6 +611,8 @@ def update_volume(
                                                 depth_filter=int(occlusion_depth_filter))
         for key, value in info.items():
             extra[key] = extra.get(key, 0) + value
+        rays.append((np.asarray(starts_lps[:1] if mode == "paper" else starts_lps, np.float32).reshape(-1, 3),
+                     np.asarray(ends_lps, np.float32).reshape(-1, 3)))
         t1 = time.perf_counter()
         timings["raycast_s"] += t1 - t0
         if len(ends_lps) == 0:
@@ -642,7 +649,8 @@ def update_volume(
              "side_bboxes": side_bboxes, "mode": mode, **extra}
     log.info("viCT update (%s): %d rays, %d samples, %d voxels (%.2f mL) set to air in %.2f s", mode, n_rays,
              n_samples, n_removed, stats["removed_ml"], timings["total_s"])
-    return UpdateResult(hu=out, m_rec=m_rec, removed=removed, roi_bbox=roi_bbox, stats=stats, side_masks=side_masks)
+    return UpdateResult(hu=out, m_rec=m_rec, removed=removed, roi_bbox=roi_bbox, stats=stats, side_masks=side_masks,
+                        rays=rays)
 
 
 def _origin(path: Path) -> np.ndarray:
@@ -687,6 +695,25 @@ def _refuse_overwrite(pct: Path, target: Path, what: str) -> None:
                         "the pCT is never written: choose an output outside it")
 
 
+def _write_rays(path: str | os.PathLike, mode: str, rays: list[tuple[np.ndarray, np.ndarray]]) -> None:
+    from vict.fsutil import atomic_file
+
+    arrays = {"mode": np.array(mode), "sides": np.array(len(rays))}
+    for k, (starts, ends) in enumerate(rays):
+        arrays[f"starts_{k}"], arrays[f"ends_{k}"] = starts, ends
+    with atomic_file(path) as tmp:
+        np.savez(tmp, **arrays)
+
+
+def read_rays(path: str | os.PathLike) -> tuple[str, list[tuple[np.ndarray, np.ndarray]]]:
+    """The rays an update carved (``rays_path`` of :func:`update_ct_files`): mode and per side (starts, ends)."""
+    try:
+        with np.load(path) as z:
+            return str(z["mode"]), [(z[f"starts_{k}"], z[f"ends_{k}"]) for k in range(int(z["sides"]))]
+    except (OSError, KeyError, ValueError) as exc:
+        raise VictError(f"{path}: not the rays file of an update ({exc}); rerun rule update") from exc
+
+
 def update_ct_files(
     pct: str | os.PathLike,
     out_dir: str | os.PathLike,
@@ -699,6 +726,7 @@ def update_ct_files(
     side_mrec_paths: list[str | os.PathLike] | None = None,
     description: str = "vict viCT",
     series_uid: str | None = None,
+    rays_path: str | os.PathLike | None = None,
     **options: Any,
 ) -> dict[str, Any]:
     """Update a pCT on disk: read it, apply :func:`update_volume`, write a derived DICOM series and masks.
@@ -728,6 +756,9 @@ def update_ct_files(
         ``<out_dir>_mrec.nrrd`` and ``<out_dir>_removed.nrrd`` beside the series folder.
     side_mrec_paths
         Optional: one path per mesh for that side's own ``M_rec`` (.nrrd), the ROI of its evaluation.
+    rays_path
+        Optional .npz of the rays carved (``mode``, ``starts_<k>``, ``ends_<k>`` per side k, as
+        :attr:`UpdateResult.rays`), which the update figure draws instead of casting them again.
     description
         SeriesDescription of the viCT.
     **options
@@ -786,6 +817,8 @@ def update_ct_files(
     write_ct_nrrd(result.removed, gone, like=ct)
     for k, path in enumerate(side_mrec_paths or []):
         write_ct_nrrd(result.side_m_rec(k), path, like=ct)
+    if rays_path is not None:
+        _write_rays(rays_path, mode, result.rays)
     t3 = time.perf_counter()
 
     timings = {"read_s": t1 - t0, "read_ct_s": t_ct - t0, "compute_s": t2 - t1, "write_s": t3 - t2,

@@ -561,10 +561,11 @@ def _read_update_volumes(source: PathLike, removed: PathLike, mrec: PathLike, so
 
 
 def _side_rays(folder: Path, z_mm: float, *, mode: str, opts: Mapping[str, Any], plane_tol_mm: float,
-               near_mm: float, max_starts: int, rays_per_start: int) -> dict[str, Any]:
+               near_mm: float, max_starts: int, rays_per_start: int,
+               carved: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
     """One side's register folder in the plane ``z = z_mm``: ``section`` (the registered surface cut by it),
     ``centres`` of the cameras and the ``near`` ones, the ``origin`` (or None) and the update's ``rays`` in
-    the plane (:func:`_in_plane_rays`)."""
+    the plane (:func:`_in_plane_rays`): ``carved`` (starts, ends) as the update wrote them, else cast again."""
     import trimesh
 
     from vict.io import read_fcsv, read_stl
@@ -576,7 +577,10 @@ def _side_rays(folder: Path, z_mm: float, *, mode: str, opts: Mapping[str, Any],
     centres = cams.points_lps[~is_origin]
     origin = cams.points_lps[is_origin][0] if is_origin.any() else None
     section = trimesh.intersections.mesh_plane(mesh, plane_normal=[0, 0, 1], plane_origin=[0, 0, z_mm])
-    if mode == "occlusion":
+    if carved is not None:
+        starts, ends = (np.asarray(a, float) for a in carved)
+        starts = np.broadcast_to(starts, ends.shape) if len(starts) == 1 else starts
+    elif mode == "occlusion":
         # The update's own ray casting (same cameras, pixel grid and depth filter).
         starts, ends, _ = depth_segments(
             np.asarray(mesh.vertices, float), np.asarray(mesh.faces),
@@ -708,6 +712,7 @@ def update_rays_figure(
     pad_mm: float = 4.0,
     dpi: int = 150,
     source_series_uid: str | None = None,
+    rays: PathLike | None = None,
 ) -> dict[str, Any]:
     """The ray-based update on one axial slice through the centroid of the removed voxels.
 
@@ -726,6 +731,9 @@ def update_rays_figure(
     registered
         ``{side: register folder}`` with ``registered.stl``, ``registered_cameras.fcsv`` and
         ``registered_cameras.json`` (LPS mm).
+    rays
+        The update's ``rays.npz`` (:func:`vict.update.read_rays`): the rays it carved, drawn as they are
+        (the study's figures); None casts them again from the register folders and ``update_options``.
     mode, update_options
         The update's options as rule update got them (``mode``, ``occlusion_max_cameras``,
         ``occlusion_pixels``, ``occlusion_depth_filter``; others are ignored), defaults those of
@@ -747,9 +755,18 @@ def update_rays_figure(
     grid = _Grid(src)
     k = slice_index(removed_m, fallback=mrec_m)[0]
     z_mm = grid.mm(2, k)
+    carved = None
+    if rays is not None:
+        from vict.update import read_rays
+
+        rays_mode, carved = read_rays(rays)
+        if rays_mode != mode or len(carved) != len(registered):
+            raise VictError(f"{rays}: rays of a {rays_mode}-mode update of {len(carved)} side(s), but the figure "
+                            f"draws {mode} mode for {len(registered)}; pass this update's rays.npz")
     sides = {side: _side_rays(Path(folder), z_mm, mode=mode, opts=opts, plane_tol_mm=plane_tol_mm, near_mm=near_mm,
-                              max_starts=max_starts, rays_per_start=rays_per_start)
-             for side, folder in registered.items()}
+                              max_starts=max_starts, rays_per_start=rays_per_start,
+                              carved=None if carved is None else carved[k])
+             for k, (side, folder) in enumerate(registered.items())}
     box = _rays_crop(grid, k, mrec_m, sides, pad_mm)
 
     plt = _plt()
