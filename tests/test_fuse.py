@@ -151,3 +151,14 @@ def test_errors_leave_nothing(scene, tmp_path, case):
     with pytest.raises(VictError, match="depth|mesh"):
         fuse_depth(tmp_path / "depth.npz", scene["dir"] / "cameras.json", out, **opts)
     assert not out.exists() and list(tmp_path.glob(".out*")) == []
+
+
+def test_a_depth_map_without_valid_pixels_is_skipped(scene, tmp_path):
+    """The NeRF marks unsure rays NaN; a frame where it marked every ray must not stop the fusion (Open3D
+    refuses an image that touches no block): that frame is skipped, the others fused."""
+    depth = np.array(scene["depth"], np.float32)
+    depth[3] = np.nan
+    depth[7] = 0.0
+    np.savez(tmp_path / "depth.npz", names=np.array(scene["names"]), depth=depth)
+    rep = fuse_depth(tmp_path / "depth.npz", scene["dir"] / "cameras.json", tmp_path / "out", voxel_size=0.4)
+    assert rep["frames_fused"] == 18 and rep["faces"] > 1000

@@ -242,7 +242,7 @@ def fuse_depth(depth_npz: str | os.PathLike, cameras_json: str | os.PathLike, ou
         "depth": str(depth_path), "cameras": str(cam_path), "units": inp.units, "config": asdict(cfg),
         "note": f"recon.stl and cameras.fcsv are in the cameras' frame and units ({inp.units}), not LPS mm, "
                 "until registration maps them",
-        "frames_fused": len(inp.fused_poses), "depth_maps": inp.n_maps, "cameras_total": len(inp.poses),
+        "frames_fused": int(inp.ok.any(axis=(1, 2)).sum()), "depth_maps": inp.n_maps, "cameras_total": len(inp.poses),
         "depth_size": [w, h], "valid_depth_fraction": round(float(inp.ok.mean()), 4),
         "voxel_size": float(voxel_size), "sdf_trunc": float(voxel_size * cfg.sdf_trunc_voxels),
         "depth_max": d_max, "min_observations": int(cfg.min_observations), "block_count": int(block_count),
@@ -325,12 +325,17 @@ def _tsdf_grid(voxel_size: float, capacity: int, device: str) -> Any:
 
 
 def _frames(inp: _FuseInputs, device: str) -> Iterator[tuple[Any, Any]]:
-    """(depth image on ``device``, cam_from_world tensor) of each fused map."""
+    """(depth image on ``device``, cam_from_world tensor) of each fused map that has a valid pixel.
+
+    A map with none (every ray marked unsure by the NeRF, or masked) is skipped: Open3D refuses to
+    integrate a depth image that touches no block ("No block is touched in TSDF volume").
+    """
     import open3d as o3d
 
     dev = o3d.core.Device(device)
-    for d, T in zip(inp.depth, inp.fused_poses):
-        yield o3d.t.geometry.Image(o3d.core.Tensor(d).to(dev)), o3d.core.Tensor(T, o3d.core.float64)
+    for d, T, ok in zip(inp.depth, inp.fused_poses, inp.ok):
+        if ok.any():
+            yield o3d.t.geometry.Image(o3d.core.Tensor(d).to(dev)), o3d.core.Tensor(T, o3d.core.float64)
 
 
 def _needed_block_count(inp: _FuseInputs, voxel_size: float, d_max: float, cfg: FuseConfig) -> int:
