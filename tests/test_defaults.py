@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import REPO
+from conftest import REPO, look_at
 
 from vict.ct_constants import TAU_HU
 from vict.recon.fuse import FuseConfig
@@ -29,17 +29,6 @@ RECON = "results/recon/tiny01/complete_L"
 REGISTER = "results/register/tiny01/complete_L"
 UPDATE = "results/update/tiny01/complete"
 W, H = 64, 48
-
-
-def _look_at(centre: np.ndarray, target: np.ndarray) -> np.ndarray:
-    z = (target - centre) / np.linalg.norm(target - centre)
-    up = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    x = np.cross(up, z)
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, np.cross(z, x), z])
-    T[:3, 3] = -T[:3, :3] @ centre
-    return T
 
 
 def _specimen_inputs(work: Path) -> None:
@@ -65,7 +54,7 @@ def _specimen_inputs(work: Path) -> None:
     K = np.array([[W / 2, 0.0, W / 2], [0.0, W / 2, H / 2], [0.0, 0.0, 1.0]])  # 90 degrees across
     poses, depth = [], []
     for c in centres:
-        T = _look_at(c, target)
+        T = look_at(c, target)
         rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(o3d.core.Tensor(K), o3d.core.Tensor(T), W, H)
         depth.append(scene.cast_rays(rays)["t_hit"].numpy())  # z-depth: the rays have z = 1 in the camera
         poses.append(T)

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import look_at
 
 from vict.errors import VictError
 from vict.geometry import camera_centres
@@ -13,18 +14,6 @@ from vict.io import read_fcsv, read_stl
 from vict.recon.fuse import fuse_depth
 
 W, H = 80, 60
-
-
-def _look_at(centre, target):
-    z = target - centre
-    z /= np.linalg.norm(z)
-    up = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    x = np.cross(up, z)
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, np.cross(z, x), z])
-    T[:3, 3] = -T[:3, :3] @ centre
-    return T
 
 
 def _bumpy_sphere():
@@ -59,7 +48,7 @@ def scene(tmp_path_factory):
     poses, depth = [], []
     for _ in range(20):
         target = rng.normal(size=3)
-        T = _look_at(rng.normal(size=3) * 4.0, 20.0 * target / np.linalg.norm(target))
+        T = look_at(rng.normal(size=3) * 4.0, 20.0 * target / np.linalg.norm(target))
         rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(o3d.core.Tensor(K), o3d.core.Tensor(T), W, H)
         depth.append(truth.cast_rays(rays)["t_hit"].numpy())
         poses.append(T)
