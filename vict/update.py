@@ -43,7 +43,7 @@ import logging
 import os
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -51,6 +51,7 @@ import numpy as np
 
 from vict.ct_constants import AIR_HU, TAU_HU
 from vict.errors import VictError
+from vict.settings import known_options
 
 __all__ = ["UpdateConfig", "UpdateResult", "update_volume", "update_ct_files", "structuring_element", "depth_segments",
            "camera_poses", "read_rays", "TAU_HU"]
@@ -114,12 +115,7 @@ class UpdateConfig:
     def from_options(cls, options: Mapping[str, Any] | None = None, **more: Any) -> UpdateConfig:
         """A config from a mapping (config.yaml's ``update`` block) and keywords; None keeps the default,
         an unknown key is refused."""
-        values = {**(options or {}), **more}
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise VictError(f"unknown update option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-        values = {k: v for k, v in values.items() if v is not None}
+        values = known_options(cls, {**(options or {}), **more}, "update")
         if "occlusion_pixels" in values:
             values["occlusion_pixels"] = tuple(int(n) for n in values["occlusion_pixels"])
         return cls(**values)

@@ -31,7 +31,7 @@ import logging
 import os
 import time
 from collections.abc import Iterator, Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +40,7 @@ import numpy as np
 from vict.errors import VictError
 from vict.fsutil import atomic_dir
 from vict.geometry import backproject, camera_centres
+from vict.settings import known_options
 
 __all__ = ["FuseConfig", "fuse_depth", "camera_origin"]
 
@@ -93,12 +94,7 @@ class FuseConfig:
     def from_options(cls, options: Mapping[str, Any] | None = None, **more: Any) -> FuseConfig:
         """A config from a mapping (config.yaml's ``fuse`` block) and keywords; None keeps the default,
         an unknown key is refused."""
-        values = {**(options or {}), **more}
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise VictError(f"unknown fuse option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-        return cls(**{k: v for k, v in values.items() if v is not None})
+        return cls(**known_options(cls, {**(options or {}), **more}, "fuse"))
 
 
 def camera_origin(centres: np.ndarray) -> int:

@@ -43,7 +43,7 @@ import math
 import os
 import tempfile
 import time
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Literal
 
@@ -51,6 +51,7 @@ import numpy as np
 
 from vict.errors import VictError
 from vict.fsutil import atomic_dir
+from vict.settings import known_options
 
 __all__ = ["SfmConfig", "run_sfm", "run_sfm_on_frames", "read_intrinsics", "INTRINSICS_KEYS", "IMAGE_SUFFIXES"]
 
@@ -103,11 +104,7 @@ class SfmConfig:
     @classmethod
     def from_options(cls, **options) -> SfmConfig:
         """A config from keyword options (config.yaml's ``sfm`` block); None keeps the default."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(options) - known)
-        if unknown:
-            raise VictError(f"unknown SfM option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-        values = {k: v for k, v in options.items() if v is not None}
+        values = known_options(cls, options, "SfM")
         if "pair_gaps" in values:
             values["pair_gaps"] = tuple(int(g) for g in values["pair_gaps"])
         return replace(cls(), **values)
