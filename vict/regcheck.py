@@ -55,13 +55,33 @@ class RegistrationChecks:
 def ct_index(ct: CT, points_lps: np.ndarray) -> np.ndarray:
     """Continuous voxel indices ``(x, y, z)`` of LPS points (mm) in ``ct``'s grid."""
     points = np.atleast_2d(np.asarray(points_lps, float))
-    M = np.asarray(ct.direction, float) @ np.diag(np.asarray(ct.spacing, float))
-    return np.linalg.solve(M, (points - np.asarray(ct.origin, float)).T).T
+    A = ct.index_to_lps
+    return np.linalg.solve(A[:3, :3], (points - A[:3, 3]).T).T
 
 
 def _inside(ct: CT, idx_xyz: np.ndarray) -> np.ndarray:
     size = np.array(ct.hu.shape[::-1], float)
     return np.all((idx_xyz >= -0.5) & (idx_xyz <= size - 0.5), axis=1)
+
+
+def _distance_at(ct: CT, idx_xyz: np.ndarray, pad_mm: float, tau_hu: float, *, to: str) -> np.ndarray:
+    """Per point (voxel indices inside the volume), the distance (mm) from its nearest voxel to the pCT's air
+    (``to="air"``: 0 in air) or to the air/tissue boundary (``to="boundary"``), by a distance transform of
+    the points' bounding box grown by ``pad_mm``."""
+    from scipy import ndimage
+
+    spacing = np.asarray(ct.spacing, float)
+    lo = np.maximum(np.floor(idx_xyz.min(0) - pad_mm / spacing).astype(int), 0)
+    hi = np.minimum(np.ceil(idx_xyz.max(0) + pad_mm / spacing).astype(int) + 1, np.array(ct.hu.shape[::-1]))
+    air = ct.hu[lo[2]:hi[2], lo[1]:hi[1], lo[0]:hi[0]] <= tau_hu
+    if not air.any():
+        dist = np.full(air.shape, np.inf)
+    else:
+        dist = ndimage.distance_transform_edt(~air, sampling=spacing[::-1])
+        if to == "boundary":
+            dist = dist + ndimage.distance_transform_edt(air, sampling=spacing[::-1])
+    ii = np.clip(np.round(idx_xyz).astype(int) - lo, 0, hi - lo - 1)
+    return dist[ii[:, 2], ii[:, 1], ii[:, 0]]
 
 
 def _distance_to_other_class(ct: CT, idx_xyz: np.ndarray, radius_mm: float, tau_hu: float) -> np.ndarray:
@@ -130,8 +150,6 @@ def camera_check(centres_lps: np.ndarray, ct: CT, *, tau_hu: float = TAU_SURFACE
     their median distance to air exceeds ``checks.camera_median_air_mm``. A few cameras outside the
     volume are allowed: the pCT's field of view may end before the nostril where the video starts.
     """
-    from scipy import ndimage
-
     centres = np.atleast_2d(np.asarray(centres_lps, float))
     idx = ct_index(ct, centres)
     inside = _inside(ct, idx)
@@ -139,19 +157,7 @@ def camera_check(centres_lps: np.ndarray, ct: CT, *, tau_hu: float = TAU_SURFACE
     if not inside.any():
         return {**report, "in_air_fraction": 0.0, "air_distance_mm": None, "passed": False,
                 "problem": "every registered camera lies outside the pCT volume"}
-    pad_mm = 4 * checks.camera_median_air_mm
-    spacing = np.asarray(ct.spacing, float)
-    shape = np.array(ct.hu.shape[::-1])
-    sel = idx[inside]
-    lo = np.maximum(np.floor(sel.min(0) - pad_mm / spacing).astype(int), 0)
-    hi = np.minimum(np.ceil(sel.max(0) + pad_mm / spacing).astype(int) + 1, shape)
-    air = ct.hu[lo[2]:hi[2], lo[1]:hi[1], lo[0]:hi[0]] <= tau_hu
-    if air.any():
-        dist = ndimage.distance_transform_edt(~air, sampling=spacing[::-1])
-    else:
-        dist = np.full(air.shape, np.inf)
-    ii = np.clip(np.round(sel).astype(int) - lo, 0, hi - lo - 1)
-    d = dist[ii[:, 2], ii[:, 1], ii[:, 0]]
+    d = _distance_at(ct, idx[inside], 4 * checks.camera_median_air_mm, tau_hu, to="air")
     report.update({"in_air_fraction": round(float(np.mean(d == 0)), 4),
                    "air_distance_mm": {"median": round(float(np.median(d)), 3),
                                        "p90": round(float(np.percentile(d, 90)), 3),
@@ -172,8 +178,6 @@ def surface_distance(points_lps: np.ndarray, ct: CT, *, tau_hu: float = TAU_SURF
     Reported, not a criterion on its own: correct registrations of the default study's realistic
     reconstructions gave medians of 1.0-2.8 mm, and the same shifted by 20 mm 1.0-6.2 mm.
     """
-    from scipy import ndimage
-
     points = np.atleast_2d(np.asarray(points_lps, float))
     if len(points) > max_points:
         points = points[np.random.default_rng(0).choice(len(points), max_points, replace=False)]
@@ -181,13 +185,5 @@ def surface_distance(points_lps: np.ndarray, ct: CT, *, tau_hu: float = TAU_SURF
     idx = idx[_inside(ct, idx)]
     if not len(idx):
         return {"median_mm": float("inf"), "within_1mm": 0.0}
-    spacing = np.asarray(ct.spacing, float)
-    shape = np.array(ct.hu.shape[::-1])
-    lo = np.maximum(np.floor(idx.min(0) - 12 / spacing).astype(int), 0)
-    hi = np.minimum(np.ceil(idx.max(0) + 12 / spacing).astype(int) + 1, shape)
-    air = ct.hu[lo[2]:hi[2], lo[1]:hi[1], lo[0]:hi[0]] <= tau_hu
-    d = (ndimage.distance_transform_edt(~air, sampling=spacing[::-1])
-         + ndimage.distance_transform_edt(air, sampling=spacing[::-1]))
-    ii = np.clip(np.round(idx).astype(int) - lo, 0, hi - lo - 1)
-    dv = d[ii[:, 2], ii[:, 1], ii[:, 0]]
+    dv = _distance_at(ct, idx, 12.0, tau_hu, to="boundary")
     return {"median_mm": round(float(np.median(dv)), 3), "within_1mm": round(float(np.mean(dv <= 1.0)), 4)}
