@@ -57,6 +57,7 @@ rule case_summary:
         runtime=5,
     params:
         cases=STUDY.cases(),
+        results=RESULTS,
     script:
         "../scripts/case_summary.py"
 

@@ -8,22 +8,22 @@ log_to(snakemake.log[0])  # noqa: F821 - injected by Snakemake
 from vict.report.cases import CaseFiles, case_summary, write_case_summary  # noqa: E402
 
 inp, out, p = snakemake.input, snakemake.output, snakemake.params  # noqa: F821
+given = {str(Path(x)) for x in [*inp.sfm, *inp.fuse, *inp.register, *inp.removed, *inp.benchmarks]}
 
 
-def made(paths, *parts):
-    """The input among `paths` whose path holds these parts in order (None: the case has none)."""
-    suffix = "/".join(parts)
-    return next((Path(x) for x in paths if suffix in str(x)), None)
+def made(path):
+    """``path`` when the rule got it as an input (a case waiting for landmarks has no registration)."""
+    return Path(path) if str(Path(path)) in given else None
 
 
 cases = []
-for specimen, interval, side in p.cases:
-    case = f"{specimen}/{interval}_{side}"
-    removed = made(inp.removed, specimen, interval, "removed.nrrd")
-    benchmarks = {step: made(inp.benchmarks, step, f"{specimen}_{interval}_{side}.tsv")
-                  for step in ("frames", "sfm", "nerf", "fuse")}
-    benchmarks["update"] = made(inp.benchmarks, "update", f"{specimen}_{interval}.tsv")
-    cases.append(CaseFiles(specimen, interval, side, sfm=made(inp.sfm, case, "sfm"), fuse=made(inp.fuse, case, "fuse"),
-                           register=made(inp.register, case), update=removed.parent if removed else None,
-                           benchmarks={k: v for k, v in benchmarks.items() if v is not None}))
+for s, i, side in p.cases:
+    bench = {step: made(f"{p.results}/benchmarks/{step}/{s}_{i}_{side}.tsv") for step in ("frames", "sfm", "nerf", "fuse")}
+    bench["update"] = made(f"{p.results}/benchmarks/update/{s}_{i}.tsv")
+    removed = made(f"{p.results}/update/{s}/{i}/removed.nrrd")
+    cases.append(CaseFiles(s, i, side, sfm=made(f"{p.results}/recon/{s}/{i}_{side}/sfm"),
+                           fuse=made(f"{p.results}/recon/{s}/{i}_{side}/fuse"),
+                           register=made(f"{p.results}/register/{s}/{i}_{side}"),
+                           update=removed.parent if removed else None,
+                           benchmarks={k: v for k, v in bench.items() if v is not None}))
 write_case_summary(case_summary(cases), out.csv, out.md)
