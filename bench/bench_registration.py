@@ -26,20 +26,15 @@ import json  # noqa: E402
 
 from common import row, timer, write  # noqa: E402
 
-from vict.geometry import camera_centres, similarity_align  # noqa: E402
 from vict.io import read_ct, read_fcsv  # noqa: E402
+from vict.qc import align_to_truth  # noqa: E402
 from vict.register import apply_transform, register_files  # noqa: E402
 
 
 def true_landmarks(rec: Path, root: Path, interval: str, side: str) -> tuple[np.ndarray, np.ndarray]:
-    """The side's CT landmarks (mm) and their true positions in the reconstruction's frame."""
-    est = json.loads((rec / "sfm/cameras.json").read_text())
-    true = json.loads((root / f"truth/cameras_{interval}_{side}.json").read_text())
-    t_by = {Path(f["name"]).stem: np.asarray(f["cam_from_world"], float) for f in true["frames"]}
-    e_by = {Path(f["name"]).stem: np.asarray(f["cam_from_world"], float) for f in est["frames"]}
-    names = [n for n in e_by if n in t_by]
-    s, R, t, _ = similarity_align(camera_centres(np.array([e_by[n] for n in names])),
-                                  camera_centres(np.array([t_by[n] for n in names])))
+    """The side's CT landmarks (mm) and their true positions in the reconstruction's frame, under the
+    similarity of the SfM's camera centres onto the true ones (as :func:`vict.qc.recon_qc` scores them)."""
+    _, _, _, (s, R, t, _) = align_to_truth(rec / "sfm", root / "truth", interval, side)
     sides = {m["label"]: m.get("side") for m in json.loads((root / "truth/anatomy.json").read_text())["landmarks"]}
     marks = read_fcsv(root / "landmarks_ct.fcsv")
     p_ct = np.array([marks.point(lab) for lab in marks.labels if sides.get(lab, side) == side])

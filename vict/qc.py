@@ -32,7 +32,7 @@ import numpy as np
 from vict.errors import VictError
 from vict.geometry import backproject, camera_centres, similarity_align
 
-__all__ = ["recon_qc", "recon_qc_files", "rotation_errors_deg", "depth_against_points", "resample_depth", "visible_points"]
+__all__ = ["recon_qc", "recon_qc_files", "align_to_truth", "rotation_errors_deg", "depth_against_points", "resample_depth", "visible_points"]
 
 
 def rotation_errors_deg(R_est: np.ndarray, R_true: np.ndarray, R_align: np.ndarray) -> np.ndarray:
@@ -88,6 +88,30 @@ def _stats(x: np.ndarray) -> dict[str, float | None]:
             "max": float(x.max())}
 
 
+def align_to_truth(sfm_dir: str | os.PathLike, truth_dir: str | os.PathLike, interval: str, side: str):
+    """The SfM's cameras against the simulator's: the shared frame names, both poses, and the similarity
+    ``(s, R, t, residuals)`` mapping SfM centres onto the true ones (mm), the frame of every true error.
+
+    Raises :class:`VictError` with fewer than 3 shared frames or centres that cannot be aligned.
+    """
+    sfm_dir, truth_dir = Path(sfm_dir), Path(truth_dir)
+    est = _load_json(sfm_dir / "cameras.json", "SfM cameras")
+    true = _load_json(truth_dir / f"cameras_{interval}_{side}.json", "true cameras")
+    true_by = {_stem(f["name"]): np.asarray(f["cam_from_world"], float) for f in true["frames"]}
+    est_by = {_stem(f["name"]): np.asarray(f["cam_from_world"], float) for f in est["frames"]}
+    names = [n for n in est_by if n in true_by]
+    if len(names) < 3:
+        raise VictError(f"{sfm_dir / 'cameras.json'}: only {len(names)} frames also in the truth; "
+                        "pass the cameras of the same interval and side")
+    P_est = np.array([est_by[n] for n in names])
+    P_true = np.array([true_by[n] for n in names])
+    try:
+        sim = similarity_align(camera_centres(P_est), camera_centres(P_true))  # est -> true (mm)
+    except ValueError as exc:
+        raise VictError(f"{sfm_dir / 'cameras.json'}: cannot align the cameras to the truth ({exc})") from exc
+    return names, P_est, P_true, sim
+
+
 def recon_qc(sfm_dir: str | os.PathLike, nerf_dir: str | os.PathLike, fuse_dir: str | os.PathLike,
              truth_dir: str | os.PathLike, *, interval: str, side: str,
              register_dir: str | os.PathLike | None = None, landmarks_ct: str | os.PathLike | None = None,
@@ -113,21 +137,10 @@ def recon_qc(sfm_dir: str | os.PathLike, nerf_dir: str | os.PathLike, fuse_dir: 
     from scipy.spatial import cKDTree
 
     sfm_dir, nerf_dir, fuse_dir, truth_dir = map(Path, (sfm_dir, nerf_dir, fuse_dir, truth_dir))
-    est = _load_json(sfm_dir / "cameras.json", "SfM cameras")
-    true = _load_json(truth_dir / f"cameras_{interval}_{side}.json", "true cameras")
+    names, P_est, P_true, (s, R, t, res) = align_to_truth(sfm_dir, truth_dir, interval, side)
+    c_true = camera_centres(P_true)
+    true = _load_json(truth_dir / f"cameras_{interval}_{side}.json", "true cameras")  # K, every true pose
     true_by = {_stem(f["name"]): np.asarray(f["cam_from_world"], float) for f in true["frames"]}
-    est_by = {_stem(f["name"]): np.asarray(f["cam_from_world"], float) for f in est["frames"]}
-    names = [n for n in est_by if n in true_by]
-    if len(names) < 3:
-        raise VictError(f"{sfm_dir / 'cameras.json'}: only {len(names)} frames also in the truth; "
-                        "pass the cameras of the same interval and side")
-    P_est = np.array([est_by[n] for n in names])
-    P_true = np.array([true_by[n] for n in names])
-    c_est, c_true = camera_centres(P_est), camera_centres(P_true)
-    try:
-        s, R, t, res = similarity_align(c_est, c_true)  # est -> true (mm)
-    except ValueError as exc:
-        raise VictError(f"{sfm_dir / 'cameras.json'}: cannot align the cameras to the truth ({exc})") from exc
     path_mm = float(np.linalg.norm(np.diff(c_true, axis=0), axis=1).sum())
     rot = rotation_errors_deg(P_est[:, :3, :3], P_true[:, :3, :3], R)
     report: dict[str, Any] = {
