@@ -56,8 +56,7 @@ rule case_summary:
         mem_mb=2000,
         runtime=5,
     params:
-        cases=STUDY.cases(),
-        results=RESULTS,
+        cases=case_summary_files(),
     script:
         "../scripts/case_summary.py"
 

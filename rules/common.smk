@@ -209,14 +209,31 @@ def case_figure_targets():
     return list(dict.fromkeys(targets))
 
 
+def case_outputs(s, i, side):
+    """One case's outputs in this run, by kind (sfm, fuse, register, update); None where it waits for landmarks."""
+    return {
+        "sfm": f"{RESULTS}/recon/{s}/{i}_{side}/sfm",
+        "fuse": f"{RESULTS}/recon/{s}/{i}_{side}/fuse",
+        "register": None if awaiting_landmarks(s, i, side) else f"{RESULTS}/register/{s}/{i}_{side}",
+        "update": None if awaiting_landmarks(s, i) else f"{RESULTS}/update/{s}/{i}/removed.nrrd",
+    }
+
+
 def _case_inputs(kind):
     """Per case of the study, the output `kind` (sfm, fuse, register, update) that case has in this run."""
+    return [p for p in (case_outputs(*case)[kind] for case in STUDY.cases()) if p is not None]
 
-    def made(s, i, side):
-        if kind in ("sfm", "fuse"):
-            return f"{RESULTS}/recon/{s}/{i}_{side}/{kind}"
-        if kind == "register":
-            return None if awaiting_landmarks(s, i, side) else f"{RESULTS}/register/{s}/{i}_{side}"
-        return None if awaiting_landmarks(s, i) else f"{RESULTS}/update/{s}/{i}/removed.nrrd"
 
-    return [p for p in (made(*case) for case in STUDY.cases()) if p is not None]
+def case_summary_files():
+    """(Called once the rules are defined.) Per case, the case and the paths of its outputs and benchmark files in this run (None: not made)."""
+    rows = []
+    for s, i, side in STUDY.cases():
+        outputs = case_outputs(s, i, side)
+        bench = {
+            step: getattr(rules, step).benchmark.format(specimen=s, interval=i, side=side)
+            for step in ("frames", "sfm", "nerf", "fuse")
+        }
+        if outputs["update"] is not None:
+            bench["update"] = rules.update.benchmark.format(specimen=s, interval=i)
+        rows.append({"case": [s, i, side], **outputs, "benchmarks": bench})
+    return rows

@@ -13,17 +13,14 @@ given = {str(Path(x)) for x in [*inp.sfm, *inp.fuse, *inp.register, *inp.removed
 
 def made(path):
     """``path`` when the rule got it as an input (a case waiting for landmarks has no registration)."""
-    return Path(path) if str(Path(path)) in given else None
+    return Path(path) if path is not None and str(Path(path)) in given else None
 
 
 cases = []
-for s, i, side in p.cases:
-    bench = {step: made(f"{p.results}/benchmarks/{step}/{s}_{i}_{side}.tsv") for step in ("frames", "sfm", "nerf", "fuse")}
-    bench["update"] = made(f"{p.results}/benchmarks/update/{s}_{i}.tsv")
-    removed = made(f"{p.results}/update/{s}/{i}/removed.nrrd")
-    cases.append(CaseFiles(s, i, side, sfm=made(f"{p.results}/recon/{s}/{i}_{side}/sfm"),
-                           fuse=made(f"{p.results}/recon/{s}/{i}_{side}/fuse"),
-                           register=made(f"{p.results}/register/{s}/{i}_{side}"),
-                           update=removed.parent if removed else None,
+for row in p.cases:
+    bench = {step: made(path) for step, path in row["benchmarks"].items()}
+    removed = made(row["update"])
+    cases.append(CaseFiles(*row["case"], sfm=made(row["sfm"]), fuse=made(row["fuse"]),
+                           register=made(row["register"]), update=removed.parent if removed else None,
                            benchmarks={k: v for k, v in bench.items() if v is not None}))
 write_case_summary(case_summary(cases), out.csv, out.md)
