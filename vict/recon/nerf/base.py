@@ -1,0 +1,36 @@
+"""What every part of the NeRF shares: torch's ``nn.Module`` as a base class and the device choice.
+
+torch is imported when a part of :mod:`vict.recon.nerf` is (the classes derive from its ``nn.Module``),
+never by ``vict``'s other modules at import time: the CLI starts without it.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from vict.errors import VictError
+
+if TYPE_CHECKING:
+    import torch
+
+__all__ = ["module_base", "resolve_device"]
+
+
+def module_base():
+    """``torch.nn.Module``, imported when a part that derives from it is."""
+    import torch
+
+    return torch.nn.Module
+
+
+def resolve_device(device: str) -> "torch.device":
+    """``"auto"`` -> CUDA when available, else CPU; ``"cpu"`` / ``"cuda"`` as given."""
+    import torch
+
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device not in ("cpu", "cuda"):
+        raise ValueError(f"device must be 'auto', 'cpu' or 'cuda', got {device!r}")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise VictError("NeRF device 'cuda' requested but torch sees no CUDA device; use device='auto' or 'cpu'")
+    return torch.device(device)

@@ -1,0 +1,83 @@
+"""Where the samples along a ray go: stratified inverse-CDF sampling guided by the occupancy grid.
+
+Sampling (coarse to fine) uses an occupancy grid (:class:`~vict.recon.nerf.occupancy.OccupancyGrid`):
+a coarse boolean grid over the unit cube, refreshed from the field during training, defines a
+piecewise-constant density of samples along each ray; ``n_samples`` points are drawn from it by
+stratified inverse-CDF sampling, so a fixed number of field evaluations lands in occupied space
+(empty space is skipped) and every tensor keeps a fixed shape (friendly to ``torch.compile``).
+Each sample's interval length is the occupied length it stands for, ``delta_k = 1 / (K p(t_k))``,
+i.e. uniform steps through occupied space, as ray marching with empty-space skipping takes them.
+Occupied cells are treated as semi-opaque when building that density (transmittance 1/e per 3
+cells), so samples gather at the first occupied stretch of a ray instead of in never-seen space
+behind a wall.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import torch
+
+    from vict.recon.nerf.occupancy import OccupancyGrid
+
+__all__ = ["sample_along", "sample_with_jitter"]
+
+_OCC_DEPTH_CELLS = 3.0
+# Share of each ray's samples spread uniformly over [near, far], so that no stretch goes unseen.
+_UNIFORM_SHARE = 1e-3
+
+
+def sample_along(origins: "torch.Tensor", dirs: "torch.Tensor", near: "torch.Tensor", far: "torch.Tensor",
+                 n_samples: int, occupancy: OccupancyGrid | None, generator: "torch.Generator | None",
+                 perturb: bool, n_candidates: int) -> tuple["torch.Tensor", "torch.Tensor"]:
+    """Stratified inverse-CDF samples t [R, K] and their interval lengths delta [R, K].
+
+    ``perturb`` jitters each sample within its stratum (drawn from ``generator``); off, each sits at its
+    stratum's middle and sampling is deterministic.
+    """
+    import torch
+
+    r = origins.shape[0]
+    if perturb:
+        jitter = torch.rand(r, n_samples, generator=generator).to(origins.device)
+    else:
+        jitter = torch.full((r, n_samples), 0.5, device=origins.device)
+    return sample_with_jitter(origins, dirs, near, far, n_samples, occupancy, jitter, n_candidates)
+
+
+def sample_with_jitter(origins: "torch.Tensor", dirs: "torch.Tensor", near: "torch.Tensor", far: "torch.Tensor",
+                       n_samples: int, occupancy: OccupancyGrid | None, jitter: "torch.Tensor",
+                       n_candidates: int = 128) -> tuple["torch.Tensor", "torch.Tensor"]:
+    """:func:`sample_along` with the strata jitter [R, K] in [0, 1) given (so the caller owns the random stream).
+
+    Rays ``o + t d`` between ``near`` and ``far`` [R] are cut into ``n_candidates`` bins; without an
+    occupancy grid every bin is equally likely (uniform stratified sampling).
+    """
+    import torch
+
+    r = origins.shape[0]
+    edges = torch.linspace(0.0, 1.0, n_candidates + 1, device=origins.device)
+    span = (far - near)[:, None]
+    t_edges = near[:, None] + span * edges
+    if occupancy is None:
+        pdf = torch.ones(r, n_candidates, device=origins.device)
+    else:
+        mid = 0.5 * (t_edges[:, 1:] + t_edges[:, :-1])
+        occ = occupancy.lookup(origins[:, None, :] + dirs[:, None, :] * mid[..., None]).float()
+        # Treat occupied space as semi-opaque (transmittance 1/e per `_OCC_DEPTH_CELLS` cells), so
+        # samples gather at the first occupied stretch rather than in unseen space behind a wall.
+        occ_len = torch.cumsum(occ, 1) * (span / n_candidates) - occ * (span / n_candidates)
+        pdf = occ * torch.exp(-occ_len * occupancy.resolution / _OCC_DEPTH_CELLS)
+        pdf = pdf / pdf.sum(1, keepdim=True).clamp(min=1e-12)
+        pdf = (1.0 - _UNIFORM_SHARE) * pdf + _UNIFORM_SHARE / n_candidates
+    pdf = pdf / pdf.sum(1, keepdim=True)
+    cdf = torch.cat([torch.zeros_like(pdf[:, :1]), torch.cumsum(pdf, 1)], 1)
+    cdf[:, -1] = 1.0
+    u = ((torch.arange(n_samples, device=origins.device) + jitter) / n_samples).contiguous()
+    bin_idx = torch.searchsorted(cdf, u, right=True).clamp(1, n_candidates) - 1
+    c0 = torch.gather(cdf, 1, bin_idx)
+    p = torch.gather(pdf, 1, bin_idx)
+    bin_w = span / n_candidates
+    t = torch.gather(t_edges, 1, bin_idx) + ((u - c0) / p).clamp(0.0, 1.0) * bin_w
+    return t, bin_w / (n_samples * p)
