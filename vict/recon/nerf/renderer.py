@@ -96,7 +96,6 @@ def render_rays(field: "NerfField", origins: "torch.Tensor", dirs: "torch.Tensor
                         opacity=opacity)
 
 
-
 def render_image(field_: "NerfField", rays: dict, *, n_samples: int, occupancy: OccupancyGrid | None,
                  chunk_points: int = 16384, light: TipLight | None = None) -> dict[str, np.ndarray]:
     """Render flattened rays (a :func:`~vict.recon.nerf.rays.pixel_rays` dict of arrays) -> rgb [R, 3], z-depth and

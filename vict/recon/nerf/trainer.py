@@ -1,4 +1,4 @@
-"""Training: fit the field (and the frames' exposure) to a batch of rays, and the PSNR that scores it.
+"""Training: fit the field (and the frames' exposure) to a set of rays, and the PSNR that scores it.
 
 The loss is the colour MSE plus the optional depth, sparse-depth and opacity terms of
 :func:`train_field`; each step renders a batch of rays as :mod:`vict.recon.nerf.renderer` does,
