@@ -297,6 +297,47 @@ def test_occlusion_mode_does_not_carve_unseen_tissue_missing_from_an_open_mesh()
     assert occ.removed[seen].mean() > 0.95
 
 
+def _axis_voxels(removed, spacing, x_lo, x_hi, y=11.5, z=9.0, r=1.0):
+    """``removed`` at the voxels within ``r`` mm of the line (y, z) with x in [x_lo, x_hi] (mm)."""
+    pts = _centres_lps(removed.shape, np.zeros(3), spacing, np.eye(3))
+    near = (np.hypot(pts[..., 1] - y, pts[..., 2] - z) < r) & (pts[..., 0] >= x_lo) & (pts[..., 0] <= x_hi)
+    return removed[near]
+
+
+def test_margin_grows_with_depth():
+    hu, spacing, verts, faces, *_ = _open_box_case()
+    K = np.array([[32.0, 0.0, 32.0], [0.0, 32.0, 32.0], [0.0, 0.0, 1.0]])
+    cams = (_look_at([[14.0, 11.5, 9.0]], [[1.0, 0.0, 0.0]]), K, 64, 64)  # 26 mm from the far wall (x = 40)
+    kw = dict(origin_xyz=np.zeros(3), spacing_xyz=spacing, direction=np.eye(3), meshes_vertices_lps=[verts],
+              mode="occlusion", meshes_faces=[faces], camera_poses=[cams], occlusion_pixels=(64, 64))
+    plain = update_volume(hu, **kw)
+    short = update_volume(hu, **kw, margin_rel=0.1)
+    assert _axis_voxels(plain.removed, spacing, 37.9, 39.5).mean() > 0.9  # voxel centres at x = 38.4, 39.2
+    # The central rays stop 0.1 x 26 mm (+ the half-voxel offset) short of the wall: at x = 37.0.
+    assert not _axis_voxels(short.removed, spacing, 37.9, 40.0).any()
+    assert _axis_voxels(short.removed, spacing, 20.0, 35.5).mean() > 0.9
+    # Shorter rays sample other points, which may clip another voxel corner: a handful at most.
+    assert np.count_nonzero(short.removed & ~plain.removed) < 0.01 * np.count_nonzero(short.removed)
+
+
+def test_min_views_carves_only_where_cameras_agree():
+    hu, spacing, verts, faces, *_ = _open_box_case()
+    K = np.array([[32.0, 0.0, 32.0], [0.0, 32.0, 32.0], [0.0, 0.0, 1.0]])
+    # Two cameras look along +x (their views overlap beyond x = 20), one back along -x, alone in its view;
+    # all beside the baffle (y < 9).
+    cams = (_look_at([[14.0, 11.5, 9.0], [20.0, 11.5, 9.0], [14.0, 11.5, 9.0]],
+                     [[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]), K, 64, 64)
+    kw = dict(origin_xyz=np.zeros(3), spacing_xyz=spacing, direction=np.eye(3), meshes_vertices_lps=[verts],
+              mode="occlusion", meshes_faces=[faces], camera_poses=[cams], occlusion_pixels=(64, 64),
+              occlusion_max_cameras=3)
+    one, two = update_volume(hu, **kw), update_volume(hu, **kw, min_views=2)
+    assert _axis_voxels(one.removed, spacing, 5.5, 12.0).mean() > 0.9  # seen by the backward camera alone
+    assert not _axis_voxels(two.removed, spacing, 5.5, 12.0).any()
+    assert _axis_voxels(two.removed, spacing, 22.0, 38.0).mean() > 0.9  # seen by both forward cameras
+    assert np.count_nonzero(two.removed & ~one.removed) < 0.01 * np.count_nonzero(two.removed)
+    assert not update_volume(hu, **kw, min_views=4).removed.any()
+
+
 def test_structuring_element_is_anisotropic():
     se = structuring_element(1.0, (0.8, 0.5, 0.5))
     # z = 0: lattice points with ky^2 + kx^2 <= 4 (13); z = +-1: ky^2 + kx^2 <= 1.44 (5 each).

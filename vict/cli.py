@@ -137,7 +137,7 @@ def _cmd_landmarks_template(args: argparse.Namespace) -> int:
 
 
 _UPDATE_OPTIONS = ("mode", "tau_hu", "step_fraction", "dilation_mm", "closing_mm", "fill_holes",
-                   "occlusion_max_cameras", "occlusion_pixels", "anonymize")
+                   "occlusion_max_cameras", "occlusion_pixels", "min_views", "margin_rel", "anonymize")
 
 
 def _cmd_update(args: argparse.Namespace) -> int:
@@ -339,6 +339,12 @@ def _parser_update(sub) -> None:
     p.add_argument("--occlusion-pixels", type=int, nargs=2, default=upd.occlusion_pixels, metavar=("NU", "NV"),
                    help="occlusion mode: pixel rays per camera across and down (default "
                         f"{' '.join(map(str, upd.occlusion_pixels))})")
+    p.add_argument("--min-views", type=int, default=upd.min_views,
+                   help="occlusion mode: carve a voxel only where at least this many cameras saw through it "
+                        f"(default {upd.min_views})")
+    p.add_argument("--margin-rel", type=float, default=upd.margin_rel,
+                   help="rays stop this fraction of their length short of the surface, a margin that grows "
+                        f"with the depth (default {upd.margin_rel:g})")
     p.add_argument("--anonymize", action="store_true", default=upd.anonymize,
                    help="write the viCT without the pCT's patient identity (DICOM basic profile), for sharing "
                         "(default: the pCT's patient and study)")

@@ -94,6 +94,12 @@ class UpdateConfig:
     """Occlusion mode: ``(n_u, n_v)`` pixel rays cast from each camera."""
     occlusion_depth_filter: int = 3
     """Occlusion mode: ray depths become their minimum over this many neighbours per image axis."""
+    min_views: int = 1
+    """Occlusion mode: a voxel is carved only when the free space of at least this many cameras crosses it
+    (several views agree); 1 carves what any camera saw through."""
+    margin_rel: float = 0.0
+    """Rays stop ``surface_offset + margin_rel * l`` short of the surface they reach (``l`` their length): a
+    margin that grows with the depth, whose error grows with it (0 = the fixed offset alone)."""
     anonymize: bool = False
     """Write the viCT without the pCT's patient identity (DICOM basic confidentiality profile)."""
 
@@ -107,6 +113,9 @@ class UpdateConfig:
         if self.dilation_mm < 0 or self.closing_mm < 0:
             raise VictError(f"update dilation_mm and closing_mm must be >= 0, got {self.dilation_mm}, "
                             f"{self.closing_mm}")
+        if self.min_views < 1 or not 0 <= self.margin_rel < 1:
+            raise VictError(f"update min_views must be >= 1 and margin_rel in [0, 1), got {self.min_views}, "
+                            f"{self.margin_rel}")
         if len(self.occlusion_pixels) != 2 or min(self.occlusion_pixels) < 1 or self.occlusion_max_cameras < 1:
             raise VictError(f"update occlusion_pixels {self.occlusion_pixels} (two counts) and "
                             f"occlusion_max_cameras {self.occlusion_max_cameras} must be positive")
@@ -280,7 +289,7 @@ def depth_segments(vertices_lps: np.ndarray, faces: np.ndarray, cameras: CameraP
     through a hole in the fused mesh (a dropped component, a thin plate lost in the TSDF) reaches a
     surface far behind its neighbours' and would carve the tissue in between; the minimum stops it at
     the neighbours' depth. At true occluding edges that gives up a little free space, which other
-    cameras see.
+    cameras see. ``info["camera_of_ray"]`` is the index (among the cameras used) of each segment's camera.
     """
     from scipy import ndimage
 
@@ -312,7 +321,9 @@ def depth_segments(vertices_lps: np.ndarray, faces: np.ndarray, cameras: CameraP
     t_free = (z * norm.reshape(n_v, n_u)).ravel()
     keep = t_free > 0
     ends_lps = starts_lps[keep] + dirs_lps[keep] * t_free[keep, None]
-    info = {"n_cameras_used": int(len(pick)), "n_pixel_rays": int(len(t_hit)), "n_hits": int(hit.sum()),
+    camera_of_ray = np.repeat(np.arange(len(pick)), len(rays_cam))[keep]
+    info = {"camera_of_ray": camera_of_ray,
+            "n_cameras_used": int(len(pick)), "n_pixel_rays": int(len(t_hit)), "n_hits": int(hit.sum()),
             "n_back_face_hits": int(np.count_nonzero(hit & ~front)),
             "n_shortened_rays": int(np.count_nonzero(t_free[keep] < t_hit[keep] - 1e-6)),
             "n_free_rays": int(keep.sum())}
@@ -437,6 +448,8 @@ class _RayGrid:
     offset_mm: float
     margin_xyz: np.ndarray
     shape_xyz: np.ndarray
+    margin_rel: float = 0.0
+    min_views: int = 1
 
 
 def _side_rays(mode: str, vertices_lps: np.ndarray, faces: Any, source: Any, *, max_cameras: int,
@@ -450,14 +463,18 @@ def _side_rays(mode: str, vertices_lps: np.ndarray, faces: Any, source: Any, *, 
 
 
 def _carve_side(k: int, starts_lps: np.ndarray, ends_lps: np.ndarray, grid: _RayGrid,
+                camera_of_ray: np.ndarray | None = None,
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     """One side's carve mask in its region of interest: (carve, box_lo_xyz, box_hi_xyz, samples per ray).
 
-    The rays stop ``offset_mm`` short of their ends; None when every ray lies outside the volume.
+    The rays stop ``offset_mm + margin_rel * l`` short of their ends. With ``grid.min_views > 1`` and each
+    ray's camera given, a voxel is carved only where the rays of that many cameras cross it. None when
+    every ray lies outside the volume.
     """
     lengths = np.linalg.norm(ends_lps - starts_lps, axis=1)
-    if grid.offset_mm > 0:
-        keep = np.maximum(lengths - grid.offset_mm, 0.0) / np.maximum(lengths, 1e-12)
+    if grid.offset_mm > 0 or grid.margin_rel > 0:
+        short = grid.offset_mm + grid.margin_rel * lengths
+        keep = np.maximum(lengths - short, 0.0) / np.maximum(lengths, 1e-12)
         ends_lps = starts_lps + (ends_lps - starts_lps) * keep[:, None]
         lengths = lengths * keep
     a_idx = _index_from_lps(starts_lps, grid.origin_xyz, grid.index_from_offset)
@@ -474,7 +491,13 @@ def _carve_side(k: int, starts_lps: np.ndarray, ends_lps: np.ndarray, grid: _Ray
         log.warning("side %d: every ray lies outside the volume; nothing to carve", k)
         return None
     box_shape = tuple(int(v) for v in (box_hi - box_lo + 1)[::-1])
-    return _carve(a_idx, b_idx, counts, box_lo, box_shape, clip), box_lo, box_hi, counts
+    if grid.min_views <= 1 or camera_of_ray is None:
+        return _carve(a_idx, b_idx, counts, box_lo, box_shape, clip), box_lo, box_hi, counts
+    views = np.zeros(box_shape, np.uint16)
+    for cam in np.unique(camera_of_ray):
+        sel = camera_of_ray == cam
+        views += _carve(a_idx[sel], b_idx[sel], counts[sel], box_lo, box_shape, clip)
+    return views >= grid.min_views, box_lo, box_hi, counts
 
 
 def _morphology(carve: np.ndarray, se_dil: np.ndarray, se_close: np.ndarray, fill_holes: bool) -> np.ndarray:
@@ -521,6 +544,8 @@ def update_volume(
     occlusion_max_cameras: int = _DEFAULTS.occlusion_max_cameras,
     occlusion_pixels: tuple[int, int] = _DEFAULTS.occlusion_pixels,
     occlusion_depth_filter: int = _DEFAULTS.occlusion_depth_filter,
+    min_views: int = _DEFAULTS.min_views,
+    margin_rel: float = _DEFAULTS.margin_rel,
 ) -> UpdateResult:
     """Apply the viCT rule to a CT volume (module docstring for the formulas).
 
@@ -569,6 +594,12 @@ def update_volume(
         Occlusion mode: each camera's ray depths become their minimum over this many neighbouring rays
         per image axis (odd; 1 = off), so rays through holes of the open mesh stop at their neighbours'
         depth.
+    min_views
+        Occlusion mode: carve a voxel only where the free space of at least this many cameras crosses
+        it (1: any camera).
+    margin_rel
+        Rays stop a further ``margin_rel`` times their length short of the surface (depth errors grow
+        with depth).
 
     Returns
     -------
@@ -581,6 +612,9 @@ def update_volume(
                                           dilation_mm, closing_mm, air_hu)
     vertices, sources, pixels = _check_sides(mode, meshes_vertices_lps, origins_lps, meshes_faces, camera_poses,
                                              occlusion_pixels, occlusion_max_cameras)
+    if int(min_views) < 1 or not 0 <= float(margin_rel) < 1:
+        raise ValueError(f"update_volume: min_views must be >= 1 and margin_rel in [0, 1), got {min_views}, "
+                         f"{margin_rel}")
     spacing_zyx = spacing[::-1]
     se_dil = structuring_element(dilation_mm, spacing_zyx)
     se_close = structuring_element(closing_mm, spacing_zyx)
@@ -589,7 +623,7 @@ def update_volume(
         step_mm=step_fraction * float(spacing.min()),
         offset_mm=0.5 * float(spacing.min()) if surface_offset_mm is None else float(surface_offset_mm),
         margin_xyz=(np.array(se_dil.shape[::-1]) // 2) + (np.array(se_close.shape[::-1]) // 2) + 1,
-        shape_xyz=np.array(hu.shape[::-1]))
+        shape_xyz=np.array(hu.shape[::-1]), margin_rel=float(margin_rel), min_views=int(min_views))
 
     out = hu.copy()
     m_rec = np.zeros(hu.shape, bool)
@@ -605,6 +639,7 @@ def update_volume(
         starts_lps, ends_lps, info = _side_rays(mode, vertices[k], meshes_faces[k] if mode == "occlusion" else None,
                                                 sources[k], max_cameras=occlusion_max_cameras, pixels=pixels,
                                                 depth_filter=int(occlusion_depth_filter))
+        camera_of_ray = info.pop("camera_of_ray", None)
         for key, value in info.items():
             extra[key] = extra.get(key, 0) + value
         rays.append((np.asarray(starts_lps[:1] if mode == "paper" else starts_lps, np.float32).reshape(-1, 3),
@@ -614,7 +649,7 @@ def update_volume(
         if len(ends_lps) == 0:
             log.warning("side %d: no ray to carve (no pixel ray hit the mesh's front faces)", k)
             continue
-        carved = _carve_side(k, starts_lps, ends_lps, grid)
+        carved = _carve_side(k, starts_lps, ends_lps, grid, camera_of_ray)
         if carved is None:
             continue
         carve, box_lo, box_hi, counts = carved
