@@ -6,6 +6,7 @@ rule place_landmarks:
         landmarks_ct=f"{RESULTS}/specimens/{{synthetic}}/landmarks_ct.fcsv",
         truth=f"{RESULTS}/specimens/{{synthetic}}/truth",
         fuse=f"{RESULTS}/recon/{{synthetic}}/{{interval}}_{{side}}/fuse",
+        sfm=f"{RESULTS}/recon/{{synthetic}}/{{interval}}_{{side}}/sfm",
     output:
         fcsv=f"{RESULTS}/recon/{{synthetic}}/{{interval}}_{{side}}/landmarks_rec.fcsv",
         report=f"{RESULTS}/recon/{{synthetic}}/{{interval}}_{{side}}/landmarks_rec.json",

@@ -139,3 +139,26 @@ def test_the_minimum_is_made_up_from_the_nearest_unreconstructed_landmarks(speci
     assert set(rep["placed_beyond_snap"]) == {"L_far"} and rep["placed_beyond_snap"]["L_far"] > 3.0
     assert set(rep["dropped"]) == {"L_gone"}  # resected landmarks are never clicked
     assert read_fcsv(tmp / "five.fcsv").labels == rep["placed"]
+
+
+def test_the_sfm_cameras_json_ties_the_frames_by_centres_and_orientations(specimen):
+    args, truth, tmp = specimen
+    # The SfM's cameras.json: the same cameras in the reconstruction's frame (x_rec = s R x_ct + t), named
+    # by their image files as COLMAP names them.
+    true = json.loads((tmp / "cameras.json").read_text())
+    frames = []
+    for f in true["frames"]:
+        pose = np.asarray(f["cam_from_world"])
+        rot, centre = pose[:3, :3] @ R_TRUE.T, _to_rec(-pose[:3, :3].T @ pose[:3, 3])
+        rec = np.eye(4)
+        rec[:3, :3], rec[:3, 3] = rot, -rot @ centre
+        frames.append({"name": f["name"] + ".png", "cam_from_world": rec.tolist()})
+    (tmp / "sfm_cameras.json").write_text(json.dumps({"frames": frames}))
+    rep = place_landmarks(*args, tmp / "poses.fcsv", interval="maxillary", side="L", noise_mm=0.0,
+                          rec_cameras_json=tmp / "sfm_cameras.json")
+    assert rep["alignment"] == "poses" and rep["camera_pairs"] == 12
+    assert rep["scale"] == pytest.approx(SCALE, rel=1e-9) and rep["camera_residual_mm"]["rms"] < 1e-9
+    np.testing.assert_allclose(np.asarray(rep["T_rec_from_ct"])[:3, :3], SCALE * R_TRUE, atol=1e-9)
+    assert max(rep["error_mm"].values()) < 0.05
+    with pytest.raises(VictError, match="not a cameras.json"):
+        place_landmarks(*args, tmp / "bad.fcsv", interval="maxillary", side="L", rec_cameras_json=tmp / "nope.json")

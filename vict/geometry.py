@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["umeyama", "similarity_align", "camera_centres", "backproject"]
+__all__ = ["umeyama", "similarity_align", "pose_similarity", "camera_centres", "backproject"]
 
 
 def umeyama(src: np.ndarray, dst: np.ndarray, *, with_scale: bool = True) -> tuple[float, np.ndarray, np.ndarray]:
@@ -52,6 +52,32 @@ def similarity_align(src: np.ndarray, dst: np.ndarray, *, with_scale: bool = Tru
     """:func:`umeyama`, plus the residual distance of each aligned point: |s R src_i + t - dst_i|."""
     scale, rot, t = umeyama(src, dst, with_scale=with_scale)
     residuals = np.linalg.norm(scale * np.asarray(src, float) @ rot.T + t - np.asarray(dst, float), axis=1)
+    return scale, rot, t, residuals
+
+
+def pose_similarity(cam_from_world_src: np.ndarray, cam_from_world_dst: np.ndarray
+                    ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """The similarity ``x_dst = s R x_src + t`` between two sets of the same cameras, from their centres and
+    their orientations: ``(s, R, t, residuals)``, residuals = each centre's distance after the fit (dst units).
+
+    Centres alone leave the rotation about a straight trajectory's axis nearly free (an endoscope's path is
+    close to a line: its third singular value is 3-10% of the first). On synthetic sinus videos a fit to the
+    centres alone turned the cameras 4-9 degrees away from the truth about that axis, and 90 degrees for one
+    poor reconstruction, while the centres fitted to 1% of the path either way. So each camera also
+    contributes the three points ``c + L a_k`` along its axes ``a_k`` (rows of its rotation), with ``L`` the
+    RMS spread of the centres in each frame (``L_src = L_dst / s_0``, ``s_0`` the centres-only scale): the
+    orientations then fix the roll that the path cannot.
+    """
+    P_src = np.asarray(cam_from_world_src, dtype=np.float64)
+    P_dst = np.asarray(cam_from_world_dst, dtype=np.float64)
+    c_src, c_dst = camera_centres(P_src), camera_centres(P_dst)
+    s0 = umeyama(c_src, c_dst)[0]
+    L_dst = float(np.sqrt(((c_dst - c_dst.mean(0)) ** 2).sum(1).mean()))
+    L_src = L_dst / s0
+    src = np.concatenate([c_src] + [c_src + L_src * P_src[:, k, :3] for k in range(3)])
+    dst = np.concatenate([c_dst] + [c_dst + L_dst * P_dst[:, k, :3] for k in range(3)])
+    scale, rot, t = umeyama(src, dst)
+    residuals = np.linalg.norm(scale * c_src @ rot.T + t - c_dst, axis=1)
     return scale, rot, t, residuals
 
 

@@ -5,10 +5,14 @@ landmarks of ``landmarks_ct.fcsv`` where they see them. On a synthetic
 specimen the truth says where each landmark is in the pCT, and the
 reconstruction's frame is tied to the pCT through the cameras: the true
 camera centres (``truth/cameras_<interval>_<side>.json``, pCT LPS mm) and the
-estimated ones (``cameras.fcsv`` of the fuse stage, COLMAP units, label =
-frame name) are the same physical points. So
+estimated ones (the SfM's ``cameras.json``, COLMAP units, or the centres of the fuse stage's
+``cameras.fcsv``, label = frame name) are the same physical cameras. So
 
-    T_rec_from_ct = umeyama(true_centres -> estimated_centres)   (similarity: p_rec = s R p_ct + t)
+    T_rec_from_ct = umeyama(true cameras -> estimated cameras)   (similarity: p_rec = s R p_ct + t)
+
+over the centres and, given the cameras.json, three points along each camera's axes
+(:func:`vict.geometry.pose_similarity`: an endoscope's path is nearly straight, and its centres alone
+leave the roll about it free),
 
 maps each landmark into the reconstruction, where it gets isotropic Gaussian
 placement noise of ``noise_mm`` (scaled by ``s`` into reconstruction units)
@@ -32,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from vict.errors import VictError
-from vict.geometry import camera_centres, similarity_align
+from vict.geometry import camera_centres, pose_similarity, similarity_align
 from vict.io import Markups, read_fcsv, read_stl, write_fcsv
 
 __all__ = ["closest_surface_points", "place_landmarks", "seen_in_video"]
@@ -99,17 +103,42 @@ def seen_in_video(points: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray,
     return best
 
 
-def _true_centres(path: Path) -> dict[str, np.ndarray]:
+def _true_poses(path: Path) -> dict[str, np.ndarray]:
+    """{frame stem: cam_from_world 4x4 (mm)} of a truth/cameras_<interval>_<side>.json."""
     try:
         cams = json.loads(path.read_text())
-        names = [f["name"] for f in cams["frames"]]
-        poses = np.array([f["cam_from_world"] for f in cams["frames"]], float)
+        poses = {Path(f["name"]).stem: np.asarray(f["cam_from_world"], float).reshape(4, 4) for f in cams["frames"]}
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise VictError(f"{path}: not a cameras.json with frames[name, cam_from_world] ({exc}); pass the "
                         "specimen's truth/cameras_<interval>_<side>.json") from exc
     if cams.get("units", "mm") != "mm":
         raise VictError(f"{path}: true cameras must be in mm (units {cams.get('units')!r}); pass the truth file")
-    return dict(zip(names, camera_centres(poses)))
+    return poses
+
+
+def _ct_to_rec(truth_cameras_json: Path, rec_fcsv: Path, rec_cameras_json: Path | None):
+    """``(s, R, t, residuals, pairs)`` of ``p_rec = s R p_ct + t`` from the cameras both files name."""
+    true_poses = _true_poses(truth_cameras_json)  # COLMAP names frames frame_00012.png, the truth frame_00012
+    if rec_cameras_json is not None:
+        try:
+            rec = {Path(f["name"]).stem: np.asarray(f["cam_from_world"], float).reshape(4, 4)
+                   for f in json.loads(rec_cameras_json.read_text())["frames"]}
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise VictError(f"{rec_cameras_json}: not a cameras.json with frames[name, cam_from_world] ({exc}); "
+                            "pass the SfM stage's cameras.json") from exc
+        pairs = [n for n in rec if n in true_poses]
+    else:
+        marks = read_fcsv(rec_fcsv)
+        pairs = [lab for lab in marks.labels if lab != _ORIGIN and Path(lab).stem in true_poses]
+    if len(pairs) < 3:
+        raise VictError(f"{rec_cameras_json or rec_fcsv}: only {len(pairs)} camera labels also in "
+                        f"{truth_cameras_json}; need >= 3 to tie the reconstruction to the pCT. Pass the cameras "
+                        "of the same interval and side")
+    if rec_cameras_json is not None:
+        return (*pose_similarity(np.array([true_poses[n] for n in pairs]), np.array([rec[n] for n in pairs])),
+                len(pairs))
+    src = camera_centres(np.array([true_poses[Path(lab).stem] for lab in pairs]))
+    return (*similarity_align(src, np.array([marks.point(lab) for lab in pairs])), len(pairs))
 
 
 def _seen(depth_npz: Path, cameras_json: Path, points: np.ndarray, tol_mm: float) -> np.ndarray:
@@ -153,6 +182,7 @@ def place_landmarks(
     min_landmarks: int = 3,
     truth_depth_npz: str | os.PathLike | None = None,
     visible_mm: float = 1.0,
+    rec_cameras_json: str | os.PathLike | None = None,
 ) -> dict[str, Any]:
     """Place the side's surviving, reconstructed CT landmarks on the reconstruction; write ``out_fcsv``.
 
@@ -185,6 +215,11 @@ def place_landmarks(
         ``truth/depth_<interval>_<side>.npz`` (``depth_mm`` [F, H, W], ``names``): a landmark counts
         as seen when a frame's true depth at its pixel is within ``visible_mm`` of its depth. None:
         no visibility check.
+    rec_cameras_json
+        The SfM's ``cameras.json`` (poses in reconstruction units): the pCT is then tied to the
+        reconstruction by the cameras' centres and orientations (:func:`vict.geometry.pose_similarity`;
+        centres alone leave the roll about a straight path free: 4-9 degrees, up to 90, on the synthetic
+        videos). None: the centres of ``rec_cameras_fcsv`` alone.
 
     Returns
     -------
@@ -204,17 +239,8 @@ def place_landmarks(
         raise ValueError(f"noise_mm must be >= 0 and max_snap_mm > 0, got {noise_mm} and {max_snap_mm}")
     ct_marks = read_fcsv(ct_fcsv)
     table = _landmark_table(Path(anatomy_json))
-    true_c = _true_centres(Path(truth_cameras_json))
-    rec_marks = read_fcsv(rec_fcsv)
-    # COLMAP names frames by their image files (frame_00012.png), the truth by frame (frame_00012)
-    true_c = {Path(name).stem: c for name, c in true_c.items()}
-    pairs = [lab for lab in rec_marks.labels if lab != _ORIGIN and Path(lab).stem in true_c]
-    if len(pairs) < 3:
-        raise VictError(f"{rec_fcsv}: only {len(pairs)} camera labels also in {truth_cameras_json}; need >= 3 "
-                        "to tie the reconstruction to the pCT. Pass the cameras of the same interval and side")
-    src = np.array([true_c[Path(lab).stem] for lab in pairs])
-    dst = np.array([rec_marks.point(lab) for lab in pairs])
-    scale, R, t, residuals = similarity_align(src, dst)
+    scale, R, t, residuals, n_pairs = _ct_to_rec(Path(truth_cameras_json), rec_fcsv,
+                                                 None if rec_cameras_json is None else Path(rec_cameras_json))
     T = np.eye(4)
     T[:3, :3] = scale * R
     T[:3, 3] = t
@@ -289,7 +315,8 @@ def place_landmarks(
     res_mm = residuals / scale
     report = {
         "interval": interval, "side": side, "placed": placed, "dropped": dropped, "scale": float(scale),
-        "T_rec_from_ct": T.tolist(), "camera_pairs": len(pairs),
+        "T_rec_from_ct": T.tolist(), "camera_pairs": n_pairs,
+        "alignment": "centres" if rec_cameras_json is None else "poses",
         "camera_residual_mm": {"rms": float(np.sqrt(np.mean(res_mm ** 2))), "max": float(res_mm.max())},
         "snap_mm": snap, "error_mm": error, "noise_mm": noise_mm, "seed": seed,
         "placed_beyond_snap": forced,

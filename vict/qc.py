@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from vict.errors import VictError
-from vict.geometry import backproject, camera_centres, similarity_align
+from vict.geometry import backproject, camera_centres, pose_similarity
 
 __all__ = ["recon_qc", "recon_qc_files", "align_to_truth", "rotation_errors_deg", "depth_against_points", "resample_depth", "visible_points"]
 
@@ -90,7 +90,8 @@ def _stats(x: np.ndarray) -> dict[str, float | None]:
 
 def align_to_truth(sfm_dir: str | os.PathLike, truth_dir: str | os.PathLike, interval: str, side: str):
     """The SfM's cameras against the simulator's: the shared frame names, both poses, and the similarity
-    ``(s, R, t, residuals)`` mapping SfM centres onto the true ones (mm), the frame of every true error.
+    ``(s, R, t, residuals)`` mapping the SfM's cameras onto the true ones (mm; centres and orientations,
+    :func:`vict.geometry.pose_similarity`), the frame of every true error.
 
     Raises :class:`VictError` with fewer than 3 shared frames or centres that cannot be aligned.
     """
@@ -106,7 +107,7 @@ def align_to_truth(sfm_dir: str | os.PathLike, truth_dir: str | os.PathLike, int
     P_est = np.array([est_by[n] for n in names])
     P_true = np.array([true_by[n] for n in names])
     try:
-        sim = similarity_align(camera_centres(P_est), camera_centres(P_true))  # est -> true (mm)
+        sim = pose_similarity(P_est, P_true)  # est -> true (mm), from centres and orientations
     except ValueError as exc:
         raise VictError(f"{sfm_dir / 'cameras.json'}: cannot align the cameras to the truth ({exc})") from exc
     return names, P_est, P_true, sim
