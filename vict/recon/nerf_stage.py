@@ -66,6 +66,9 @@ class NerfConfig:
     """Finest hash-grid resolution over the unit cube."""
     hidden: int = 16
     """Width of the density and colour MLPs."""
+    layers: int = 1
+    """Hidden layers of the density MLP (the colour MLP has one more): instant-NGP's one. The frequency
+    baseline (``encoding``) would want more, as NeRF's MLP of 8 layers."""
     sh_degree: int = 1
     """Spherical-harmonics bands of the view direction (fewer: less view-dependent colour, which
     leaves less room to explain the images with wrong geometry)."""
@@ -300,15 +303,14 @@ def _scene_box(poses: np.ndarray, points: np.ndarray | None):
 
 
 def _renderer(model, occ, light, box, near: float, cfg: NerfConfig):
-    """``render_many(K, cams, w, h, gains=None)``: several cameras rendered in one batch (exposure ``gains``
-    [C], default 1) -> rgb [C, h, w, 3], z-depth [C, h, w], opacity, weight spread."""
+    """``render_many(K, cams, w, h, gains)``: several cameras rendered in one batch, each at its exposure gain
+    (1 without the exposure model) -> rgb [C, h, w, 3], z-depth [C, h, w], opacity, weight spread."""
     from vict.recon import nerf as N
 
-    def render_many(K_, cams, ww, hh, gains=None):
+    def render_many(K_, cams, ww, hh, gains):
         rays = [N.pixel_rays(K_, c, box, ww, hh, near=near) for c in cams]
-        if gains is not None:
-            for r, g in zip(rays, gains):
-                r["gain"] = np.full(len(r["dirs"]), g, np.float32)
+        for r, g in zip(rays, gains):
+            r["gain"] = np.full(len(r["dirs"]), g, np.float32)
         out = N.render_image(model, {k: np.concatenate([r[k] for r in rays]) for k in rays[0]},
                              n_samples=cfg.samples, occupancy=occ, light=light)
         if not np.all(np.isfinite(out["rgb"])):
@@ -589,7 +591,7 @@ def _field_and_grid(batch, cfg: NerfConfig, device):
 
     field = N.NerfField(encoding=cfg.encoding, levels=cfg.levels, log2_table_size=cfg.log2_table_size,
                         features=cfg.features, max_resolution=cfg.max_resolution, hidden=cfg.hidden,
-                        sh_degree=cfg.sh_degree).to(device)
+                        layers=cfg.layers, sh_degree=cfg.sh_degree).to(device)
     model = torch.compile(field) if cfg.compile else field
     # Cells no training ray crosses stay empty; a sparse subset of rays, dilated, finds them.
     sub = torch.arange(0, batch.origins.shape[0], max(1, batch.origins.shape[0] // 60000), device=device)

@@ -16,6 +16,12 @@ if TYPE_CHECKING:
 
 __all__ = ["NerfField"]
 
+_GEO_FEATURES = 15
+"""Geometry features from the density MLP to the colour MLP (instant-NGP's: with the log-density, a
+16-wide output)."""
+_OCTAVES = 10
+"""Octaves of the frequency encoding (the ``"frequency"`` baseline): NeRF's L = 10 for positions."""
+
 
 def _mlp(n_in: int, hidden: int, n_out: int, layers: int):
     import torch
@@ -38,31 +44,28 @@ class NerfField(module_base()):
     encoding
         ``"hash"`` (:class:`HashEncoding`) or ``"frequency"`` (:class:`FrequencyEncoding`, the baseline).
     levels, log2_table_size, features, max_resolution
-        Hash-grid settings.
-    octaves
-        Frequency-encoding octaves.
+        Hash-grid settings (the frequency encoding has ``_OCTAVES`` octaves).
     hidden, layers
-        Width and number of hidden layers of both MLPs.
-    geo_features
-        Geometry features passed from the density to the colour MLP.
+        Width and number of hidden layers of the density MLP; the colour MLP has one layer more.
+        It takes ``_GEO_FEATURES`` geometry features from the density MLP.
     sh_degree
         Bands of the direction encoding.
     """
 
     def __init__(self, *, encoding: Literal["hash", "frequency"] = "hash", levels: int = 16,
-                 log2_table_size: int = 15, features: int = 2, max_resolution: int = 512, octaves: int = 10,
-                 hidden: int = 24, layers: int = 1, geo_features: int = 15, sh_degree: int = 4) -> None:
+                 log2_table_size: int = 15, features: int = 2, max_resolution: int = 512,
+                 hidden: int = 24, layers: int = 1, sh_degree: int = 4) -> None:
         super().__init__()
         if encoding == "hash":
             self.encoder = HashEncoding(levels=levels, log2_table_size=log2_table_size, features=features,
                                         max_resolution=max_resolution)
         elif encoding == "frequency":
-            self.encoder = FrequencyEncoding(octaves=octaves)
+            self.encoder = FrequencyEncoding(octaves=_OCTAVES)
         else:
             raise ValueError(f"encoding must be 'hash' or 'frequency', got {encoding!r}")
         self.sh_degree = sh_degree
-        self.density_mlp = _mlp(self.encoder.out_dim, hidden, 1 + geo_features, layers)
-        self.color_mlp = _mlp(geo_features + sh_degree ** 2, hidden, 3, layers + 1)
+        self.density_mlp = _mlp(self.encoder.out_dim, hidden, 1 + _GEO_FEATURES, layers)
+        self.color_mlp = _mlp(_GEO_FEATURES + sh_degree ** 2, hidden, 3, layers + 1)
 
     def density(self, x: "torch.Tensor") -> "torch.Tensor":
         """sigma [B] at points ``x`` [B, 3] in the unit cube."""

@@ -14,6 +14,18 @@ if TYPE_CHECKING:
 
 __all__ = ["OccupancyGrid", "visible_cells"]
 
+_DECAY = 0.95
+"""Factor of the running max at each update (instant-NGP's): a cell the field has emptied falls below the
+threshold after a few updates instead of staying occupied for good."""
+_UPDATE_CHUNK = 16384
+"""Cell centres per density evaluation of an update (memory only; the result does not depend on it)."""
+_VISIBLE_STEPS = 256
+"""Points along each ray (between near and far) that mark the cells it crosses: a ray spans at most
+sqrt(3) of the unit cube, so at 64 cells per axis that is a point every 0.4 cells, and the dilation
+catches a corner cell skipped between two points."""
+_VISIBLE_CHUNK = 4096
+"""Rays per step of :func:`visible_cells` (memory only)."""
+
 
 class OccupancyGrid:
     """Coarse boolean grid over the unit cube marking where the field has density.
@@ -39,8 +51,8 @@ class OccupancyGrid:
     def occupied_fraction(self) -> float:
         return float(self.occupied.float().mean())
 
-    def update(self, density_fn, *, generator: "torch.Generator", threshold: float, decay: float = 0.95,
-               all_cells: bool = False, chunk: int = 16384) -> None:
+    def update(self, density_fn, *, generator: "torch.Generator", threshold: float,
+               all_cells: bool = False) -> None:
         """Refresh from ``density_fn`` (points [B, 3] -> sigma [B]); ``threshold`` is a density."""
         import torch
 
@@ -53,8 +65,8 @@ class OccupancyGrid:
         ijk = torch.stack([vis // (n * n), (vis // n) % n, vis % n], -1).float()
         x = (ijk + torch.rand(ijk.shape, generator=generator, device="cpu").to(dev)) / n
         with torch.no_grad():
-            sig = torch.cat([density_fn(x[i:i + chunk]) for i in range(0, len(x), chunk)])
-        flat.mul_(decay)
+            sig = torch.cat([density_fn(x[i:i + _UPDATE_CHUNK]) for i in range(0, len(x), _UPDATE_CHUNK)])
+        flat.mul_(_DECAY)
         flat[vis] = torch.maximum(flat[vis], sig)
         sel = flat[self.visible.view(-1)]
         thr = min(threshold, float(sel.mean())) if len(sel) else threshold
@@ -71,14 +83,15 @@ class OccupancyGrid:
 
 
 def visible_cells(origins: "torch.Tensor", dirs: "torch.Tensor", near: "torch.Tensor", far: "torch.Tensor", *,
-                  resolution: int, steps: int = 256, dilate: int = 1, chunk: int = 4096) -> "torch.Tensor":
+                  resolution: int, dilate: int = 1) -> "torch.Tensor":
     """Bool [n, n, n] grid of the cells that rays ``o + t d``, ``near <= t <= far`` cross, dilated by
     ``dilate`` cells (so that the sparse rays given miss no cell between them)."""
     import torch
 
     n = resolution
     hit = torch.zeros(n ** 3, dtype=torch.bool, device=origins.device)
-    s = (torch.arange(steps, device=origins.device) + 0.5) / steps
+    s = (torch.arange(_VISIBLE_STEPS, device=origins.device) + 0.5) / _VISIBLE_STEPS
+    chunk = _VISIBLE_CHUNK
     for i in range(0, len(origins), chunk):
         t = near[i:i + chunk, None] + (far - near)[i:i + chunk, None] * s
         p = origins[i:i + chunk, None, :] + dirs[i:i + chunk, None, :] * t[..., None]

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from vict.recon.nerf.sampler import sample_along
+from vict.recon.nerf.sampler import CANDIDATE_BINS, sample_along
 
 if TYPE_CHECKING:
     import torch
@@ -69,19 +69,17 @@ def composite(weights: "torch.Tensor", rgb: "torch.Tensor", t: "torch.Tensor", l
 
 def render_rays(field: "NerfField", origins: "torch.Tensor", dirs: "torch.Tensor", near: "torch.Tensor",
                 far: "torch.Tensor", *, n_samples: int = 48, occupancy: OccupancyGrid | None = None,
-                generator: "torch.Generator | None" = None, perturb: bool = False,
-                n_candidates: int = 128, light: TipLight | None = None,
-                gain: "torch.Tensor | None" = None) -> RenderOutput:
+                light: TipLight | None = None, gain: "torch.Tensor | None" = None) -> RenderOutput:
     """Volume-render rays ``o + t d`` (cube units, unit ``d``) between ``near`` and ``far`` [R].
 
     Returns colour, expected and weight-median depth along the ray, weights, samples and opacity.
-    ``perturb`` jitters the strata (training); off, sampling is deterministic. ``light`` lights
-    each sample at its distance from the ray's origin (the camera), ``gain`` [R] scales each
-    ray's colour (the frame's exposure).
+    Sampling is deterministic (each sample at its stratum's middle): training draws its own jitter
+    (:mod:`vict.recon.nerf.trainer`). ``light`` lights each sample at its distance from the ray's
+    origin (the camera), ``gain`` [R] scales each ray's colour (the frame's exposure).
     """
     import torch
 
-    t, delta = sample_along(origins, dirs, near, far, n_samples, occupancy, generator, perturb, n_candidates)
+    t, delta = sample_along(origins, dirs, near, far, n_samples, occupancy, None, False, CANDIDATE_BINS)
     r, k = t.shape
     pts = (origins[:, None, :] + dirs[:, None, :] * t[..., None]).reshape(-1, 3)
     sigma, rgb = field(pts, dirs[:, None, :].expand(r, k, 3).reshape(-1, 3))

@@ -21,7 +21,13 @@ if TYPE_CHECKING:
 
     from vict.recon.nerf.occupancy import OccupancyGrid
 
-__all__ = ["sample_along", "sample_with_jitter"]
+__all__ = ["sample_along", "sample_with_jitter", "CANDIDATE_BINS"]
+
+CANDIDATE_BINS = 128
+"""Bins of each ray's piecewise-constant sample density, in training and rendering alike. A ray crosses
+64 to 111 cells of the study's 64^3 occupancy grid (along an axis to along the diagonal), so a cell gets
+one or two bins (the tiny preset's 32^3 grid, two to four): enough to tell an occupied cell from its
+empty neighbour, and more bins lengthen every ray's cumulative sum without reaching other cells."""
 
 _OCC_DEPTH_CELLS = 3.0
 # Share of each ray's samples spread uniformly over [near, far], so that no stretch goes unseen.
@@ -48,7 +54,7 @@ def sample_along(origins: "torch.Tensor", dirs: "torch.Tensor", near: "torch.Ten
 
 def sample_with_jitter(origins: "torch.Tensor", dirs: "torch.Tensor", near: "torch.Tensor", far: "torch.Tensor",
                        n_samples: int, occupancy: OccupancyGrid | None, jitter: "torch.Tensor",
-                       n_candidates: int = 128) -> tuple["torch.Tensor", "torch.Tensor"]:
+                       n_candidates: int = CANDIDATE_BINS) -> tuple["torch.Tensor", "torch.Tensor"]:
     """:func:`sample_along` with the strata jitter [R, K] in [0, 1) given (so the caller owns the random stream).
 
     Rays ``o + t d`` between ``near`` and ``far`` [R] are cut into ``n_candidates`` bins; without an

@@ -132,12 +132,12 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
     return result
 
 
-def _make_step(field_: "NerfField", n_samples: int, light: TipLight | None = None, lambda_opaque: float = 0.0):
+def _make_step(field_: "NerfField", n_samples: int, light: TipLight | None, lambda_opaque: float):
     """The differentiable part of one iteration: render a batch and return (loss, colour MSE)."""
     import torch
 
     def step(origins, dirs, near, far, z_per_t, rgb, mask, target_d, jitter, occupancy, lambda_d,
-             target_s=None, lambda_s=0.0, gain=None):
+             target_s, lambda_s, gain):
         t, delta = sample_with_jitter(origins, dirs, near, far, n_samples, occupancy, jitter)
         r, k = t.shape
         pts = (origins[:, None, :] + dirs[:, None, :] * t[..., None]).reshape(-1, 3)
