@@ -19,6 +19,22 @@ import numpy as np
 __all__ = ["zncc", "best_baseline_angle", "rectifying_affine", "stereo_depth", "stereo_depth_rotated",
            "virtual_camera"]
 
+# The matcher's settings. The stage gates each stereo depth against the field's own
+# (NerfConfig.stereo_max_rel_diff), which is the threshold that decides what supervises; these only shape
+# the disparity map it gates.
+_REFINE_POINTS = 5
+"""Angles per refinement round of the baseline-direction search, spanning the two coarse steps around the
+best: the best, its neighbours and the half steps between."""
+_BLOCK_SIZE = 5
+"""SGBM matching block, px (odd): small, as the stage's renders are 80 px wide; P1 = 8 and P2 = 32 times
+its area are OpenCV's suggested smoothness penalties."""
+_UNIQUENESS = 5
+"""SGBM uniqueness margin, percent (OpenCV suggests 5-15): the best match must beat the second by this."""
+_LR_TOLERANCE_PX = 1.0
+"""Left-right check: the right view's disparity at the matched pixel must agree within a pixel."""
+_MIN_DISPARITY_PX = 0.5
+"""Smallest disparity kept: below half a pixel, Z = f b / d runs off to infinity on quantisation alone."""
+
 
 def zncc(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
     """Zero-mean normalised cross-correlation of two images (grey or colour, averaged to grey).
@@ -42,11 +58,11 @@ def zncc(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
 
 
 def best_baseline_angle(render_fn: Callable[[Sequence[float]], Sequence[np.ndarray]], image: np.ndarray,
-                        angles: Sequence[float], *, refine_iters: int = 2, refine_points: int = 5,
+                        angles: Sequence[float], *, refine_iters: int = 2,
                         mask: np.ndarray | None = None) -> float:
     """In-plane baseline angle (radians) whose rendered view best matches ``image`` by ZNCC.
 
-    A coarse search over ``angles``, then ``refine_iters`` rounds of ``refine_points`` angles spanning
+    A coarse search over ``angles``, then ``refine_iters`` rounds of ``_REFINE_POINTS`` angles spanning
     the neighbouring coarse steps around the best, each round narrowing the span by the grid step.
     ``render_fn(thetas)`` renders several angles at once (one batch of rays is much cheaper than
     many small ones) and returns one image of ``image``'s shape per angle.
@@ -67,9 +83,9 @@ def best_baseline_angle(render_fn: Callable[[Sequence[float]], Sequence[np.ndarr
     for _ in range(refine_iters):
         if step == 0.0:
             break
-        score([float(a) for a in np.linspace(best - step, best + step, refine_points)])
+        score([float(a) for a in np.linspace(best - step, best + step, _REFINE_POINTS)])
         best = max(scores, key=scores.get)
-        step *= 2.0 / (refine_points - 1)
+        step *= 2.0 / (_REFINE_POINTS - 1)
     return float(math.remainder(best, 2.0 * math.pi)) % (2.0 * math.pi)
 
 
@@ -99,13 +115,12 @@ def rectifying_affine(K: np.ndarray, theta: float, width: int, height: int) -> t
 
 
 def stereo_depth(left: np.ndarray, right: np.ndarray, f: float, b: float, *, num_disparities: int | None = None,
-                 block_size: int = 5, lr_tolerance: float = 1.0, uniqueness: int = 5,
-                 min_disparity: float = 0.5, valid: np.ndarray | None = None) -> np.ndarray:
+                 valid: np.ndarray | None = None) -> np.ndarray:
     """Z-depth [H, W] (NaN where invalid) of a rectified pair: right = left shifted by -d, Z = f b / d.
 
     ``num_disparities`` (a multiple of 16, default 64) bounds the disparity searched.
     Disparity from cv2.StereoSGBM (both directions, images flipped for the right one), kept where
-    the left-right check agrees within ``lr_tolerance`` px, ``d >= min_disparity`` and ``valid``.
+    the left-right check agrees within ``_LR_TOLERANCE_PX``, ``d >= _MIN_DISPARITY_PX`` and ``valid``.
     """
     import cv2
 
@@ -120,9 +135,9 @@ def stereo_depth(left: np.ndarray, right: np.ndarray, f: float, b: float, *, num
     gl, gr = grey(left), grey(right)
     h, w = gl.shape
     nd = num_disparities or 64
-    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=nd, blockSize=block_size,
-                                 P1=8 * block_size ** 2, P2=32 * block_size ** 2, disp12MaxDiff=-1,
-                                 uniquenessRatio=uniqueness, speckleWindowSize=0, speckleRange=0,
+    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=nd, blockSize=_BLOCK_SIZE,
+                                 P1=8 * _BLOCK_SIZE ** 2, P2=32 * _BLOCK_SIZE ** 2, disp12MaxDiff=-1,
+                                 uniquenessRatio=_UNIQUENESS, speckleWindowSize=0, speckleRange=0,
                                  mode=cv2.STEREO_SGBM_MODE_HH)
 
     def disparity(a, c):
@@ -133,11 +148,11 @@ def stereo_depth(left: np.ndarray, right: np.ndarray, f: float, b: float, *, num
     d_left = disparity(gl, gr)
     # Right-view disparity: match the mirrored pair (the mirrored right image is the left one).
     d_right = np.fliplr(disparity(np.fliplr(gr).copy(), np.fliplr(gl).copy()))
-    ok = d_left >= min_disparity
+    ok = d_left >= _MIN_DISPARITY_PX
     xs = np.arange(w)[None, :] - d_left
     xr = np.clip(np.rint(xs), 0, w - 1).astype(int)
     back = np.take_along_axis(d_right, xr, 1)
-    ok &= (xs >= 0) & (np.abs(back - d_left) <= lr_tolerance)
+    ok &= (xs >= 0) & (np.abs(back - d_left) <= _LR_TOLERANCE_PX)
     if valid is not None:
         ok &= np.asarray(valid, bool)
     depth = np.full((h, w), np.nan, np.float32)
@@ -146,7 +161,7 @@ def stereo_depth(left: np.ndarray, right: np.ndarray, f: float, b: float, *, num
 
 
 def stereo_depth_rotated(image: np.ndarray, novel: np.ndarray, K: np.ndarray, baseline: float, theta: float, *,
-                         mask: np.ndarray | None = None, **sgbm) -> np.ndarray:
+                         mask: np.ndarray | None = None, num_disparities: int | None = None) -> np.ndarray:
     """Depth [H, W] of the training ``image`` from the ``novel`` view at baseline ``b`` and angle ``theta``.
 
     Rectifies both by :func:`rectifying_affine`, runs :func:`stereo_depth`, and warps the depth back
@@ -163,7 +178,7 @@ def stereo_depth_rotated(image: np.ndarray, novel: np.ndarray, K: np.ndarray, ba
     inside = np.ones((h, w), np.uint8) if mask is None else (np.asarray(mask) > 0).astype(np.uint8)
     # Erode by a pixel so that interpolation with the black outside never counts as valid.
     valid = cv2.erode(cv2.warpAffine(inside * 255, M, (cw, ch), flags=cv2.INTER_NEAREST), np.ones((3, 3), np.uint8))
-    depth_r = stereo_depth(left, right, float(K[0, 0]), baseline, valid=valid > 0, **sgbm)
+    depth_r = stereo_depth(left, right, float(K[0, 0]), baseline, num_disparities=num_disparities, valid=valid > 0)
     depth_r = np.nan_to_num(depth_r, nan=0.0)
     back = cv2.warpAffine(depth_r, M, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                           borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
