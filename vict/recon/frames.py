@@ -12,15 +12,15 @@ synthetic and real video alike.
 Masks (255 = valid, 0 = ignore) remove two things:
 
 - Specular highlights: bright (HSV value >= ``specular_threshold``) and nearly colourless
-  (saturation <= ``specular_max_saturation``) pixels, dilated by ``specular_dilate_px``:
+  (saturation <= ``_SPECULAR_MAX_SATURATION``) pixels, dilated by ``_SPECULAR_DILATE_PX``:
   wet mucosa reflects the tip light as white spots that move with the camera and would
   mislead feature matching and photometric losses.
 - The black border of the scope's field stop. It is fixed for a whole video, so it is found
   once, on the per-pixel maximum over the kept frames (tissue is lit in some frame, the
-  stop never): pixels darker than ``border_threshold`` there that are connected to the image
+  stop never): pixels darker than ``_BORDER_THRESHOLD`` there that are connected to the image
   border. When that region's inner edge is a circle (a round field stop, possibly clipped
   by the sensor), a least-squares circle fit replaces it, so that dark tissue touching the
-  stop is not cut out. Either mask is grown by ``border_margin_px`` to drop the dim rim.
+  stop is not cut out. Either mask is grown by ``_BORDER_MARGIN_PX`` to drop the dim rim.
 
 Outputs in ``out_dir``: ``images/<name>.png`` and ``masks/<name>.png`` for each kept
 frame and ``frames.json`` (see :func:`extract_frames`). Video frames are named
@@ -58,6 +58,18 @@ AUTO_MAX_WIDTH = 640
 
 #: Image files read from a frame folder (case-insensitive).
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+
+# The masks' settings, in [0, 1] of the 8-bit range or in working pixels. No caller varied them: they
+# describe a white-light endoscope, not the study.
+_SPECULAR_MAX_SATURATION = 0.25
+"""A specular highlight is the tip light's own colour (white): saturated pixels are tissue, however bright."""
+_SPECULAR_DILATE_PX = 2
+"""Growth of the specular mask: a highlight's halo, brighter than the tissue around it, moves with it."""
+_BORDER_THRESHOLD = 0.08
+"""Grey level (about 20 of 255) at or below which a pixel never lit counts as field stop: the stop is black
+but for the sensor's noise, and the per-pixel maximum over the video (after a 3 px median) keeps its peaks."""
+_BORDER_MARGIN_PX = 2
+"""Growth of the border mask, so that the dim, blurred rim of the stop is not taken for tissue."""
 
 
 def scale_intrinsics(intrinsics: dict, scale: float) -> dict:
@@ -231,9 +243,7 @@ def _sharpness(gray: np.ndarray, valid: np.ndarray) -> float:
 
 def extract_frames(source: str | os.PathLike, out_dir: str | os.PathLike, *, every_n: int = 1,
                    working_width: int | str = "auto", blur_rel_threshold: float = 0.35, specular_threshold: float = 0.94,
-                   specular_max_saturation: float = 0.25, specular_dilate_px: int = 2,
-                   border_threshold: float = 0.08, border_margin_px: int = 2, min_frames: int = 8,
-                   max_frames: int | None = None) -> dict:
+                   min_frames: int = 8, max_frames: int | None = None) -> dict:
     """Extract working frames and validity masks from a video or an image folder.
 
     Parameters
@@ -252,15 +262,9 @@ def extract_frames(source: str | os.PathLike, out_dir: str | os.PathLike, *, eve
     blur_rel_threshold
         A frame is blurred when its sharpness < this x the median sharpness of the
         every-n-th frames.
-    specular_threshold, specular_max_saturation
-        Specular pixels have HSV value >= ``specular_threshold`` and saturation <=
-        ``specular_max_saturation`` (both in [0, 1]).
-    specular_dilate_px
-        Dilation radius of the specular mask in working pixels.
-    border_threshold
-        Gray level (in [0, 1]) at or below which a pixel that is never lit counts as field stop.
-    border_margin_px
-        Growth of the border mask in working pixels.
+    specular_threshold
+        Specular pixels have HSV value >= ``specular_threshold`` (in [0, 1]) and saturation <=
+        ``_SPECULAR_MAX_SATURATION``; the border mask is found as the module docstring says.
     min_frames
         Fewer kept frames than this is an error.
     max_frames
@@ -343,10 +347,10 @@ def extract_frames(source: str | os.PathLike, out_dir: str | os.PathLike, *, eve
             smooth = cv2.medianBlur(gray, 3)
             gray_max = smooth if gray_max is None else np.maximum(gray_max, smooth)
             spec = _specular_mask(cv2.cvtColor(img, cv2.COLOR_BGR2HSV), value_min=specular_threshold,
-                                  saturation_max=specular_max_saturation, dilate_px=specular_dilate_px)
+                                  saturation_max=_SPECULAR_MAX_SATURATION, dilate_px=_SPECULAR_DILATE_PX)
             spec_masks[index] = np.packbits(spec)
             # Border pixels are flat and the stop's edge is a step: neither says anything about focus.
-            rec["sharpness"] = _sharpness(gray, ~spec & (gray > border_threshold * 255.0))
+            rec["sharpness"] = _sharpness(gray, ~spec & (gray > _BORDER_THRESHOLD * 255.0))
             rec["reason"] = None
             work_shape = img.shape[:2]
 
@@ -357,7 +361,7 @@ def extract_frames(source: str | os.PathLike, out_dir: str | os.PathLike, *, eve
         if not candidates:
             raise VictError(f"{src}: none of the {n_total} frames is an every-{every_n}th frame; lower every_n")
         height, width = work_shape
-        border, border_method = _border_mask(gray_max, threshold=border_threshold, margin_px=border_margin_px)
+        border, border_method = _border_mask(gray_max, threshold=_BORDER_THRESHOLD, margin_px=_BORDER_MARGIN_PX)
         median_sharp = float(np.median([r["sharpness"] for r in candidates]))
         for r in candidates:
             if r["sharpness"] < blur_rel_threshold * median_sharp:
