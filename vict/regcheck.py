@@ -23,7 +23,6 @@ configuration asks for it.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -32,24 +31,26 @@ from vict.ct_constants import TAU_HU
 from vict.errors import VictError
 from vict.io.ct import CT
 
-__all__ = ["RegistrationChecks", "ct_index", "check_landmarks_in_ct", "camera_check", "TAU_SURFACE_HU", "surface_distance"]
+__all__ = ["ct_index", "check_landmarks_in_ct", "camera_check", "TAU_SURFACE_HU", "surface_distance",
+           "LANDMARK_SURFACE_MM", "CAMERA_MEDIAN_AIR_MM", "CAMERA_WARN_IN_AIR"]
 
 log = logging.getLogger(__name__)
 
 TAU_SURFACE_HU = TAU_HU
 """The air/tissue boundary of the checks (the update's and evaluation's cavity threshold)."""
 
-
-@dataclass(frozen=True)
-class RegistrationChecks:
-    """Thresholds of the checks (mm unless said otherwise)."""
-
-    landmark_surface_mm: float = 3.0
-    """A CT landmark farther than this from the air/tissue surface is reported; most of them refuse the file."""
-    camera_median_air_mm: float = 3.0
-    """Refuse when the registered cameras' median distance to pCT air exceeds this."""
-    camera_warn_in_air: float = 0.8
-    """Warn when fewer cameras than this fraction lie in pCT air."""
+# The checks' thresholds (the module docstring gives the measurements behind them). They refuse what no
+# correct registration does, so they are not the study's to tune.
+LANDMARK_SURFACE_MM = 3.0
+"""A CT landmark farther than this (mm) from the air/tissue surface is reported; most of them refuse the file."""
+CAMERA_MEDIAN_AIR_MM = 3.0
+"""Refuse when the registered cameras' median distance to pCT air exceeds this (mm): correct registrations
+gave 0-1.8 mm."""
+CAMERA_WARN_IN_AIR = 0.8
+"""Warn (:mod:`vict.register`) when fewer cameras than this fraction lie in pCT air."""
+_SURFACE_MAX_POINTS = 20000
+"""Surface points :func:`surface_distance` measures, drawn at random (seeded) beyond that, as the ICP's
+(:data:`vict.register.ICP_MAX_POINTS`): 20,000 give the share within 1 mm to 0.35% (binomial error) at most."""
 
 
 def ct_index(ct: CT, points_lps: np.ndarray) -> np.ndarray:
@@ -104,15 +105,13 @@ def _distance_to_other_class(ct: CT, idx_xyz: np.ndarray, radius_mm: float, tau_
     return out
 
 
-def check_landmarks_in_ct(labels: list[str], points_lps: np.ndarray, ct: CT, name: str, *,
-                          tau_hu: float = TAU_SURFACE_HU, checks: RegistrationChecks = RegistrationChecks()
-                          ) -> dict[str, Any]:
+def check_landmarks_in_ct(labels: list[str], points_lps: np.ndarray, ct: CT, name: str) -> dict[str, Any]:
     """Refuse CT landmarks that lie outside the pCT or far from its air/tissue surface.
 
     Raises :class:`VictError` when any landmark lies outside the volume (the message says when negating x
     and y, the RAS/LPS difference, would bring them inside) or when most lie farther than
-    ``checks.landmark_surface_mm`` from the surface; warns for single ones. Returns the per-landmark
-    distances for the report.
+    :data:`LANDMARK_SURFACE_MM` from the surface (at :data:`TAU_SURFACE_HU`); warns for single ones. Returns the
+    per-landmark distances for the report.
     """
     points = np.atleast_2d(np.asarray(points_lps, float))
     idx = ct_index(ct, points)
@@ -127,27 +126,26 @@ def check_landmarks_in_ct(labels: list[str], points_lps: np.ndarray, ct: CT, nam
                 "(LPS or RAS) matches its numbers")
         raise VictError(f"{name}: {len(outside)} of {len(labels)} landmarks lie outside the pCT volume "
                         f"({', '.join(outside[:6])}{', ...' if len(outside) > 6 else ''}).{hint}")
-    dist = _distance_to_other_class(ct, idx, 2 * checks.landmark_surface_mm, tau_hu)
-    far = dist > checks.landmark_surface_mm
+    dist = _distance_to_other_class(ct, idx, 2 * LANDMARK_SURFACE_MM, TAU_SURFACE_HU)
+    far = dist > LANDMARK_SURFACE_MM
     if far.mean() > 0.5:
         raise VictError(f"{name}: {int(far.sum())} of {len(labels)} landmarks lie more than "
-                        f"{checks.landmark_surface_mm:g} mm from the pCT's air/tissue surface (HU {tau_hu:g}); "
+                        f"{LANDMARK_SURFACE_MM:g} mm from the pCT's air/tissue surface (HU {TAU_SURFACE_HU:g}); "
                         "landmarks are clicked on the airway's walls: check the file belongs to this pCT and "
                         "its `# CoordinateSystem` line")
     for lab, d in zip(labels, dist):
-        if d > checks.landmark_surface_mm:
+        if d > LANDMARK_SURFACE_MM:
             log.warning("%s: landmark %s lies %s from the pCT's air/tissue surface", name, lab,
-                        "over %.0f mm" % (2 * checks.landmark_surface_mm) if np.isinf(d) else f"{d:.1f} mm")
+                        "over %.0f mm" % (2 * LANDMARK_SURFACE_MM) if np.isinf(d) else f"{d:.1f} mm")
     return {lab: (None if np.isinf(d) else round(float(d), 3)) for lab, d in zip(labels, dist)}
 
 
-def camera_check(centres_lps: np.ndarray, ct: CT, *, tau_hu: float = TAU_SURFACE_HU,
-                 checks: RegistrationChecks = RegistrationChecks()) -> dict[str, Any]:
+def camera_check(centres_lps: np.ndarray, ct: CT) -> dict[str, Any]:
     """Where the registered camera centres lie in the pCT: inside the volume, in air, how far from air.
 
     Returns ``{"n", "outside_volume", "in_air_fraction", "air_distance_mm": {median, p90, max}, "passed",
     "problem"}``; ``passed`` is False (with ``problem`` saying why) when a camera lies outside the volume or
-    their median distance to air exceeds ``checks.camera_median_air_mm``. A few cameras outside the
+    their median distance to air exceeds :data:`CAMERA_MEDIAN_AIR_MM`. A few cameras outside the
     volume are allowed: the pCT's field of view may end before the nostril where the video starts.
     """
     centres = np.atleast_2d(np.asarray(centres_lps, float))
@@ -157,7 +155,7 @@ def camera_check(centres_lps: np.ndarray, ct: CT, *, tau_hu: float = TAU_SURFACE
     if not inside.any():
         return {**report, "in_air_fraction": 0.0, "air_distance_mm": None, "passed": False,
                 "problem": "every registered camera lies outside the pCT volume"}
-    d = _distance_at(ct, idx[inside], 4 * checks.camera_median_air_mm, tau_hu, to="air")
+    d = _distance_at(ct, idx[inside], 4 * CAMERA_MEDIAN_AIR_MM, TAU_SURFACE_HU, to="air")
     report.update({"in_air_fraction": round(float(np.mean(d == 0)), 4),
                    "air_distance_mm": {"median": round(float(np.median(d)), 3),
                                        "p90": round(float(np.percentile(d, 90)), 3),
@@ -165,25 +163,24 @@ def camera_check(centres_lps: np.ndarray, ct: CT, *, tau_hu: float = TAU_SURFACE
     problem = None
     if report["outside_volume"] > len(centres) / 2:
         problem = f"{report['outside_volume']} of {len(centres)} registered cameras lie outside the pCT volume"
-    elif float(np.median(d)) > checks.camera_median_air_mm:
+    elif float(np.median(d)) > CAMERA_MEDIAN_AIR_MM:
         problem = (f"the registered cameras lie inside tissue (median {np.median(d):.1f} mm from the pCT's "
-                   f"air, over {checks.camera_median_air_mm:g} mm), where no endoscope travels")
+                   f"air, over {CAMERA_MEDIAN_AIR_MM:g} mm), where no endoscope travels")
     return {**report, "passed": problem is None, "problem": problem}
 
 
-def surface_distance(points_lps: np.ndarray, ct: CT, *, tau_hu: float = TAU_SURFACE_HU, max_points: int = 20000
-                     ) -> dict[str, float]:
+def surface_distance(points_lps: np.ndarray, ct: CT) -> dict[str, float]:
     """Distance (mm) of registered surface points to the pCT's air/tissue boundary: median, and within 1 mm.
 
     Reported, not a criterion on its own: correct registrations of the default study's realistic
     reconstructions gave medians of 1.0-2.8 mm, and the same shifted by 20 mm 1.0-6.2 mm.
     """
     points = np.atleast_2d(np.asarray(points_lps, float))
-    if len(points) > max_points:
-        points = points[np.random.default_rng(0).choice(len(points), max_points, replace=False)]
+    if len(points) > _SURFACE_MAX_POINTS:
+        points = points[np.random.default_rng(0).choice(len(points), _SURFACE_MAX_POINTS, replace=False)]
     idx = ct_index(ct, points)
     idx = idx[_inside(ct, idx)]
     if not len(idx):
         return {"median_mm": float("inf"), "within_1mm": 0.0}
-    dv = _distance_at(ct, idx, 12.0, tau_hu, to="boundary")
+    dv = _distance_at(ct, idx, 12.0, TAU_SURFACE_HU, to="boundary")
     return {"median_mm": round(float(np.median(dv)), 3), "within_1mm": round(float(np.mean(dv <= 1.0)), 4)}

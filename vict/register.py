@@ -727,7 +727,7 @@ def _check_against_pct(ct, registered_vertices: np.ndarray, camera_centres: np.n
                        *, automatic: bool) -> dict[str, Any]:
     """The camera and surface checks of :mod:`vict.regcheck`; raise :class:`VictError` on a registration no
     anatomy allows."""
-    from vict.regcheck import camera_check, surface_distance
+    from vict.regcheck import CAMERA_WARN_IN_AIR, camera_check, surface_distance
 
     checks: dict[str, Any] = {}
     checks["cameras"] = camera_check(camera_centres, ct)
@@ -742,7 +742,7 @@ def _check_against_pct(ct, registered_vertices: np.ndarray, camera_centres: np.n
         raise VictError(f"automatic registration refused: the registered surface lies "
                         f"{checks['surface']['median_mm']:.1f} mm (median) from the pCT's air/tissue surface; "
                         "place landmarks on the reconstruction")
-    if cam["in_air_fraction"] < 0.8:
+    if cam["in_air_fraction"] < CAMERA_WARN_IN_AIR:
         msg = (f"only {100 * cam['in_air_fraction']:.0f}% of the registered cameras lie in the pCT's air "
                f"(median {cam['air_distance_mm']['median']:.1f} mm from it): check the registration in 3D Slicer")
         log.warning(msg)
