@@ -75,6 +75,9 @@ DUPLICATE_TOL = 1e-9
 SURFACE_HU = TAU_HU
 #: The ICP uses at most this many points of the moving mesh (a fixed-seed random subset).
 ICP_MAX_POINTS = 20000
+#: ICP's iteration limit at each correspondence distance (Open3D's default: 30). A cap, not a setting of the
+#: method: Open3D ends the fit earlier once fitness and inlier RMSE change by under 1e-6 (relative).
+ICP_ITERATIONS = 50
 
 
 def apply_transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -274,7 +277,7 @@ def _subset(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
 
 
 def refine_icp(mesh_rec_ct: Any, ct_surface: Any, *, max_distance_mm: float | Sequence[float] = 2.0,
-               mode: Mode = "similarity", iterations: int = 50) -> tuple[np.ndarray, float, float]:
+               mode: Mode = "similarity") -> tuple[np.ndarray, float, float]:
     """Refine a registration by ICP of the registered mesh against the pCT surface.
 
     Rigid mode runs point-to-plane ICP (target normals from the surface mesh,
@@ -297,8 +300,6 @@ def refine_icp(mesh_rec_ct: Any, ct_surface: Any, *, max_distance_mm: float | Se
         where the reconstruction lies behind the pCT's surface.
     mode
         ``"similarity"`` or ``"rigid"``.
-    iterations
-        ICP iteration limit (per distance).
 
     Returns
     -------
@@ -322,7 +323,7 @@ def refine_icp(mesh_rec_ct: Any, ct_surface: Any, *, max_distance_mm: float | Se
     distances = [float(d) for d in np.atleast_1d(max_distance_mm)]
     if not distances or min(distances) <= 0:
         raise ValueError(f"max_distance_mm must be positive, got {max_distance_mm!r}")
-    criteria = reg.ICPConvergenceCriteria(max_iteration=iterations)
+    criteria = reg.ICPConvergenceCriteria(max_iteration=ICP_ITERATIONS)
     T_init = np.eye(4)
     if mode == "similarity":
         for d in distances:
@@ -348,6 +349,7 @@ class RobustRefine:
     the surgery changed or the reconstruction distorted cannot drag it away (plain ICP drifted by several
     mm on the default study's maxillary cases)."""
     iterations: int = 40
+    """Most iterations; the fit stops earlier once a step moves it by under 1e-6."""
     guard_mm: float = 2.0
     """Refuse the refinement (keep the landmarks' transform) when it moves a clicked landmark farther."""
 
