@@ -27,7 +27,6 @@ import json
 import logging
 import os
 import time
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -43,6 +42,27 @@ __all__ = ["register_ct", "register_ct_files", "read_ct_registration", "resample
 log = logging.getLogger(__name__)
 
 Init = Literal["geometry", "moments"]
+
+# The method's settings (module docstring). No caller varied them: the evaluation registers every interval
+# CT alike, and tests/test_ctreg.py checks the result against the phantom's known rescan offset.
+_SHRINK_FACTORS = (4, 2, 1)
+"""The pyramid's downsampling per level, coarse first."""
+_SMOOTHING_SIGMAS_MM = (2.0, 1.0, 0.0)
+"""Gaussian sigma (mm) per level: half the coarse levels' voxel on a 1 mm grid, none at full resolution."""
+_MAX_SAMPLES = 100_000
+"""Most metric sample points a level: the cost of an iteration grows with the samples, and about 1e5 already
+pin a 3-6 degree-of-freedom fit to hundredths of a millimetre."""
+_HISTOGRAM_BINS = 50
+"""Mattes mutual-information joint histogram bins (ITK's examples' choice)."""
+_ITERATIONS = 200
+"""Maximum optimiser iterations per level (a cap: the step shrinking below ``_MIN_STEP_MM`` ends a level)."""
+_LEARNING_RATE_MM = 2.0
+_MIN_STEP_MM = 1e-3
+"""Regular-step gradient descent: the first and the smallest step, as a physical shift in mm (the
+optimiser's scales make one unit of every parameter move the image by about 1 mm): the last, a thousandth of
+the first, lies far below any CT voxel."""
+_CLAMP_HU = (-1000.0, 2000.0)
+"""HU window applied to both images first, so metal or air outliers do not dominate the histogram."""
 
 
 def _euler_matrix(tx: Any) -> np.ndarray:
@@ -116,17 +136,9 @@ def register_ct(
     fixed_pct: CT,
     moving_ct: CT,
     *,
-    shrink_factors: Sequence[int] = (4, 2, 1),
-    smoothing_sigmas_mm: Sequence[float] = (2.0, 1.0, 0.0),
     sampling_percentage: float = 0.1,
-    max_samples: int = 100_000,
-    histogram_bins: int = 50,
-    iterations: int = 200,
-    learning_rate_mm: float = 2.0,
-    min_step_mm: float = 1e-3,
     init: Init = "geometry",
     roi_lps: np.ndarray | None = None,
-    clamp_hu: tuple[float, float] = (-1000.0, 2000.0),
     seed: int = 1,
     threads: int = 2,
 ) -> dict[str, Any]:
@@ -138,27 +150,16 @@ def register_ct(
         The pCT (fixed image).
     moving_ct
         The interval CT (moving image), any grid and FOV overlapping the pCT.
-    shrink_factors, smoothing_sigmas_mm
-        The pyramid: downsampling per level and Gaussian sigma (mm) per level, coarse first.
-    sampling_percentage, max_samples
+    sampling_percentage
         Fraction (0, 1] of the fixed voxels drawn at random (seeded) for the metric at each level,
-        at most ``max_samples`` points a level: the cost of an iteration grows with the samples, and
-        about 1e5 already pin a 3-6 degree-of-freedom fit to hundredths of a millimetre.
-    histogram_bins
-        Mattes mutual-information joint histogram bins.
-    iterations
-        Maximum optimiser iterations per level.
-    learning_rate_mm, min_step_mm
-        Regular-step gradient descent: the first and the smallest step, as a physical shift in mm
-        (the optimiser's scales make one unit of every parameter move the image by about 1 mm).
+        at most ``_MAX_SAMPLES`` points a level. The pyramid, histogram, optimiser and HU window are
+        the module's constants.
     init
         ``"geometry"`` aligns the grids' centres (right when both scans cover the head alike);
         ``"moments"`` aligns the intensity centres of mass (different FOVs).
     roi_lps
         Optional (2, 3) LPS min/max corners: the metric samples only the pCT inside this box
         (faster; the registration then fits that region best).
-    clamp_hu
-        HU window applied to both images first, so metal or air outliers do not dominate the histogram.
     seed
         Seed of the metric's random sampling, >= 1 (SimpleITK reads 0 as "seed from the wall clock",
         which would make reruns differ).
@@ -178,12 +179,9 @@ def register_ct(
         raise ValueError(f"sampling_percentage must be in (0, 1], got {sampling_percentage}")
     if int(seed) < 1:
         raise ValueError(f"seed must be a positive integer (0 means a wall-clock seed in SimpleITK), got {seed}")
-    if len(shrink_factors) != len(smoothing_sigmas_mm):
-        raise ValueError(f"shrink_factors {tuple(shrink_factors)} and smoothing_sigmas_mm "
-                         f"{tuple(smoothing_sigmas_mm)} must have one entry per level")
     t0 = time.perf_counter()
     sitk.ProcessObject.SetGlobalDefaultNumberOfThreads(int(threads))
-    lo, hi = clamp_hu
+    lo, hi = _CLAMP_HU
     fixed = sitk.Clamp(_float_image(fixed_pct), sitk.sitkFloat32, lo, hi)
     moving = sitk.Clamp(_float_image(moving_ct), sitk.sitkFloat32, lo, hi)
 
@@ -194,10 +192,10 @@ def register_ct(
     initial = sitk.CenteredTransformInitializer(fixed, moving, sitk.Euler3DTransform(), filt)
 
     reg = sitk.ImageRegistrationMethod()
-    reg.SetMetricAsMattesMutualInformation(numberOfHistogramBins=int(histogram_bins))
+    reg.SetMetricAsMattesMutualInformation(numberOfHistogramBins=_HISTOGRAM_BINS)
     reg.SetMetricSamplingStrategy(reg.RANDOM)
-    n_voxels = [float(np.prod(np.ceil(np.array(fixed.GetSize()) / int(f)))) for f in shrink_factors]
-    reg.SetMetricSamplingPercentagePerLevel([min(float(sampling_percentage), max_samples / n) for n in n_voxels],
+    n_voxels = [float(np.prod(np.ceil(np.array(fixed.GetSize()) / int(f)))) for f in _SHRINK_FACTORS]
+    reg.SetMetricSamplingPercentagePerLevel([min(float(sampling_percentage), _MAX_SAMPLES / n) for n in n_voxels],
                                             int(seed))
     reg.SetInterpolator(sitk.sitkLinear)
     # Gradients at the sample points only: a full-volume gradient image per level cost more than the
@@ -206,12 +204,12 @@ def register_ct(
     reg.MetricUseFixedImageGradientFilterOff()
     if roi_lps is not None:
         reg.SetMetricFixedMask(_box_mask(fixed, np.asarray(roi_lps, float)))
-    reg.SetOptimizerAsRegularStepGradientDescent(learningRate=float(learning_rate_mm), minStep=float(min_step_mm),
-                                                 numberOfIterations=int(iterations), relaxationFactor=0.5,
+    reg.SetOptimizerAsRegularStepGradientDescent(learningRate=_LEARNING_RATE_MM, minStep=_MIN_STEP_MM,
+                                                 numberOfIterations=_ITERATIONS, relaxationFactor=0.5,
                                                  gradientMagnitudeTolerance=1e-8)
     reg.SetOptimizerScalesFromPhysicalShift()
-    reg.SetShrinkFactorsPerLevel([int(s) for s in shrink_factors])
-    reg.SetSmoothingSigmasPerLevel([float(s) for s in smoothing_sigmas_mm])
+    reg.SetShrinkFactorsPerLevel(list(_SHRINK_FACTORS))
+    reg.SetSmoothingSigmasPerLevel(list(_SMOOTHING_SIGMAS_MM))
     reg.SmoothingSigmasAreSpecifiedInPhysicalUnitsOn()
     reg.SetInitialTransform(initial, inPlace=False)
     try:
