@@ -182,9 +182,8 @@ def read_ct(path: str | os.PathLike, *, series_uid: str | None = None) -> CT:
     return ct
 
 
-def write_ct_nrrd(volume: CT | np.ndarray, path: str | os.PathLike, *, like: CT | None = None,
-                  compress: bool = True) -> Path:
-    """Write a volume as .nrrd (or .nii.gz, by suffix) with its geometry.
+def write_ct_nrrd(volume: CT | np.ndarray, path: str | os.PathLike, *, like: CT | None = None) -> Path:
+    """Write a volume as .nrrd (or .nii.gz, by suffix) with its geometry, compressed (lossless).
 
     Parameters
     ----------
@@ -208,7 +207,7 @@ def write_ct_nrrd(volume: CT | np.ndarray, path: str | os.PathLike, *, like: CT 
     img = to_sitk(ct)
     target = Path(path)
     with atomic_file(target) as tmp:
-        sitk.WriteImage(img, str(tmp), useCompression=compress)
+        sitk.WriteImage(img, str(tmp), useCompression=True)
     return target
 
 
@@ -239,10 +238,12 @@ _EMPTIED_BY_PROFILE = ("PatientBirthDate", "PatientSex", "StudyDate", "StudyTime
                        "ReferringPhysicianName", "StudyID", "StudyDescription")
 
 
-def _pseudonym(value: str, n: int = 12) -> str:
+def _pseudonym(value: str) -> str:
+    """12 hex digits of a salted SHA-256: 48 bits, so two patients of one archive practically never share one,
+    and short enough for PatientID's 64 characters (LO)."""
     import hashlib
 
-    return hashlib.sha256(f"vict-anonymize:{value}".encode()).hexdigest()[:n].upper()
+    return hashlib.sha256(f"vict-anonymize:{value}".encode()).hexdigest()[:12].upper()
 
 
 def _anonymized_identity(ident: dict[str, Any]) -> dict[str, Any]:
