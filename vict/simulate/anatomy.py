@@ -159,11 +159,17 @@ def _u(rng: np.random.Generator, lo: float, hi: float) -> float:
     return float(rng.uniform(lo, hi))
 
 
-def _poisson_seeds(rng: np.random.Generator, lo, hi, min_dist: float, n_try: int = 600) -> np.ndarray:
+_POISSON_DARTS = 600
+"""Darts thrown per box by :func:`_poisson_seeds`. Part of the specimens' definition: the seeds are the darts
+that fit, and the darts come from the specimen's random stream, so another count would change every synthetic
+specimen's ethmoid cells and everything drawn after them."""
+
+
+def _poisson_seeds(rng: np.random.Generator, lo, hi, min_dist: float) -> np.ndarray:
     """Dart-throwing seeds in a box, at least ``min_dist`` apart: Voronoi cells of even size."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     pts: list[np.ndarray] = []
-    for cand in rng.uniform(lo, hi, size=(n_try, 3)):
+    for cand in rng.uniform(lo, hi, size=(_POISSON_DARTS, 3)):
         if all(np.linalg.norm(cand - p) >= min_dist for p in pts):
             pts.append(cand)
     return np.asarray(pts, dtype=np.float64).reshape(-1, 3)

@@ -571,11 +571,16 @@ def _any_perpendicular(v):
     return a - (a @ v) * v
 
 
-def _push_to_clearance(centres, clear_at, uphill_at, clearance_mm, spacing_mm, *, n_iter=200):
+_PUSH_STEPS = 200
+"""Most steps of each pass of :func:`_push_to_clearance`: a step moves a point at most a quarter voxel, so a pass
+can move it 50 voxels (25 mm at 0.5 mm); it ends earlier once every point has its clearance."""
+
+
+def _push_to_clearance(centres, clear_at, uphill_at, clearance_mm, spacing_mm):
     """Move centres up the distance field until each has ``clearance_mm``, keeping the path smooth."""
     pts = centres.copy()
     for _ in range(4):
-        for _ in range(n_iter):
+        for _ in range(_PUSH_STEPS):
             deficit = clearance_mm + 0.05 - clear_at(pts)
             bad = deficit > 0
             if not bad.any():
@@ -745,12 +750,15 @@ def _mucosa_albedo_realistic(pts_lps: np.ndarray, texture, *, smooth: np.ndarray
     return np.clip(albedo, 0.0, 1.0), val["wet"] * lod("wet")
 
 
-def write_mp4(frames: np.ndarray, path: str | os.PathLike, *, fps: float, crf: int = 14) -> None:
+_CRF = 14
+"""libx264's constant quality of :func:`write_mp4`: visually lossless, so SIFT keypoints survive the compression."""
+
+
+def write_mp4(frames: np.ndarray, path: str | os.PathLike, *, fps: float) -> None:
     """Write uint8 RGB frames [N, H, W, 3] as an H.264 mp4, atomically.
 
     Uses imageio-ffmpeg's bundled ffmpeg: libx264, yuv420p (plays everywhere), constant
-    quality ``crf`` (14 by default: visually lossless, so SIFT keypoints survive the
-    compression). Width and height must be even (yuv420p halves the chroma planes).
+    quality ``_CRF``. Width and height must be even (yuv420p halves the chroma planes).
     """
     import imageio_ffmpeg
 
@@ -763,7 +771,7 @@ def write_mp4(frames: np.ndarray, path: str | os.PathLike, *, fps: float, crf: i
     with atomic_file(path) as tmp:
         writer = imageio_ffmpeg.write_frames(str(tmp), (w, h), fps=fps, codec="libx264", quality=None,
                                              pix_fmt_out="yuv420p", macro_block_size=2,
-                                             output_params=["-crf", str(crf), "-preset", "medium"])
+                                             output_params=["-crf", str(_CRF), "-preset", "medium"])
         writer.send(None)
         for frame in frames:
             writer.send(np.ascontiguousarray(frame))
