@@ -199,9 +199,14 @@ def _decorate(ax, view: str, extent: Sequence[float]) -> None:
     ax.text(0.5, 0.02, bottom, ha="center", va="bottom", **style)
 
 
-def _scale_bar(ax, extent: Sequence[float], length_mm: float = 10.0) -> None:
+_SCALE_BAR_MM = 10.0
+"""Length of a slice's scale bar, a quarter of the view's width where that is under twice this."""
+
+
+def _scale_bar(ax, extent: Sequence[float]) -> None:
     x0, x1 = sorted(extent[:2])
     y_lo, y_hi = sorted(extent[2:])
+    length_mm = _SCALE_BAR_MM
     if x1 - x0 < 2 * length_mm:
         length_mm = max(round((x1 - x0) / 4), 1)
     # Bottom right, in data units; an axial view's y axis points down (posterior at the bottom).

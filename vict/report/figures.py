@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vict.config import INTERVALS
 from vict.errors import VictError
 from vict.fsutil import atomic_file
 
@@ -49,14 +50,14 @@ def _focus_index(ct, focus_lps) -> np.ndarray:
     return np.clip(zyx, 0, np.array(ct.hu.shape) - 1)
 
 
-def resection_focus(truth_dir: str | Path, intervals=("complete", "ethmoid", "maxillary"), side: str = "L"):
-    """LPS centroid of a synthetic specimen's resection (latest interval found), or None.
+def resection_focus(truth_dir: str | Path, side: str = "L"):
+    """LPS centroid of a synthetic specimen's resection on ``side`` (latest interval found), or None.
 
     Slices through it show the operated sinuses rather than the midline septum.
     """
     from vict.io import read_image
 
-    for interval in intervals:
+    for interval in reversed(INTERVALS):
         path = Path(truth_dir) / f"resection_{interval}_{side}.nrrd"
         if path.is_file():
             mask = read_image(path)
