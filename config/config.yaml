@@ -84,6 +84,8 @@ fuse:
 place_landmarks:
   # Placement noise, mm (isotropic Gaussian), before snapping to the reconstructed surface.
   noise_mm: 0.5
+  # A landmark is clicked only where the reconstructed surface passes within this distance (mm) of it.
+  max_snap_mm: 3.0
 
 # Registration of each reconstruction to the pCT.
 register:

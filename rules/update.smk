@@ -20,6 +20,7 @@ rule place_landmarks:
         runtime=5,
     params:
         noise_mm=config["place_landmarks"]["noise_mm"],
+        max_snap_mm=config["place_landmarks"]["max_snap_mm"],
         seed=lambda wc: SPECIMENS[wc.synthetic].seed,
     script:
         "../scripts/place_landmarks.py"

@@ -12,7 +12,7 @@ inp, out, wc, p = snakemake.input, snakemake.output, snakemake.wildcards, snakem
 truth, fuse = Path(inp.truth), Path(inp.fuse)
 report = place_landmarks(inp.landmarks_ct, truth / "anatomy.json", truth / f"cameras_{wc.interval}_{wc.side}.json",
                          fuse / "cameras.fcsv", fuse / "recon.stl", out.fcsv, interval=wc.interval, side=wc.side,
-                         noise_mm=p.noise_mm, seed=p.seed,
+                         noise_mm=p.noise_mm, max_snap_mm=p.max_snap_mm, seed=p.seed,
                          truth_depth_npz=truth / f"depth_{wc.interval}_{wc.side}.npz",
                          rec_cameras_json=Path(inp.sfm) / "cameras.json")  # centres and orientations
 Path(out.report).write_text(json.dumps(report, indent=2, default=str))

@@ -185,3 +185,16 @@ def test_help_shows_the_study_defaults():
         flat = " ".join(text.split())
         for snippet in expected:
             assert snippet in flat, f"vict {command} --help lacks {snippet!r}"
+
+
+def test_place_landmarks_keys_hold_the_functions_defaults():
+    """config.yaml's place_landmarks keys, the schema's defaults and vict.landmarks_sim.place_landmarks agree."""
+    import inspect
+
+    from vict.landmarks_sim import place_landmarks
+
+    params = inspect.signature(place_landmarks).parameters
+    study = yaml.safe_load((REPO / "config/config.yaml").read_text())["place_landmarks"]
+    for source, values in (("schema", _schema_defaults("place_landmarks")), ("config.yaml", study)):
+        for key, value in values.items():
+            assert value == params[key].default, f"{source} place_landmarks.{key} = {value!r}, not the default"

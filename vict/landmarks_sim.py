@@ -19,9 +19,9 @@ placement noise of ``noise_mm`` (scaled by ``s`` into reconstruction units)
 and is snapped onto the reconstructed surface, as a click lands on the
 surface under the mouse. Only landmarks of the side, still present at the
 interval (anatomy.json ``stages``), seen in the video (given the true depth
-maps: some frame sees the landmark's surface point within ``visible_mm``; a
+maps: some frame sees the landmark's surface point within ``_VISIBLE_MM``; a
 reader clicks only what the video showed) and reconstructed (the surface
-passes within ``max_snap_mm`` of the mapped point) are placed; the others are
+passes within ``max_snap_mm``, config ``place_landmarks: max_snap_mm``, of the mapped point) are placed; the others are
 reported with the reason.
 """
 
@@ -47,10 +47,17 @@ log = logging.getLogger(__name__)
 _ORIGIN = "origin"
 
 
-def closest_surface_points(mesh: Any, points: np.ndarray, *, candidates: int = 32) -> tuple[np.ndarray, np.ndarray]:
+_CANDIDATES = 32
+"""Nearest vertices whose triangles :func:`closest_surface_points` searches (see there)."""
+_VISIBLE_MM = 1.0
+"""A landmark counts as seen when a frame's true depth at its pixel is within this of its own depth: it lies
+on the wall those depth maps see, give or take its voxel, so a larger gap means a fold or wall in front."""
+
+
+def closest_surface_points(mesh: Any, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Closest points (N, 3) on a triangle mesh to ``points`` (N, 3), and their distances (N,).
 
-    Searches the triangles around the ``candidates`` nearest vertices of each point (exact unless a
+    Searches the triangles around the ``_CANDIDATES`` nearest vertices of each point (exact unless a
     triangle far larger than its neighbours is closer than all of them), so no spatial-index
     package (rtree) is needed.
     """
@@ -60,7 +67,7 @@ def closest_surface_points(mesh: Any, points: np.ndarray, *, candidates: int = 3
     points = np.asarray(points, float).reshape(-1, 3)
     vertices = np.asarray(mesh.vertices, float)
     faces = np.asarray(mesh.faces, np.int64)
-    k = min(int(candidates), len(vertices))
+    k = min(_CANDIDATES, len(vertices))
     _, nearest = cKDTree(vertices).query(points, k=k)
     nearest = np.asarray(nearest).reshape(len(points), k)
     vertex_faces = np.asarray(mesh.vertex_faces)
@@ -78,8 +85,7 @@ def closest_surface_points(mesh: Any, points: np.ndarray, *, candidates: int = 3
     return out, dist
 
 
-def seen_in_video(points: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, depth: np.ndarray,
-                  *, tol_mm: float = 1.0) -> np.ndarray:
+def seen_in_video(points: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, depth: np.ndarray) -> np.ndarray:
     """For each point (N, 3), the smallest |z - depth at its pixel| over the frames that have it in
     view (mm; inf when no frame does): a point on the surface that a frame sees gives about 0.
 
@@ -141,7 +147,7 @@ def _ct_to_rec(truth_cameras_json: Path, rec_fcsv: Path, rec_cameras_json: Path 
     return (*similarity_align(src, np.array([marks.point(lab) for lab in pairs])), len(pairs))
 
 
-def _seen(depth_npz: Path, cameras_json: Path, points: np.ndarray, tol_mm: float) -> np.ndarray:
+def _seen(depth_npz: Path, cameras_json: Path, points: np.ndarray) -> np.ndarray:
     try:
         cams = json.loads(cameras_json.read_text())
         poses = {Path(f["name"]).stem: np.asarray(f["cam_from_world"], float) for f in cams["frames"]}
@@ -154,7 +160,7 @@ def _seen(depth_npz: Path, cameras_json: Path, points: np.ndarray, tol_mm: float
     if not keep:
         raise VictError(f"{depth_npz}: no frame names in common with {cameras_json}")
     return seen_in_video(points, np.asarray(cams["K"], float), np.stack([poses[names[i]] for i in keep]),
-                         depth[keep], tol_mm=tol_mm)
+                         depth[keep])
 
 
 def _landmark_table(anatomy_json: Path) -> dict[str, dict]:
@@ -181,7 +187,6 @@ def place_landmarks(
     max_snap_mm: float = 3.0,
     min_landmarks: int = 3,
     truth_depth_npz: str | os.PathLike | None = None,
-    visible_mm: float = 1.0,
     rec_cameras_json: str | os.PathLike | None = None,
 ) -> dict[str, Any]:
     """Place the side's surviving, reconstructed CT landmarks on the reconstruction; write ``out_fcsv``.
@@ -208,12 +213,13 @@ def place_landmarks(
         Seed of the noise.
     max_snap_mm
         A landmark counts as reconstructed when the surface passes within this distance (mm) of its
-        mapped position; the noisy click is snapped onto the surface.
+        mapped position; the noisy click is snapped onto the surface. The study's config key
+        ``place_landmarks: max_snap_mm``.
     min_landmarks
         Fewest placed landmarks accepted (a similarity needs 3).
-    truth_depth_npz, visible_mm
+    truth_depth_npz
         ``truth/depth_<interval>_<side>.npz`` (``depth_mm`` [F, H, W], ``names``): a landmark counts
-        as seen when a frame's true depth at its pixel is within ``visible_mm`` of its depth. None:
+        as seen when a frame's true depth at its pixel is within ``_VISIBLE_MM`` of its depth. None:
         no visibility check.
     rec_cameras_json
         The SfM's ``cameras.json`` (poses in reconstruction units): the pCT is then tied to the
@@ -265,9 +271,9 @@ def place_landmarks(
     error: dict[str, float] = {}
     if chosen and truth_depth_npz is not None:
         seen = _seen(Path(truth_depth_npz), Path(truth_cameras_json),
-                     np.array([ct_marks.point(lab) for lab in chosen]), visible_mm)
+                     np.array([ct_marks.point(lab) for lab in chosen]))
         for lab, d in zip(list(chosen), seen):
-            if not d <= visible_mm:
+            if not d <= _VISIBLE_MM:
                 dropped[lab] = ("not seen in the video" if not np.isfinite(d) else
                                 f"not seen in the video (nearest view's surface {d:.1f} mm off)")
                 chosen.remove(lab)
@@ -309,7 +315,7 @@ def place_landmarks(
         raise VictError(f"{recon_stl}: only {len(placed)} of the {len(chosen)} surviving {side} landmarks of "
                         f"{ct_fcsv} lie on the reconstruction (need {min_landmarks}; dropped: "
                         f"{'; '.join(f'{k}: {v}' for k, v in dropped.items()) or 'none'}). Check the "
-                        "reconstruction's coverage or raise max_snap_mm")
+                        "reconstruction's coverage or raise the config's place_landmarks: max_snap_mm")
     write_fcsv(Markups(labels=placed, points_lps=np.array(points),
                        descriptions=[f"simulated click, noise {noise_mm} mm" for _ in placed]), out_fcsv)
     res_mm = residuals / scale

@@ -84,6 +84,7 @@ properties:
     default: {}
     properties:
       noise_mm: {type: number, minimum: 0, default: 0.5}
+      max_snap_mm: {type: number, exclusiveMinimum: 0, default: 3.0}
   register:
     type: object
     additionalProperties: false
