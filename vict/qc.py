@@ -34,6 +34,18 @@ from vict.geometry import backproject, camera_centres, pose_similarity
 
 __all__ = ["recon_qc", "recon_qc_files", "align_to_truth", "rotation_errors_deg", "depth_against_points", "resample_depth", "visible_points"]
 
+# The definition of the depth measure against a reference's sparse points (:func:`depth_against_points`,
+# bench/bench_real_depth.py): fixed, so that its numbers compare from run to run.
+_CELL_PX = 8
+"""The nearest reference point in each 8-pixel square of a frame is compared: points farther behind it are
+most likely hidden from that view."""
+_USABLE_REL_ERROR = 0.1
+_MIN_POINTS = 20
+"""A frame's depth map is usable when the median relative error of its at least 20 compared points is at
+most 10%."""
+_HPR_RADIUS_FACTOR = 100.0
+"""Radius of :func:`visible_points`' spherical flip, times the cloud's extent: large, as sparse clouds want."""
+
 
 def rotation_errors_deg(R_est: np.ndarray, R_true: np.ndarray, R_align: np.ndarray) -> np.ndarray:
     """Angle (degrees) between each true rotation and the estimated one after the alignment.
@@ -252,21 +264,20 @@ def recon_qc_files(out_json: str | os.PathLike, *args: Any, **kwargs: Any) -> di
     return report
 
 
-def visible_points(points: np.ndarray, centre: np.ndarray, *, radius_factor: float = 100.0) -> np.ndarray:
+def visible_points(points: np.ndarray, centre: np.ndarray) -> np.ndarray:
     """Indices of ``points`` [P, 3] visible from ``centre`` (Katz, Tal and Basri, "Direct visibility
     of point sets", SIGGRAPH 2007, through Open3D's hidden_point_removal; the spherical flip's
-    radius is ``radius_factor`` x the cloud's extent, large as sparse clouds want)."""
+    radius is ``_HPR_RADIUS_FACTOR`` x the cloud's extent)."""
     import open3d as o3d
 
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, float)))
     extent = float(np.linalg.norm(np.ptp(points, axis=0)))
-    _, idx = cloud.hidden_point_removal(np.asarray(centre, float), radius_factor * extent)
+    _, idx = cloud.hidden_point_removal(np.asarray(centre, float), _HPR_RADIUS_FACTOR * extent)
     return np.asarray(sorted(idx), np.int64)
 
 
 def depth_against_points(depth: np.ndarray, K: np.ndarray, cam_from_world_ref: np.ndarray, points_ref: np.ndarray,
-                         *, cell_px: int = 8, usable_rel_error: float = 0.1, min_points: int = 20,
-                         visible: list[np.ndarray] | None = None, scale: float | None = None) -> dict[str, Any]:
+                         *, visible: list[np.ndarray] | None = None, scale: float | None = None) -> dict[str, Any]:
     """Depth maps of a reconstruction against a reference's sparse points, after one scale fit.
 
     Where a real video has no CT, a published SfM is the reference: its points, projected with
@@ -285,12 +296,6 @@ def depth_against_points(depth: np.ndarray, K: np.ndarray, cam_from_world_ref: n
         [N, 4, 4] the reference's poses of the same frames.
     points_ref
         [P, 3] the reference's sparse points, in its world frame.
-    cell_px
-        The nearest reference point in each ``cell_px`` square of a frame is kept: points further
-        behind it are most likely hidden from that view.
-    usable_rel_error, min_points
-        A frame's depth map is usable when the median relative error of its at least ``min_points``
-        compared points is at most ``usable_rel_error``.
     visible
         Optional, per frame, the indices of the reference points that frame can see (e.g.
         :func:`visible_points`); a sparse cloud seen through a wall would otherwise be compared
@@ -304,7 +309,9 @@ def depth_against_points(depth: np.ndarray, K: np.ndarray, cam_from_world_ref: n
     dict
         ``scale``, ``median_rel_error``, ``p90_rel_error`` (over all compared points),
         ``usable_fraction`` (of frames), ``compared_points``, ``frames``, ``per_frame`` (median
-        relative error of each frame, None with fewer than ``min_points`` points).
+        relative error of each frame, None with fewer than ``_MIN_POINTS`` points). The nearest point
+        in each ``_CELL_PX`` square of a frame is compared; a frame is usable as ``_USABLE_REL_ERROR``
+        says.
     """
     depth = np.asarray(depth, float)
     n, h, w = depth.shape
@@ -320,7 +327,7 @@ def depth_against_points(depth: np.ndarray, K: np.ndarray, cam_from_world_ref: n
         col, row = np.floor(uv[:, 0] / uv[:, 2]).astype(np.int64), np.floor(uv[:, 1] / uv[:, 2]).astype(np.int64)
         ok = (col >= 0) & (col < w) & (row >= 0) & (row < h)
         col, row, z = col[ok], row[ok], cam[ok, 2]
-        cell = (row // cell_px) * (w // cell_px + 1) + col // cell_px
+        cell = (row // _CELL_PX) * (w // _CELL_PX + 1) + col // _CELL_PX
         order = np.lexsort((z, cell))  # nearest point first in every cell
         first = np.ones(len(order), bool)
         first[1:] = cell[order][1:] != cell[order][:-1]
@@ -338,8 +345,8 @@ def depth_against_points(depth: np.ndarray, K: np.ndarray, cam_from_world_ref: n
     per_frame = []
     for i in range(n):
         r = rel[frame_of == i]
-        per_frame.append(float(np.median(r)) if len(r) >= min_points else None)
-    usable = [p is not None and p <= usable_rel_error for p in per_frame]
+        per_frame.append(float(np.median(r)) if len(r) >= _MIN_POINTS else None)
+    usable = [p is not None and p <= _USABLE_REL_ERROR for p in per_frame]
     return {"scale": scale, "median_rel_error": float(np.median(rel)), "p90_rel_error": float(np.percentile(rel, 90)),
             "usable_fraction": float(np.mean(usable)), "compared_points": int(len(rel)), "frames": n,
             "per_frame": per_frame}
