@@ -75,6 +75,8 @@ nerf:
 fuse:
   # TSDF voxel in the reconstruction's units; null = 1/150 of the scene's extent.
   voxel_size: null
+  # Depth beyond which the depth maps' pixels are not fused, in the reconstruction's units; null = no limit.
+  depth_max: null
   # Connected components of the mesh to keep, largest first; null keeps every component above 5% of the
   # largest's faces. Keeping only the largest dropped a third of a truth surface's faces, and the update's
   # rays then ran through the holes.

@@ -102,8 +102,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-_FUSE_OPTIONS = ("voxel_size", "voxels_across", "sdf_trunc_voxels", "min_observations", "min_component_fraction",
-                 "keep_components", "device")
+_FUSE_OPTIONS = ("voxel_size", "voxels_across", "sdf_trunc_voxels", "depth_max", "min_observations",
+                 "min_component_fraction", "keep_components", "device")
 
 
 def _cmd_fuse(args: argparse.Namespace) -> int:
@@ -261,6 +261,8 @@ def _parser_fuse(sub) -> None:
                    help=f"automatic voxel: voxels across the depth's robust extent (default {fus.voxels_across:g})")
     p.add_argument("--sdf-trunc-voxels", type=float, default=fus.sdf_trunc_voxels,
                    help=f"TSDF truncation, voxels (default {fus.sdf_trunc_voxels:g})")
+    p.add_argument("--depth-max", type=float, default=fus.depth_max,
+                   help="depth beyond which pixels are not fused, in the cameras' units (default: no limit)")
     p.add_argument("--min-observations", type=int, default=fus.min_observations,
                    help=f"depth maps that must see a voxel (default {fus.min_observations})")
     p.add_argument("--min-component-fraction", type=float, default=fus.min_component_fraction,

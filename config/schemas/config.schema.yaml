@@ -77,6 +77,7 @@ properties:
     default: {}
     properties:
       voxel_size: {type: [number, "null"], exclusiveMinimum: 0, default: null}
+      depth_max: {type: [number, "null"], exclusiveMinimum: 0, default: null}
       keep_components: {type: [integer, "null"], minimum: 1, default: null}
   place_landmarks:
     type: object

@@ -62,7 +62,7 @@ class FuseConfig:
     sdf_trunc_voxels: float = 4.0
     """Truncation distance of the TSDF, voxels."""
     depth_max: float | None = None
-    """Depth beyond which pixels are ignored; None: no limit."""
+    """Depth beyond which pixels are ignored, in the cameras' units; None: no limit."""
     min_observations: int = 1
     """Marching cubes skips voxels seen by fewer depth maps than this."""
     min_component_fraction: float = 0.05
@@ -71,8 +71,6 @@ class FuseConfig:
     """Keep at most this many components, largest first; None: every one above
     ``min_component_fraction``. Keeping only the largest dropped a third of a truth surface's faces,
     and the update's rays then ran through the holes."""
-    block_count: int | None = None
-    """Capacity of the voxel-block hash map; None: the blocks the depth maps touch, plus a margin."""
     device: str = "CPU:0"
     """Open3D device, ``"CPU:0"`` or ``"CUDA:0"``."""
 
@@ -210,9 +208,7 @@ def fuse_depth(depth_npz: str | os.PathLike, cameras_json: str | os.PathLike, ou
     if not voxel_size > 0:
         raise VictError(f"voxel_size must be positive, got {voxel_size}")
 
-    block_count = cfg.block_count
-    if block_count is None:
-        block_count = _needed_block_count(inp, voxel_size, d_max, cfg)
+    block_count = _needed_block_count(inp, voxel_size, d_max, cfg)
     w, h = inp.size
     log.info("fusing %d depth maps %dx%d, voxel %.4g %s, %d blocks (%.0f MB)", len(inp.fused_poses), w, h,
              voxel_size, inp.units, block_count, block_count * _BLOCK_RESOLUTION**3 * 8 / 1e6)
