@@ -77,9 +77,13 @@ fuse:
   voxel_size: null
   # Depth beyond which the depth maps' pixels are not fused, in the reconstruction's units; null = no limit.
   depth_max: null
-  # Connected components of the mesh to keep, largest first; null keeps every component above 5% of the
-  # largest's faces. Keeping only the largest dropped a third of a truth surface's faces, and the update's
-  # rays then ran through the holes.
+  # Connected components with fewer faces than this fraction of all are dropped; 0 keeps every one. The
+  # update's rays pass through a dropped piece: with 0.05 they carved a turbinate that was a piece of its
+  # own in the cameras' view (true surface of synth01 maxillary L: removal precision 0.25, 0.48 with 0).
+  min_component_fraction: 0.0
+  # Connected components of the mesh to keep, largest first; null keeps every component above
+  # min_component_fraction. Keeping only the largest dropped a third of a truth surface's faces, and the
+  # update's rays then ran through the holes.
   keep_components: null
 
 # Landmarks on synthetic reconstructions (rule place_landmarks plays the person clicking them in Slicer).

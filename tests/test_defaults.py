@@ -177,10 +177,10 @@ def test_from_options_refuses_unknown_keys_and_keeps_defaults_for_null():
 def test_help_shows_the_study_defaults():
     cfg = UpdateConfig()
     assert cfg.mode == "occlusion" and cfg.dilation_mm == 0.0 and cfg.tau_hu == TAU_HU == -300.0
-    assert FuseConfig().keep_components is None and FuseConfig().min_component_fraction == 0.05
+    assert FuseConfig().keep_components is None and FuseConfig().min_component_fraction == 0.0
     for command, expected in (("update", ["(default occlusion)", "(default -300)", "(default 0)",
                                           "(default 64 48)", "(default 32)"]),
-                              ("fuse", ["(default 150)", "every one above", "(default 0.05)"])):
+                              ("fuse", ["(default 150)", "every one above", "(default 0)"])):
         text = subprocess.run([*VICT, command, "--help"], capture_output=True, text=True, timeout=60).stdout
         flat = " ".join(text.split())
         for snippet in expected:

@@ -91,7 +91,7 @@ def test_fused_surface_matches_truth(scene, fused):
     recon = _raycaster(mesh.vertices, mesh.faces)
     seen = _seen_points(scene)
     assert (recon.compute_distance(seen.astype(np.float32)).numpy() < 1.5 * voxel).mean() > 0.97
-    assert rep["components_kept"] == 1 and rep["frames_fused"] == 20
+    assert rep["components_kept"] == rep["components_found"] and rep["frames_fused"] == 20  # every piece kept
     assert rep["normals_toward_cameras"] > 0.95
     assert rep["units"] == "mm"
 

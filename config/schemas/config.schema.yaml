@@ -78,6 +78,7 @@ properties:
     properties:
       voxel_size: {type: [number, "null"], exclusiveMinimum: 0, default: null}
       depth_max: {type: [number, "null"], exclusiveMinimum: 0, default: null}
+      min_component_fraction: {type: number, minimum: 0, maximum: 1, default: 0.0}
       keep_components: {type: [integer, "null"], minimum: 1, default: null}
   place_landmarks:
     type: object

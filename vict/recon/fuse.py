@@ -65,8 +65,12 @@ class FuseConfig:
     """Depth beyond which pixels are ignored, in the cameras' units; None: no limit."""
     min_observations: int = 1
     """Marching cubes skips voxels seen by fewer depth maps than this."""
-    min_component_fraction: float = 0.05
-    """Connected components with fewer faces than this fraction of all faces are dropped."""
+    min_component_fraction: float = 0.0
+    """Connected components with fewer faces than this fraction of all faces are dropped; 0 keeps every one.
+    A dropped piece is a hole the update's rays pass through: on synth01's true surfaces (true depth and
+    poses, `bench/bench_error_budget.py`) dropping those under 5% (the former default) let the rays carve a
+    turbinate whose surface was a piece of its own in the cameras' view (0.64 mL of false air deeper than
+    0.5 mm in one case; removal precision 0.25, 0.48 when kept). A floater kept only stops rays early."""
     keep_components: int | None = None
     """Keep at most this many components, largest first; None: every one above
     ``min_component_fraction``. Keeping only the largest dropped a third of a truth surface's faces,
