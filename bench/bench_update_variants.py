@@ -53,13 +53,17 @@ def _run(spec: str, options: dict, chain: str, scratch: Path) -> list[dict]:
             m = evaluate_files(case / "vict", root / f"ct_{interval}", root / "pct",
                                case / "mrec_sides" / f"mrec_{side}.nrrd", case / f"metrics_{side}.json",
                                specimen=spec, interval=interval, side=side,
-                               rescan_truth_json=root / "truth" / f"rescan_{interval}.json", threads=2)
+                               rescan_truth_json=root / "truth" / f"rescan_{interval}.json", threads=2,
+                               truth_dir=root / "truth")
             out.append(m)
     return out
 
 
 def _summary(ms: list[dict], key: str, method: str) -> tuple[float, float]:
-    v = np.array([m[method][key] for m in ms if m[method][key] is not None], float)
+    v = np.array([m[method].get(key) for m in ms if m[method].get(key) is not None], float)
+    v = v[np.isfinite(v)]
+    if len(v) == 0:
+        return float("nan"), 0.0
     return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0
 
 
@@ -74,6 +78,18 @@ def main(specimens: list[str]) -> int:
         "every interval from the pCT": (base, "from_pct" if cfg["update"]["chain"] == "sequential" else "sequential"),
         "dilation 0.5 mm": ({**base, "dilation_mm": 0.5}, cfg["update"]["chain"]),
     }
+    # Confidence (issue 12 item 3): a margin short of the surface, fixed or growing with the depth, and
+    # agreement of several cameras.
+    chain = cfg["update"]["chain"]
+    for offset in (1.0, 2.0):
+        variants[f"surface offset {offset:g} mm"] = ({**base, "surface_offset_mm": offset}, chain)
+    for rel in (0.05, 0.1):
+        variants[f"margin {rel:g} x depth"] = ({**base, "margin_rel": rel}, chain)
+    for views in (2, 4):
+        variants[f"min views {views}"] = ({**base, "min_views": views}, chain)
+    only = os.environ.get("VICT_VARIANTS")
+    if only:
+        variants = {k: v for k, v in variants.items() if any(w in k for w in only.split(","))}
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name, (options, chain) in variants.items():
@@ -87,10 +103,15 @@ def main(specimens: list[str]) -> int:
             h, hs = _summary(ms, "hd95_mm", "viCT")
             sh, _ = _summary(ms, "hd95_mm", "static_pCT")
             better = sum(m["viCT"]["dsc"] > m["static_pCT"]["dsc"] for m in ms)
+            res = {k: _summary(ms, k, "viCT")[0] for k in ("removed_dsc", "removed_precision", "removed_recall",
+                                                          "false_air_deep_ml", "false_air_protected_ml")}
             rows.append(row(f"{name}: DSC (chain {chain}, mode {options['mode']})", round(d, 4), "",
                             note=f"± {ds:.3f}; static pCT in the same ROIs {sd:.4f} ± {sds:.3f}; viCT better in "
                                  f"{better}/{len(ms)} cases; HD95 {h:.2f} ± {hs:.2f} mm (static {sh:.2f}); "
-                                 f"{len(ms)} cases of {', '.join(specimens)}; {t():.0f} s"))
+                                 f"{len(ms)} cases of {', '.join(specimens)}; {t():.0f} s; removal DSC "
+                                 f"{res['removed_dsc']:.3f}, precision {res['removed_precision']:.3f}, recall "
+                                 f"{res['removed_recall']:.3f}, false air > 0.5 mm {res['false_air_deep_ml']:.3f} mL, "
+                                 f"protected {res['false_air_protected_ml']:.3f} mL"))
     write("update_variants", rows)
     print(json.dumps(rows, indent=1))
     return 0
