@@ -4,8 +4,8 @@ On the synthetic specimens of a study's results (default: this checkout's result
 interval is updated and evaluated again, as the study does it (both sides, the sequential chain, the
 study's update, fusion and registration settings from config/config.yaml), with:
 
-- ``as run``: the study's own reconstructions (results/recon/), landmarks placed and registered as the study
-  does (by this checkout's code);
+- ``as run``: the study's own depth maps and poses (results/recon/), fused, landmarks placed and registered as
+  the study does, by this checkout's code (so a change of fusion or registration shows without a rerun);
 - ``true registration``: the study's reconstruction, mapped into the pCT by the similarity that brings its
   SfM cameras onto the simulator's (:func:`vict.qc.align_to_truth`) instead of the clicked landmarks:
   the best the registration could do with this reconstruction;
@@ -214,9 +214,11 @@ def registered_dirs(variant: str, results: Path, spec: str, interval: str, work:
     dirs = []
     for side in SIDES:
         case = work / f"{interval}_{side}"
-        if variant == "as run":  # the study's reconstruction, clicked and registered by this checkout's code
+        if variant == "as run":  # the study's depth and poses, fused, clicked and registered by this checkout
             recon = results / "recon" / spec / f"{interval}_{side}"
-            dirs.append(register_study_recon(results, spec, interval, side, recon, case, cfg))
+            case.mkdir(parents=True, exist_ok=True)
+            dirs.append(reconstruct_and_register(results, spec, interval, side, recon / "nerf" / "depth.npz",
+                                                 recon / "sfm" / "cameras.json", case, cfg))
         elif variant == "true registration":
             dirs.append(registered_by_truth(results, spec, interval, side, case))
         elif variant == "true depth":
