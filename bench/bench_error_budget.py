@@ -303,9 +303,15 @@ def main(argv=None) -> int:
                     "--true-poses)")
     ap.add_argument("--work", type=Path, help="keep the scratch files here")
     ap.add_argument("--name", default="error_budget", help="results name: bench/results/NAME.json and NAME.md")
+    ap.add_argument("--set", nargs="*", default=[], metavar="BLOCK.KEY=VALUE",
+                    help="override a config.yaml key for every variant, e.g. update.min_views=2 (YAML values)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     cfg = study_config()
+    for item in args.set:
+        key, _, value = item.partition("=")
+        block, _, name = key.partition(".")
+        cfg[block] = {**(cfg.get(block) or {}), name: yaml.safe_load(value)}
     results = args.results.resolve()
     specs = args.specimens or sorted(p.name for p in (results / "register").iterdir()
                                      if (results / "specimens" / p.name / "truth").is_dir())
