@@ -6,7 +6,7 @@ study's update, fusion and registration settings from config/config.yaml), with:
 
 - ``as run``: the study's own depth maps and poses (results/recon/), fused, landmarks placed and registered as
   the study does, by this checkout's code (so a change of fusion or registration shows without a rerun);
-- ``true registration``: the study's reconstruction, mapped into the pCT by the similarity that brings its
+- ``true registration``: the study's depth and poses fused, mapped into the pCT by the similarity that brings its
   SfM cameras onto the simulator's (:func:`vict.qc.align_to_truth`) instead of the clicked landmarks:
   the best the registration could do with this reconstruction;
 - ``true depth``: the simulator's depth maps (resampled to the working frames, inside the frames' masks,
@@ -63,19 +63,23 @@ def _write_mesh(vertices: np.ndarray, faces: np.ndarray, path: Path) -> None:
     trimesh.Trimesh(vertices, faces, process=False).export(path)
 
 
-def registered_by_truth(results: Path, spec: str, interval: str, side: str, out: Path) -> Path:
-    """The study's reconstruction mapped into the pCT by the camera similarity to the truth."""
+def registered_by_truth(results: Path, spec: str, interval: str, side: str, out: Path, cfg: dict) -> Path:
+    """The study's depth and poses fused (this checkout's settings) and mapped into the pCT by the camera
+    similarity to the truth."""
     import trimesh
 
     from vict.qc import align_to_truth
+    from vict.recon.fuse import FuseConfig, fuse_depth
     from vict.register import cameras_to_ct
 
     recon = results / "recon" / spec / f"{interval}_{side}"
     _, _, _, (s, R, t, _res) = align_to_truth(recon / "sfm", results / "specimens" / spec / "truth", interval, side)
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = s * R, t
-    mesh = trimesh.load(recon / "fuse" / "recon.stl", process=False)
     out.mkdir(parents=True, exist_ok=True)
+    fuse_depth(recon / "nerf" / "depth.npz", recon / "sfm" / "cameras.json", out / "fuse",
+               config=FuseConfig.from_options(cfg.get("fuse") or {}))
+    mesh = trimesh.load(out / "fuse" / "recon.stl", process=False)
     _write_mesh(np.asarray(mesh.vertices) @ T[:3, :3].T + T[:3, 3], np.asarray(mesh.faces), out / "registered.stl")
     cams = json.loads((recon / "sfm" / "cameras.json").read_text())
     (out / "registered_cameras.json").write_text(json.dumps(cameras_to_ct(cams, T)))
@@ -220,7 +224,7 @@ def registered_dirs(variant: str, results: Path, spec: str, interval: str, work:
             dirs.append(reconstruct_and_register(results, spec, interval, side, recon / "nerf" / "depth.npz",
                                                  recon / "sfm" / "cameras.json", case, cfg))
         elif variant == "true registration":
-            dirs.append(registered_by_truth(results, spec, interval, side, case))
+            dirs.append(registered_by_truth(results, spec, interval, side, case, cfg))
         elif variant == "true depth":
             recon = results / "recon" / spec / f"{interval}_{side}"
             _, _, _, (s, _R, _t, _res) = align_to_truth(recon / "sfm", results / "specimens" / spec / "truth",
