@@ -96,10 +96,12 @@ class UpdateConfig:
     """Occlusion mode: ray depths become their minimum over this many neighbours per image axis."""
     min_views: int = 1
     """Occlusion mode: a voxel is carved only when the free space of at least this many cameras crosses it
-    (several views agree); 1 carves what any camera saw through."""
+    (several views agree); 1 carves what any camera saw through. On synth01 2 raised the removal precision
+    0.626 -> 0.659 and lowered the recall 0.325 -> 0.306 (`bench/bench_error_budget.py`), so 1 stays."""
     margin_rel: float = 0.0
     """Rays stop ``surface_offset + margin_rel * l`` short of the surface they reach (``l`` their length): a
-    margin that grows with the depth, whose error grows with it (0 = the fixed offset alone)."""
+    margin that grows with the depth, whose error grows with it (0 = the fixed offset alone). Like
+    ``min_views`` it trades recall for precision (0.05 on synth01: precision +0.03, recall -0.02)."""
     anonymize: bool = False
     """Write the viCT without the pCT's patient identity (DICOM basic confidentiality profile)."""
 
