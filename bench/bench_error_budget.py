@@ -187,6 +187,7 @@ def true_pose_nerf(results: Path, spec: str, interval: str, side: str, work: Pat
     frames = json.loads((recon / "frames" / "frames.json").read_text())
     w, h = frames["width"], frames["height"]
     cams = _truth_cameras_at(results, spec, interval, side, w, h)
+    work.mkdir(parents=True, exist_ok=True)
     npz = np.load(true_depth_npz(results, spec, interval, side, work / "depth_true.npz", scale=1.0))
     by_name = {f["name"]: f for f in cams["frames"]}
     K = np.asarray(cams["K"], float)
