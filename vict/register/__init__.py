@@ -54,17 +54,18 @@ import numpy as np
 
 from vict.ct_constants import TAU_HU
 from vict.errors import VictError
-from vict.fsutil import atomic_dir, atomic_file
+from vict.fsutil import atomic_dir
 from vict.geometry import umeyama
 from vict.io import Markups, read_ct, read_fcsv, read_stl, write_fcsv, write_stl
+from vict.register.transforms import Mode, apply_transform, cameras_to_ct, transform_scale, write_itk_transform
 
 __all__ = ["pair_landmarks", "estimate_transform", "registration_report", "refine_icp", "refine_anchored",
            "RobustRefine", "ct_surface",
-           "register_automatic", "register_files", "cameras_to_ct", "write_itk_transform", "apply_transform"]
+           "register_automatic", "register_files", "cameras_to_ct", "write_itk_transform", "apply_transform",
+           "Mode"]
 
 log = logging.getLogger(__name__)
 
-Mode = Literal["similarity", "rigid"]
 
 #: Landmarks are collinear when the second singular value of the centred points
 #: is below this fraction of the first.
@@ -78,12 +79,6 @@ ICP_MAX_POINTS = 20000
 #: ICP's iteration limit at each correspondence distance (Open3D's default: 30). A cap, not a setting of the
 #: method: Open3D ends the fit earlier once fitness and inlier RMSE change by under 1e-6 (relative).
 ICP_ITERATIONS = 50
-
-
-def apply_transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Map (N, 3) points with a 4x4 matrix (column-vector convention)."""
-    pts = np.asarray(points, dtype=float).reshape(-1, 3)
-    return pts @ T[:3, :3].T + T[:3, 3]
 
 
 def _join(labels: list[str] | set[str]) -> str:
@@ -196,10 +191,6 @@ def estimate_transform(moving_pts: np.ndarray, fixed_pts: np.ndarray, *,
     return T, scale
 
 
-def _transform_scale(T: np.ndarray) -> float:
-    return float(np.cbrt(np.linalg.det(T[:3, :3])))
-
-
 def registration_report(labels: list[str], fixed_pts: np.ndarray, moving_pts: np.ndarray,
                         rec_to_ct: np.ndarray, *, mode: Mode = "similarity") -> dict[str, Any]:
     """Accuracy of a landmark registration, in pCT millimetres.
@@ -245,7 +236,7 @@ def registration_report(labels: list[str], fixed_pts: np.ndarray, moving_pts: np
         "mode": mode,
         "n_landmarks": len(labels),
         "labels": list(labels),
-        "scale": _transform_scale(rec_to_ct),
+        "scale": transform_scale(rec_to_ct),
         "fre_mm": float(np.sqrt(np.mean(residuals ** 2))),
         "residuals_mm": {lab: float(r) for lab, r in zip(labels, residuals)},
         "loo_tre_mm": loo,
@@ -254,14 +245,14 @@ def registration_report(labels: list[str], fixed_pts: np.ndarray, moving_pts: np
     }
 
 
-def _surface_points(surface: Any) -> tuple[np.ndarray, np.ndarray | None]:
+def surface_points(surface: Any) -> tuple[np.ndarray, np.ndarray | None]:
     """Points (and vertex normals, when a mesh) of a trimesh or an (N, 3) array."""
     if hasattr(surface, "vertices") and hasattr(surface, "faces"):
         return np.asarray(surface.vertices, dtype=float), np.asarray(surface.vertex_normals, dtype=float)
     return np.asarray(surface, dtype=float).reshape(-1, 3), None
 
 
-def _point_cloud(points: np.ndarray, normals: np.ndarray | None = None) -> Any:
+def point_cloud(points: np.ndarray, normals: np.ndarray | None = None) -> Any:
     import open3d as o3d
 
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(points, dtype=float)))
@@ -314,10 +305,10 @@ def refine_icp(mesh_rec_ct: Any, ct_surface: Any, *, max_distance_mm: float | Se
     reg = o3d.pipelines.registration
     if mode not in ("similarity", "rigid"):
         raise ValueError(f"mode must be 'similarity' or 'rigid', not {mode!r}")
-    src_pts, _ = _surface_points(mesh_rec_ct)
-    dst_pts, dst_normals = _surface_points(ct_surface)
-    source = _point_cloud(_subset(src_pts, ICP_MAX_POINTS))
-    target = _point_cloud(dst_pts, dst_normals)
+    src_pts, _ = surface_points(mesh_rec_ct)
+    dst_pts, dst_normals = surface_points(ct_surface)
+    source = point_cloud(_subset(src_pts, ICP_MAX_POINTS))
+    target = point_cloud(dst_pts, dst_normals)
     if dst_normals is None:
         target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * max_distance_mm, max_nn=30))
     distances = [float(d) for d in np.atleast_1d(max_distance_mm)]
@@ -560,8 +551,8 @@ def register_automatic(mesh_rec: Any, ct_surface: Any, *, voxel_mm: float = 2.0,
     import open3d as o3d
 
     reg = o3d.pipelines.registration
-    src_pts, _ = _surface_points(mesh_rec)
-    dst_pts, _ = _surface_points(ct_surface)
+    src_pts, _ = surface_points(mesh_rec)
+    dst_pts, _ = surface_points(ct_surface)
     if mode == "rigid":
         s0 = 1.0
     else:
@@ -570,7 +561,7 @@ def register_automatic(mesh_rec: Any, ct_surface: Any, *, voxel_mm: float = 2.0,
     S0 = np.diag([s0, s0, s0, 1.0])
 
     def features(points: np.ndarray) -> tuple[Any, Any]:
-        pcd = _point_cloud(points).voxel_down_sample(voxel_mm)
+        pcd = point_cloud(points).voxel_down_sample(voxel_mm)
         pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel_mm, max_nn=30))
         fpfh = reg.compute_fpfh_feature(pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel_mm,
                                                                                    max_nn=100))
@@ -590,49 +581,6 @@ def register_automatic(mesh_rec: Any, ct_surface: Any, *, voxel_mm: float = 2.0,
     moved = apply_transform(T_global, src_pts)
     T_delta, fitness, rmse = refine_icp(moved, ct_surface, max_distance_mm=distance, mode=mode)
     return T_delta @ T_global, fitness
-
-
-def write_itk_transform(rec_to_ct: np.ndarray, path: str | os.PathLike) -> Path:
-    """Write ``rec_to_ct`` as an ITK text transform file that 3D Slicer loads.
-
-    The file holds the inverse, ct -> rec (ITK's resampling convention, LPS),
-    as an ``AffineTransform_double_3_3`` with centre 0; see the module
-    docstring for how Slicer and SimpleITK read it. Written atomically.
-    """
-    ct_to_rec = np.linalg.inv(np.asarray(rec_to_ct, dtype=float))
-    params = [*ct_to_rec[:3, :3].ravel(), *ct_to_rec[:3, 3]]
-    text = ("#Insight Transform File V1.0\n#Transform 0\nTransform: AffineTransform_double_3_3\n"
-            f"Parameters: {' '.join(repr(float(v) + 0.0) for v in params)}\nFixedParameters: 0 0 0\n")
-    p = Path(path)
-    with atomic_file(p) as tmp:
-        tmp.write_text(text, encoding="ascii")
-    return p
-
-
-def cameras_to_ct(cameras: dict[str, Any], rec_to_ct: np.ndarray) -> dict[str, Any]:
-    """A cameras.json (docs/design.md §5) with every ``cam_from_world`` mapped into the pCT frame, in mm.
-
-    The camera keeps its rotation relative to the scene and its intrinsics: with ``rec_to_ct``
-    ``= [[s R, t], [0, 1]]``, ``cam_from_world_ct = [[R_c R^T, s t_c - R_c R^T t], [0, 1]]``, i.e. the
-    camera frame scaled by ``s`` so that camera coordinates are in mm (pixels are unchanged).
-    Other keys of the file and of each frame are kept.
-    """
-    T = np.asarray(rec_to_ct, dtype=float)
-    scale = _transform_scale(T)
-    R = T[:3, :3] / scale
-    t = T[:3, 3]
-    out = dict(cameras)
-    frames = []
-    for frame in cameras.get("frames", []):
-        pose = np.asarray(frame["cam_from_world"], dtype=float)
-        rot = pose[:3, :3] @ R.T
-        mapped = np.eye(4)
-        mapped[:3, :3] = rot
-        mapped[:3, 3] = scale * pose[:3, 3] - rot @ t
-        frames.append({**frame, "cam_from_world": mapped.tolist()})
-    out["frames"] = frames
-    out["units"] = "mm"
-    return out
 
 
 def _read_cameras_json(path: Path) -> dict[str, Any]:
@@ -846,7 +794,7 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
                                   icp_near_factor=icp_near_factor)
     report: dict[str, Any] = {"mode": mode, "inputs": {k: None if v is None else str(v) for k, v in inputs.items()},
                               **method}
-    scale = _transform_scale(rec_to_ct)
+    scale = transform_scale(rec_to_ct)
     fre = None
     if pairs is not None:
         labels, fixed_pts, moving_pts = pairs
