@@ -11,6 +11,8 @@ rule comparison_figure:
         gt=interval_ct,
         removed=f"{RESULTS}/update/{{specimen}}/{{interval}}/removed.nrrd",
         side_mrec=f"{RESULTS}/update/{{specimen}}/{{interval}}/mrec_sides",
+        # The interval CT's registration that the evaluation scored with (rule register_interval_ct).
+        ct_registration=f"{RESULTS}/register_ct/{{specimen}}/{{interval}}.json",
         metrics=lambda wc: [
             f"{RESULTS}/metrics/{wc.specimen}/{wc.interval}_{side}.json" for side in SPECIMENS[wc.specimen].sides
         ],

@@ -12,7 +12,8 @@ rule = snakemake.rule  # noqa: F821
 if rule == "comparison_figure":
     comparison_figure(inp.pct, inp.vict, inp.gt, inp.removed,
                       {s: Path(inp.side_mrec) / f"mrec_{s}.nrrd" for s in p.sides}, out,
-                      metrics_jsons=dict(zip(p.sides, inp.metrics)), truth_dir=inp.truth[0] if inp.truth else None,
+                      metrics_jsons=dict(zip(p.sides, inp.metrics)), ct_registration=inp.ct_registration,
+                      truth_dir=inp.truth[0] if inp.truth else None,
                       specimen=wc.specimen, interval=wc.interval,
                       window=p.window, tau_hu=p.tau_hu, roi_margin_mm=p.roi_margin_mm,
                       pct_series_uid=p.pct_series, gt_series_uid=p.gt_series)

@@ -168,6 +168,30 @@ def test_comparison_figure_takes_the_registration_from_the_metrics(case, tmp_pat
     assert res["false_air_voxels"] == 0 and res["missed_voxels"] == 0
 
 
+def test_comparison_figure_takes_the_registration_rule_register_interval_ct_wrote(case, tmp_path, caplog):
+    """The study's figure reads register_ct/<specimen>/<interval>.json over the metrics' copy, and says when the
+    two differ (metrics of an older registration)."""
+    T = np.eye(4)
+    T[0, 3] = 50.0  # out of view: no truth, so no disagreement
+    reg = tmp_path / "ethmoid.json"
+    reg.write_text(json.dumps({"T_interval_from_pct": T.tolist(), "direction": "pct -> interval"}))
+    metrics = {}
+    for side in ("L", "R"):
+        metrics[side] = tmp_path / f"{side}.json"
+        metrics[side].write_text(json.dumps({"viCT": {"dsc": 0.5}, "static_pCT": {"dsc": 0.4},
+                                             "ct_registration": {"T_interval_from_pct": np.eye(4).tolist()}}))
+    mrecs = {"L": case["mrec_L"], "R": case["mrec_R"]}
+    with caplog.at_level("WARNING", logger="vict.report.comparison"):
+        res = comparison_figure(case["pct"], case["vict"], case["gt"], case["removed"], mrecs, tmp_path / "cmp.png",
+                                metrics_jsons=metrics, ct_registration=reg, dpi=40)
+    assert res["false_air_voxels"] == 0 and res["missed_voxels"] == 0
+    assert "not the one the metrics were scored with" in caplog.text
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(VictError, match="rerun rule register_interval_ct"):
+        comparison_figure(case["pct"], case["vict"], case["gt"], case["removed"], mrecs, tmp_path / "x.png",
+                          ct_registration=tmp_path / "bad.json", dpi=40)
+
+
 def test_comparison_figure_marks_false_air_on_protected_structures(case, tmp_path):
     from PIL import Image
 

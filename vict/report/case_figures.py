@@ -3,7 +3,8 @@
 - :func:`comparison_figure` (:mod:`vict.report.comparison`): pCT, viCT and the registered interval CT side
   by side through the operated region, the update's removed voxels and the viCT's disagreement with the
   interval CT (:func:`disagreement`) inside the evaluation ROI; on a synthetic specimen also the protected
-  structures and any air the viCT made on them.
+  structures and any air the viCT made on them. The interval CT goes through rule
+  ``register_interval_ct``'s registration.
 - :func:`update_rays_figure` (:mod:`vict.report.rays_figure`): one axial slice of the volume the update
   carved with the update's rays (its ``rays.npz``) in that plane, the registered cameras and surface,
   ``M_rec`` and the removed voxels.

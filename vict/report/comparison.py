@@ -2,6 +2,10 @@
 operated region, with the update's removed voxels and the viCT's disagreement with the interval CT (inside
 the evaluation ROI of :func:`vict.evaluate.roi_mask`) on the viCT; on a synthetic specimen also the
 protected structures (lamina papyracea, skull base, orbit) and any air the viCT made on them.
+
+The interval CT is brought into the pCT grid through the registration that rule ``register_interval_ct``
+wrote (:func:`vict.ctreg.register_ct_files`, the evaluation's alignment), so the figure shows what the
+metrics scored; it registers only when called by hand without one.
 """
 
 from __future__ import annotations
@@ -50,18 +54,38 @@ def disagreement(vict_air: np.ndarray, gt_air: np.ndarray, roi: np.ndarray) -> t
     return vict_air & ~gt_air & roi, ~vict_air & gt_air & roi
 
 
-def _read_T(metrics_jsons: Mapping[str, PathLike]) -> tuple[np.ndarray | None, dict[str, dict]]:
+def _read_metrics(metrics_jsons: Mapping[str, PathLike]) -> dict[str, dict]:
+    """``{side: record}`` of each side's ``metrics.json`` (:func:`vict.evaluate.evaluate_files`)."""
     records = {}
     for side, path in metrics_jsons.items():
         try:
             records[side] = json.loads(Path(path).read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
             raise VictError(f"{path}: not a readable metrics.json ({exc}); rerun `vict evaluate`") from exc
-    for rec in records.values():
-        T = rec.get("ct_registration", {}).get("T_interval_from_pct")
-        if T is not None:
-            return np.asarray(T, float), records
-    return None, records
+    return records
+
+
+def _interval_transform(T_interval_from_pct: np.ndarray | None, ct_registration: PathLike | None,
+                        records: Mapping[str, dict]) -> np.ndarray | None:
+    """The interval CT's registration to draw with: the one given, else rule ``register_interval_ct``'s JSON,
+    else the copy in the metrics (the evaluation's alignment); None when there is none (register here).
+
+    A stored registration that differs from the metrics' copy means the metrics are of an older
+    registration; the figure then shows the stored one, with a warning.
+    """
+    if T_interval_from_pct is not None:
+        return np.asarray(T_interval_from_pct, float)
+    scored = next((np.asarray(T, float) for rec in records.values()
+                   if (T := rec.get("ct_registration", {}).get("T_interval_from_pct")) is not None), None)
+    if ct_registration is None:
+        return scored
+    from vict.ctreg import read_ct_registration
+
+    T = read_ct_registration(ct_registration)["T_interval_from_pct"]
+    if scored is not None and not np.allclose(T, scored, atol=1e-6):
+        log.warning("%s: this interval-CT registration is not the one the metrics were scored with; rerun rule "
+                    "evaluate", ct_registration)
+    return T
 
 
 def _read_comparison_volumes(pct: PathLike, vict: PathLike, interval_ct: PathLike, removed: PathLike,
@@ -69,8 +93,8 @@ def _read_comparison_volumes(pct: PathLike, vict: PathLike, interval_ct: PathLik
                              truth_dir: PathLike | None, pct_series_uid: str | None,
                              gt_series_uid: str | None) -> dict[str, CT]:
     """The comparison's volumes on the pCT grid, axis-aligned: ``pct``, ``vict``, ``gt`` (the interval CT
-    resampled through ``T_interval_from_pct``, registered here if None), ``valid`` (where ``gt`` was
-    measured), ``removed``, ``mrec_<side>`` and, with ``truth_dir``, ``protected``."""
+    resampled through ``T_interval_from_pct``, registered here if None: a call by hand), ``valid`` (where
+    ``gt`` was measured), ``removed``, ``mrec_<side>`` and, with ``truth_dir``, ``protected``."""
     from vict.ctreg import register_ct, resample_to
     from vict.io import read_ct, read_image
 
@@ -78,7 +102,8 @@ def _read_comparison_volumes(pct: PathLike, vict: PathLike, interval_ct: PathLik
     vict_ct = read_ct(vict)
     gt_raw = read_ct(interval_ct, series_uid=gt_series_uid)
     if T_interval_from_pct is None:
-        log.info("no metrics with the interval CT's registration: registering %s to the pCT", interval_ct)
+        log.info("no interval-CT registration given (register_interval_ct's JSON, metrics or T): registering %s "
+                 "to the pCT here", interval_ct)
         T_interval_from_pct = register_ct(pct_ct, gt_raw)["T_interval_from_pct"]
     gt_ct = resample_to(gt_raw, pct_ct, np.asarray(T_interval_from_pct, float))
     ones = CT(hu=np.ones(gt_raw.hu.shape, np.uint8), spacing=gt_raw.spacing, origin=gt_raw.origin,
@@ -253,6 +278,7 @@ def comparison_figure(
     out: PathLike,
     *,
     metrics_jsons: Mapping[str, PathLike] | None = None,
+    ct_registration: PathLike | None = None,
     T_interval_from_pct: np.ndarray | None = None,
     truth_dir: PathLike | None = None,
     specimen: str = "",
@@ -290,11 +316,15 @@ def comparison_figure(
     out
         PNG to write.
     metrics_jsons
-        ``{side: metrics.json}`` of :func:`vict.evaluate.evaluate_files`: the interval CT's registration
-        ``T_interval_from_pct`` is taken from them (the evaluation's alignment), and the titles show DSC.
+        ``{side: metrics.json}`` of :func:`vict.evaluate.evaluate_files`: the title shows their DSC, and
+        without ``ct_registration`` the interval CT's registration is the copy they hold.
+    ct_registration
+        The interval CT's registration to the pCT as rule ``register_interval_ct`` wrote it
+        (``register_ct/<specimen>/<interval>.json``, :func:`vict.ctreg.register_ct_files`): the one the
+        evaluation scored with, which the study's rule passes.
     T_interval_from_pct
-        The registration (4x4, pCT -> interval CT points) when no metrics are given; with neither, the
-        interval CT is registered here (:func:`vict.ctreg.register_ct`).
+        The registration (4x4, pCT -> interval CT points), over either of the above. With none of the
+        three (a call by hand) the interval CT is registered here (:func:`vict.ctreg.register_ct`).
     truth_dir
         Synthetic specimens: the ``truth/`` folder with the protected structures
         (:func:`vict.simulate.specimen.read_protected`); None for a real specimen.
@@ -310,9 +340,8 @@ def comparison_figure(
     """
     if not side_mrecs:
         raise VictError("comparison_figure: give at least one side's M_rec (mrec_sides/mrec_<side>.nrrd)")
-    records: dict[str, dict] = {}
-    if T_interval_from_pct is None and metrics_jsons:
-        T_interval_from_pct, records = _read_T(metrics_jsons)
+    records = _read_metrics(metrics_jsons) if metrics_jsons else {}
+    T_interval_from_pct = _interval_transform(T_interval_from_pct, ct_registration, records)
     vols = _read_comparison_volumes(pct, vict, interval_ct, removed, side_mrecs, T_interval_from_pct, truth_dir,
                                     pct_series_uid, gt_series_uid)
     sides = list(side_mrecs)
