@@ -1,0 +1,197 @@
+"""Refinement of a landmark registration on the pCT's surface: plain ICP, or robust and anchored by the landmarks.
+
+Both start from the landmarks' ``rec_to_ct`` and return ``T_delta``, the map of the reconstruction already
+in the pCT frame to its refined position, so the refined registration is ``T_delta @ rec_to_ct``.
+:func:`refine_icp` is Open3D's ICP, coarse to fine; :func:`refine_anchored` (settings
+:class:`RobustRefine`) weighs surface pairs by a robust kernel, keeps the clicked landmarks in the fit and
+refuses a result that moves them (docs/design.md §6 says which the study uses and why).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from vict.register.surface import point_cloud, surface_points
+from vict.register.transforms import Mode, apply_transform
+
+__all__ = ["refine_icp", "refine_anchored", "RobustRefine", "ICP_MAX_POINTS", "ICP_ITERATIONS"]
+
+log = logging.getLogger(__name__)
+
+#: The ICP uses at most this many points of the moving mesh (a fixed-seed random subset).
+ICP_MAX_POINTS = 20000
+#: ICP's iteration limit at each correspondence distance (Open3D's default: 30). A cap, not a setting of the
+#: method: Open3D ends the fit earlier once fitness and inlier RMSE change by under 1e-6 (relative).
+ICP_ITERATIONS = 50
+
+
+def _subset(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+    if len(points) <= n:
+        return points
+    return points[np.random.default_rng(seed).choice(len(points), n, replace=False)]
+
+
+def refine_icp(mesh_rec_ct: Any, ct_surface: Any, *, max_distance_mm: float | Sequence[float] = 2.0,
+               mode: Mode = "similarity") -> tuple[np.ndarray, float, float]:
+    """Refine a registration by ICP of the registered mesh against the pCT surface.
+
+    Rigid mode runs point-to-plane ICP (target normals from the surface mesh,
+    or estimated for a point cloud). Open3D's point-to-plane estimator has no
+    scale, so similarity mode first runs point-to-point ICP with scale, then
+    the same point-to-plane ICP from there (point-to-point alone slides slowly
+    along smooth surfaces). Both are local: the input must already be within
+    about ``max_distance_mm`` of the surface.
+
+    Parameters
+    ----------
+    mesh_rec_ct
+        The reconstruction already mapped into the pCT frame (trimesh or (N, 3) points, LPS mm).
+    ct_surface
+        The pCT's air/tissue surface (trimesh or (M, 3) points, LPS mm), e.g. from
+        :func:`~vict.register.surface.ct_surface`.
+    max_distance_mm
+        Correspondences farther apart than this are ignored. A decreasing sequence (e.g. 2, 1)
+        runs the similarity (point-to-point) ICP at each distance in turn, coarse to fine, and the
+        point-to-plane ICP at the last one: the fine distance then ignores the resected regions,
+        where the reconstruction lies behind the pCT's surface.
+    mode
+        ``"similarity"`` or ``"rigid"``.
+
+    Returns
+    -------
+    T_delta, fitness, inlier_rmse
+        ``T_delta`` maps the input CT-frame mesh to its refined position
+        (the refined ``rec_to_ct`` is ``T_delta @ rec_to_ct``); ``fitness`` is
+        the fraction of mesh points with a correspondence within
+        ``max_distance_mm`` and ``inlier_rmse`` their RMS distance (mm).
+    """
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    if mode not in ("similarity", "rigid"):
+        raise ValueError(f"mode must be 'similarity' or 'rigid', not {mode!r}")
+    src_pts, _ = surface_points(mesh_rec_ct)
+    dst_pts, dst_normals = surface_points(ct_surface)
+    source = point_cloud(_subset(src_pts, ICP_MAX_POINTS))
+    target = point_cloud(dst_pts, dst_normals)
+    if dst_normals is None:
+        target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * max_distance_mm, max_nn=30))
+    distances = [float(d) for d in np.atleast_1d(max_distance_mm)]
+    if not distances or min(distances) <= 0:
+        raise ValueError(f"max_distance_mm must be positive, got {max_distance_mm!r}")
+    criteria = reg.ICPConvergenceCriteria(max_iteration=ICP_ITERATIONS)
+    T_init = np.eye(4)
+    if mode == "similarity":
+        for d in distances:
+            T_init = reg.registration_icp(source, target, d, T_init,
+                                          reg.TransformationEstimationPointToPoint(with_scaling=True),
+                                          criteria).transformation
+    result = reg.registration_icp(source, target, distances[-1], T_init,
+                                  reg.TransformationEstimationPointToPlane(), criteria)
+    log.info("ICP (%s): fitness %.3f, inlier RMSE %.3f mm", mode, result.fitness, result.inlier_rmse)
+    return np.asarray(result.transformation, dtype=float), float(result.fitness), float(result.inlier_rmse)
+
+
+@dataclass(frozen=True)
+class RobustRefine:
+    """Settings of :func:`refine_anchored`, the default refinement after the landmarks."""
+
+    sigma_mm: float = 1.0
+    """Scale of the Cauchy weight ``1 / (1 + (d / sigma)^2)`` of a surface correspondence at distance d."""
+    cut_mm: float = 3.0
+    """Correspondences farther apart are dropped (resected walls, the depth's tail)."""
+    landmark_share: float = 0.5
+    """Share of the total weight carried by the clicked landmarks: they anchor the fit, so a surface that
+    the surgery changed or the reconstruction distorted cannot drag it away (plain ICP drifted by several
+    mm on the default study's maxillary cases)."""
+    iterations: int = 40
+    """Most iterations; the fit stops earlier once a step moves it by under 1e-6."""
+    guard_mm: float = 2.0
+    """Refuse the refinement (keep the landmarks' transform) when it moves a clicked landmark farther."""
+
+
+def _weighted_similarity(src: np.ndarray, dst: np.ndarray, w: np.ndarray, with_scale: bool) -> np.ndarray:
+    """Weighted Umeyama: the 4x4 similarity (or rigid) map minimising sum w |dst - (s R src + t)|^2."""
+    w = w / w.sum()
+    mu_s, mu_d = w @ src, w @ dst
+    xs, xd = src - mu_s, dst - mu_d
+    u, sv, vt = np.linalg.svd((xd * w[:, None]).T @ xs)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(u) * np.linalg.det(vt))])
+    R = u @ D @ vt
+    s = float(np.trace(np.diag(sv) @ D) / (w * (xs ** 2).sum(1)).sum()) if with_scale else 1.0
+    T = np.eye(4)
+    T[:3, :3] = s * R
+    T[:3, 3] = mu_d - s * R @ mu_s
+    return T
+
+
+def refine_anchored(points_ct: np.ndarray, surface: Any, moving_ct: np.ndarray, fixed: np.ndarray, *,
+                    mode: Mode = "similarity", settings: RobustRefine = RobustRefine()
+                    ) -> tuple[np.ndarray, dict[str, Any]]:
+    """Refine a landmark registration on the pCT's surface, anchored by the landmarks and robust to outliers.
+
+    Each iteration pairs every reconstruction point with its nearest pCT surface vertex, takes the foot of
+    the point on that vertex's tangent plane (point-to-plane), weighs the pair by a Cauchy kernel of their
+    distance (0 beyond ``cut_mm``), adds the clicked landmark pairs with ``landmark_share`` of the total
+    weight, and solves the weighted similarity in closed form. Deterministic (no sampling).
+
+    Parameters
+    ----------
+    points_ct
+        Reconstruction points already mapped by the landmarks' transform (N, 3), LPS mm.
+    surface
+        The pCT's air/tissue surface (trimesh with vertex normals), from
+        :func:`~vict.register.surface.ct_surface`.
+    moving_ct, fixed
+        The clicked landmarks mapped by the landmarks' transform, and their pCT positions (K, 3).
+
+    Returns
+    -------
+    T_delta, info
+        ``T_delta`` maps the input to its refined position (identity when the guard refused it); ``info``
+        has ``accepted``, ``landmark_moved_max_mm``, ``inliers`` (fraction within ``cut_mm``),
+        ``median_distance_mm`` before and after, and ``iterations``.
+    """
+    from scipy.spatial import cKDTree
+
+    tgt = np.asarray(surface.vertices, float)
+    normals = np.asarray(surface.vertex_normals, float)
+    tree = cKDTree(tgt)
+    src = _subset(np.asarray(points_ct, float), ICP_MAX_POINTS)
+    moving_ct, fixed = np.asarray(moving_ct, float), np.asarray(fixed, float)
+    d0 = tree.query(src)[0]
+    T = np.eye(4)
+    it = 0
+    for it in range(1, settings.iterations + 1):  # noqa: B007 - `it` is the count reported after the loop
+        p = apply_transform(T, src)
+        d, j = tree.query(p)
+        r = ((p - tgt[j]) * normals[j]).sum(1)
+        foot = p - r[:, None] * normals[j]
+        w = np.where(d <= settings.cut_mm, 1.0 / (1.0 + (d / settings.sigma_mm) ** 2), 0.0)
+        if w.sum() <= 0:
+            break
+        share = settings.landmark_share
+        w_lm = np.full(len(fixed), share / (1.0 - share) * w.sum() / len(fixed))
+        step = _weighted_similarity(np.vstack([p, apply_transform(T, moving_ct)]), np.vstack([foot, fixed]),
+                                    np.concatenate([w, w_lm]), with_scale=mode == "similarity")
+        T = step @ T
+        if np.abs(step - np.eye(4)).max() < 1e-6:
+            break
+    moved = float(np.linalg.norm(apply_transform(T, moving_ct) - moving_ct, axis=1).max())
+    d1 = tree.query(apply_transform(T, src))[0]
+    info = {"accepted": moved <= settings.guard_mm, "landmark_moved_max_mm": moved, "guard_mm": settings.guard_mm,
+            "inliers": float(np.mean(d1 <= settings.cut_mm)), "median_distance_mm_before": float(np.median(d0)),
+            "median_distance_mm_after": float(np.median(d1)), "iterations": it,
+            "landmark_share": settings.landmark_share, "sigma_mm": settings.sigma_mm, "cut_mm": settings.cut_mm}
+    if not info["accepted"]:
+        log.warning("robust refinement refused: it moved a clicked landmark by %.2f mm (guard %.1f mm); keeping "
+                    "the landmarks' registration", moved, settings.guard_mm)
+        return np.eye(4), info
+    log.info("robust refinement: landmarks moved at most %.2f mm, median surface distance %.2f -> %.2f mm",
+             moved, info["median_distance_mm_before"], info["median_distance_mm_after"])
+    return T, info
