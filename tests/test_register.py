@@ -23,6 +23,8 @@ from vict.register import (
     registration_report,
     write_itk_transform,
 )
+from vict.register.surface import point_cloud, surface_points
+from vict.register.transforms import transform_scale
 
 LABELS = ["nasion", "ANS", "L-MO", "R-MO", "L-EB", "R-EB", "sella", "PNS"]
 
@@ -74,6 +76,11 @@ def test_similarity_recovered_with_fre_and_loo(case):
     assert report["loo_tre_mm"]["L-MO"] > residuals[2]  # a left-out point fits worse than a fitted one
     assert report["loo_tre_max_mm"] == pytest.approx(max(report["loo_tre_mm"].values()))
     assert report["scale"] == pytest.approx(scale)
+
+
+def test_transform_scale_is_the_similarity_scale():
+    assert transform_scale(similarity(12.3, [20.0, -35.0, 50.0], [-10.0, 25.0, 40.0])) == pytest.approx(12.3, rel=1e-12)
+    assert transform_scale(similarity(1.0, [0.0, 90.0, 0.0], [5.0, 0.0, 0.0])) == pytest.approx(1.0, rel=1e-12)
 
 
 def test_exact_and_rigid_cases():
@@ -298,6 +305,20 @@ def test_ct_surface_in_lps_with_outward_normals(direction):
                          margin_mm=4.0)
     assert 0 < len(cropped.vertices) < len(mesh.vertices) / 5
     assert np.abs(cropped.vertices - (centre + [11.6, 0, 0])).max() < 4.0 + 1.2
+
+
+def test_surface_points_and_point_cloud_keep_points_and_normals():
+    """A mesh gives its vertices and unit vertex normals, bare points no normals; Open3D's cloud keeps both."""
+    surface = bumpy_surface(subdivisions=2)
+    pts, normals = surface_points(surface)
+    np.testing.assert_array_equal(pts, surface.vertices)
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0)
+    bare, none = surface_points(np.asarray(surface.vertices).ravel().tolist())
+    assert none is None and np.array_equal(bare, pts)
+    pcd = point_cloud(pts, normals)
+    np.testing.assert_array_equal(np.asarray(pcd.points), pts)
+    np.testing.assert_array_equal(np.asarray(pcd.normals), normals)
+    assert not point_cloud(pts).has_normals()
 
 
 @pytest.mark.parametrize("mode", ["rigid", "similarity"])
