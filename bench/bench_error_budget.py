@@ -40,7 +40,7 @@ import yaml
 sys.path.insert(0, str(Path(__file__).parent))
 sys.path.insert(0, str(Path(__file__).parents[1]))
 
-from common import RESULTS, row, write  # noqa: E402
+from common import RESULTS, row, true_sparse_views, write  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 INTERVALS = ("maxillary", "ethmoid", "complete")
@@ -190,24 +190,12 @@ def true_pose_nerf(results: Path, spec: str, interval: str, side: str, work: Pat
     work.mkdir(parents=True, exist_ok=True)
     npz = np.load(true_depth_npz(results, spec, interval, side, work / "depth_true.npz", scale=1.0))
     by_name = {f["name"]: f for f in cams["frames"]}
-    K = np.asarray(cams["K"], float)
-    rng = np.random.default_rng(0)
-    u, v = (a.reshape(-1) for a in np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5))
-    out_frames, points = [], []
-    for name, depth, valid in zip(npz["names"], npz["depth"], npz["valid"]):
-        pose = np.asarray(by_name[str(name)]["cam_from_world"], float)
-        cand = np.flatnonzero(valid.reshape(-1))
-        sel = rng.choice(cand, min(200, len(cand)), replace=False)
-        z = depth.reshape(-1)[sel]
-        cam = (np.stack([u[sel], v[sel], np.ones(len(sel))], 1) @ np.linalg.inv(K).T) * z[:, None]
-        points.append((cam - pose[:3, 3]) @ pose[:3, :3])
-        z_obs = z * (1.0 + 0.01 * rng.standard_normal(len(sel)))
-        out_frames.append({"name": str(name), "cam_from_world": pose.tolist(),
-                           "observations": np.column_stack([u[sel], v[sel], z_obs]).round(4).tolist()})
+    out_frames, points = true_sparse_views(npz["names"], npz["depth"], npz["valid"],
+                                           [by_name[str(n)]["cam_from_world"] for n in npz["names"]], cams["K"])
     sfm = work / "sfm_true"
     sfm.mkdir(parents=True, exist_ok=True)
     (sfm / "cameras.json").write_text(json.dumps({**cams, "frames": out_frames,
-                                                  "points": np.concatenate(points).round(4).tolist()}))
+                                                  "points": points.round(4).tolist()}))
     run_nerf_stage(recon / "frames", sfm, work / "nerf", config=nerf_config(cfg.get("nerf") or {}))
     return work / "nerf" / "depth.npz", sfm / "cameras.json"
 

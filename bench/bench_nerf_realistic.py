@@ -30,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from common import row, write  # noqa: E402
+from common import row, true_sparse_views, write  # noqa: E402
 
 # The stage's settings before the tip light, exposure, opacity term, stereo gate and spread gate.
 STATIC = {"light_falloff": 0.0, "exposure": False, "lambda_opaque": 0.0, "stereo_max_rel_diff": float("inf"),
@@ -61,24 +61,14 @@ def make_scene(root: Path, *, seed: int = 1, stage: str = "maxillary", side: str
     depth_src = np.where(np.isfinite(video.depth), video.depth, np.nan).astype(np.float32)
     kept = [(Path(e["name"]).stem, e["source_index"]) for e in fr["frames"] if e["kept"]]
     truth = np.stack([cv2.resize(depth_src[j], (w, h), interpolation=cv2.INTER_NEAREST) for _, j in kept])
-    rng = np.random.default_rng(0)
-    u, v = (a.reshape(-1) for a in np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5))
-    frames, pts = [], []
-    for k, (name, j) in enumerate(kept):
-        mask = cv2.imread(str(root / "frames" / "masks" / f"{name}.png"), cv2.IMREAD_GRAYSCALE) > 127
-        z_all = truth[k].reshape(-1)
-        cand = np.flatnonzero(mask.reshape(-1) & np.isfinite(z_all))
-        sel = rng.choice(cand, min(200, len(cand)), replace=False)
-        cam = (np.stack([u[sel], v[sel], np.ones(len(sel))], 1) @ np.linalg.inv(K).T) * z_all[sel, None]
-        R, t = video.cam_from_world[j, :3, :3], video.cam_from_world[j, :3, 3]
-        pts.append((cam - t) @ R)
-        z_obs = z_all[sel] * (1.0 + 0.01 * rng.standard_normal(len(sel)))
-        frames.append({"name": name, "cam_from_world": video.cam_from_world[j].tolist(),
-                       "observations": np.column_stack([u[sel], v[sel], z_obs]).round(4).tolist()})
+    masks = np.stack([cv2.imread(str(root / "frames" / "masks" / f"{name}.png"), cv2.IMREAD_GRAYSCALE) > 127
+                      for name, _ in kept])
+    frames, pts = true_sparse_views([name for name, _ in kept], truth, masks,
+                                    [video.cam_from_world[j] for _, j in kept], K)
     (root / "sfm").mkdir(exist_ok=True)
     (root / "sfm" / "cameras.json").write_text(json.dumps(
         {"width": w, "height": h, "K": K.tolist(), "units": "mm", "frames": frames,
-         "points": np.concatenate(pts).round(4).tolist()}))
+         "points": pts.round(4).tolist()}))
     np.savez_compressed(root / "truth.npz", depth=truth)
     return truth
 

@@ -57,3 +57,27 @@ def write(name: str, rows: list[dict], **extra) -> Path:
     path.write_text(json.dumps({"benchmark": name, "machine": machine(), "rows": rows, **extra}, indent=2))
     print(json.dumps(rows, indent=2))
     return path
+
+
+def true_sparse_views(names, depth, valid, poses, K, *, n_points: int = 200, noise_rel: float = 0.01, seed: int = 0):
+    """Sparse depth supervision from true depth, as an SfM would give it: per frame ``n_points`` pixels drawn
+    among ``valid`` (finite depth), their z-depth with ``noise_rel`` relative Gaussian noise (about COLMAP's
+    points against the truth on synth01). Returns (cameras.json frames with ``observations`` (u, v, z), the
+    (M, 3) world points). ``depth``/``valid`` are [N, H, W], ``poses`` N cam_from_world 4x4, ``K`` 3x3."""
+    import numpy as np
+
+    h, w = depth.shape[1:]
+    rng = np.random.default_rng(seed)
+    u, v = (a.reshape(-1) for a in np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5))
+    K_inv = np.linalg.inv(np.asarray(K, float))
+    frames, points = [], []
+    for name, z_all, ok, pose in zip(names, depth, valid, poses):
+        z_all, pose = z_all.reshape(-1), np.asarray(pose, float)
+        cand = np.flatnonzero(ok.reshape(-1) & np.isfinite(z_all))
+        sel = rng.choice(cand, min(n_points, len(cand)), replace=False)
+        cam = (np.stack([u[sel], v[sel], np.ones(len(sel))], 1) @ K_inv.T) * z_all[sel, None]
+        points.append((cam - pose[:3, 3]) @ pose[:3, :3])
+        z_obs = z_all[sel] * (1.0 + noise_rel * rng.standard_normal(len(sel)))
+        frames.append({"name": str(name), "cam_from_world": pose.tolist(),
+                       "observations": np.column_stack([u[sel], v[sel], z_obs]).round(4).tolist()})
+    return frames, np.concatenate(points)
