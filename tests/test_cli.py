@@ -63,3 +63,20 @@ def test_closed_pipe_ends_quietly(tmp_path):
     proc = subprocess.run(f"{sys.executable} -m vict.cli info {path} | head -n 1", shell=True,
                           capture_output=True, text=True, timeout=120)
     assert proc.stdout.strip() and "Traceback" not in proc.stderr and "BrokenPipe" not in proc.stderr
+
+
+def test_ctrl_c_ends_with_one_line_and_status_130(tmp_path):
+    """Ctrl-C during a stage (here the simulator, which runs for tens of seconds): status 130, one line, no
+    traceback."""
+    import signal
+    import time
+
+    proc = subprocess.Popen([*VICT, "simulate", str(tmp_path / "out"), "--seed", "0", "--preset", "tiny"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    time.sleep(4.0)  # start-up imports nothing heavy (test above): the stage is running by now
+    assert proc.poll() is None, "the simulator finished before the interrupt; pick a longer stage"
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "vict: interrupted" and "Traceback" not in err
+    assert not (tmp_path / "out").exists()  # nothing half-written is left where the output goes
