@@ -50,6 +50,12 @@ sfm:
   # flow only: corners tracked a frame, and the frame gaps matched through shared tracks.
   max_features: null
   pair_gaps: null
+  # Incremental mapper runs (seeds 0, 1, ...) and whether COLMAP's global mapper runs too; the model
+  # whose relative rotations agree best with the verified frame pairs is kept. With one seed and no
+  # global mapper (COLMAP's plain pipeline) 5 of the 24 realistic videos gave models 15-29 degrees off
+  # (`python bench/bench_sfm_study.py`). null: SfmConfig's value (3 seeds, global on).
+  mapper_seeds: null
+  global_mapper: null
 
 # NeRF stage: hash-grid NeRF with virtual-stereo depth supervision (vict.recon.nerf_stage.NerfConfig).
 # Keys left null take the preset's value.

@@ -55,7 +55,8 @@ def _cmd_sfm(args: argparse.Namespace) -> int:
 
     _print_json(run_sfm_on_frames(args.frames, args.out, intrinsics_path=args.intrinsics, features=args.features,
                                   matching=args.matching, max_features=args.max_features,
-                                  min_registered_fraction=args.min_registered_fraction))
+                                  min_registered_fraction=args.min_registered_fraction,
+                                  mapper_seeds=args.mapper_seeds, global_mapper=args.global_mapper))
     return 0
 
 
@@ -197,6 +198,11 @@ def _parser_sfm(sub) -> None:
                    help=f"flow: corners tracked a frame (default {sfm_defaults.max_features})")
     p.add_argument("--min-registered-fraction", type=float, default=sfm_defaults.min_registered_fraction,
                    help=f"fail below this fraction of registered frames (default {sfm_defaults.min_registered_fraction})")
+    p.add_argument("--mapper-seeds", type=int, default=sfm_defaults.mapper_seeds,
+                   help="incremental mapper runs; the model the verified pairs agree with best is kept "
+                        f"(default {sfm_defaults.mapper_seeds}; 1 = COLMAP's plain pipeline)")
+    p.add_argument("--global-mapper", action=argparse.BooleanOptionalAction, default=sfm_defaults.global_mapper,
+                   help=f"also run COLMAP's global mapper as a candidate (default {sfm_defaults.global_mapper})")
 
 
 def _parser_frames(sub) -> None:

@@ -57,6 +57,8 @@ properties:
       min_registered_fraction: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
       max_features: {type: [integer, "null"], minimum: 50, default: null}
       pair_gaps: {type: [array, "null"], items: {type: integer, minimum: 1}, minItems: 1, default: null}
+      mapper_seeds: {type: [integer, "null"], minimum: 1, default: null}
+      global_mapper: {type: [boolean, "null"], default: null}
   nerf:
     type: object
     additionalProperties: false

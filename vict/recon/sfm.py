@@ -1,6 +1,6 @@
 """Structure from motion on endoscopic frames with COLMAP (pycolmap 4.x).
 
-Two front ends feed COLMAP's incremental mapper:
+Two front ends feed COLMAP's mappers:
 
 - ``features="flow"`` (the default): corners followed from frame to frame by forward-backward
   checked optical flow on contrast-equalised frames (:mod:`vict.recon.tracks`), imported into
@@ -10,6 +10,11 @@ Two front ends feed COLMAP's incremental mapper:
   published trajectory, where SIFT registered 110 (``python bench/bench_sfm_real.py``).
 - ``features="sift"``: COLMAP's SIFT on the CPU with sequential (video) or exhaustive matching,
   as COLMAP's own pipeline does; it needs textured tissue.
+
+The verified database goes to several mappers (COLMAP's incremental mapper with ``mapper_seeds``
+seeds, and its global mapper), and the model whose relative rotations agree best with the verified
+pairs' is kept (:mod:`vict.recon.mapping`): one seed alone broke 5 of the study's 24 realistic
+videos.
 
 With known intrinsics the camera is fixed (PINHOLE when there is no distortion, else OPENCV)
 and bundle adjustment does not refine it; without them one SIMPLE_RADIAL camera is shared by
@@ -88,6 +93,12 @@ class SfmConfig:
     """Iterations of each global bundle adjustment."""
     seed: int = 0
     """Seeds RANSAC and the mapper."""
+    mapper_seeds: int = 3
+    """Incremental mapper runs (seeds seed, seed + 1, ...); the model the verified pairs agree with best
+    is kept (:mod:`vict.recon.mapping`). One seed is COLMAP's plain pipeline: on the study's realistic
+    videos a single seed broke 5 of 24 models (15-29 degrees off)."""
+    global_mapper: bool = True
+    """Also run COLMAP's global mapper (GLOMAP) as a candidate."""
 
     def __post_init__(self) -> None:
         if self.features not in ("flow", "sift"):
@@ -100,6 +111,8 @@ class SfmConfig:
             raise ValueError(f"pair_gaps must be positive frame gaps, got {self.pair_gaps}")
         if self.ba_global_ratio <= 1.0:
             raise ValueError(f"ba_global_ratio must be > 1, got {self.ba_global_ratio}")
+        if self.mapper_seeds < 1:
+            raise ValueError(f"mapper_seeds must be >= 1, got {self.mapper_seeds}")
 
     @classmethod
     def from_options(cls, **options) -> SfmConfig:
@@ -135,7 +148,8 @@ def run_sfm(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *, intrins
         ``mean_keypoints_per_frame``, ``points3D``, ``mean_track_length``, ``camera_model``,
         ``camera`` (``"given"`` or ``"estimated"``), ``features``, ``matching``,
         ``num_reconstructions``, ``unregistered`` (names), ``wall_s``, ``stage_s`` (seconds of
-        features, matching and mapping), ``settings``.
+        features, matching and mapping), ``settings``, ``mappers`` (each candidate mapper: kind,
+        seed, frames registered, rotation residual against the verified pairs, whether kept).
 
     Raises
     ------
@@ -179,10 +193,11 @@ def run_sfm(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *, intrins
                 stats = _sift_database(pycolmap, database, image_dir, names, camera_model, camera_params, cfg=cfg)
                 stage_s["features_and_matching"] = round(time.perf_counter() - t0, 3)
             t0 = time.perf_counter()
-            reconstructions = _map(pycolmap, database, image_dir, Path(scratch) / "sparse",
-                                   fixed_camera=camera_params is not None, cfg=cfg)
+            reconstructions, candidates = _map(pycolmap, database, image_dir, Path(scratch) / "sparse",
+                                               fixed_camera=camera_params is not None, cfg=cfg)
             stage_s["mapping"] = round(time.perf_counter() - t0, 3)
             report = _write_model(reconstructions, names, tmp_out, image_dir=image_dir, cfg=cfg, stats=stats)
+            report["mappers"] = candidates
             report.update(camera="given" if camera_params is not None else "estimated", stage_s=stage_s,
                           wall_s=round(time.perf_counter() - start, 3), settings=_settings(cfg))
             (tmp_out / "sfm_report.json").write_text(json.dumps(report, indent=1))
@@ -263,10 +278,17 @@ _MIN_PAIR_MATCHES = 15
 def _verify(pycolmap, database: Path, pairs_path: Path, pairs: list[tuple[str, str]], seed: int) -> None:
     """COLMAP's geometric verification (essential / fundamental / homography RANSAC) of the pairs."""
     pairs_path.write_text("\n".join(f"{a} {b}" for a, b in pairs) + "\n")
+    pycolmap.verify_matches(database, pairs_path, _verification_options(pycolmap, seed))
+
+
+def _verification_options(pycolmap, seed: int):
+    """Seeded, one-thread two-view verification that also keeps each pair's relative pose (the
+    evidence :mod:`vict.recon.mapping` scores the models against)."""
     options = pycolmap.TwoViewGeometryOptions()
     options.ransac.random_seed = seed
     options.ransac.num_threads = 1
-    pycolmap.verify_matches(database, pairs_path, options)
+    options.compute_relative_pose = True
+    return options
 
 
 def _sift_database(pycolmap, database: Path, image_dir: Path, names: list[str], camera_model: str, camera_params,
@@ -289,20 +311,38 @@ def _sift_database(pycolmap, database: Path, image_dir: Path, names: list[str], 
         pairing.quadratic_overlap = True
         pairing.num_threads = 1
         pycolmap.match_sequential(database, matching_options=match_opts, pairing_options=pairing,
+                                  verification_options=_verification_options(pycolmap, cfg.seed),
                                   device=pycolmap.Device.cpu)
     else:
-        pycolmap.match_exhaustive(database, matching_options=match_opts, device=pycolmap.Device.cpu)
+        pycolmap.match_exhaustive(database, matching_options=match_opts,
+                                  verification_options=_verification_options(pycolmap, cfg.seed),
+                                  device=pycolmap.Device.cpu)
     return {"keypoints": _keypoints_per_image(pycolmap, database)}
 
 
-def _map(pycolmap, database: Path, image_dir: Path, mapper_dir: Path, *, fixed_camera: bool, cfg: SfmConfig) -> dict:
+def _map(pycolmap, database: Path, image_dir: Path, mapper_dir: Path, *, fixed_camera: bool,
+         cfg: SfmConfig) -> tuple[dict, list[dict]]:
+    """The candidate mappers (:mod:`vict.recon.mapping`) and the models of the one kept, with every
+    candidate's summary for the report."""
+    from vict.recon.mapping import map_candidates, select_model, verified_pair_rotations
+
+    candidates = map_candidates(pycolmap, database, image_dir, mapper_dir,
+                                incremental_options=lambda seed: _incremental_options(pycolmap, seed, fixed_camera, cfg),
+                                seeds=[cfg.seed + k for k in range(cfg.mapper_seeds)], use_global=cfg.global_mapper,
+                                fixed_camera=fixed_camera)
+    chosen = select_model(candidates, verified_pair_rotations(pycolmap, database))
+    summaries = [dict(c.summary(), kept=c is chosen) for c in candidates]
+    return ({} if chosen is None else chosen.reconstructions), summaries
+
+
+def _incremental_options(pycolmap, seed: int, fixed_camera: bool, cfg: SfmConfig):
     """COLMAP's incremental mapper on one thread, seeded; the camera fixed when it is known."""
     options = pycolmap.IncrementalPipelineOptions()
     options.num_threads = 1
-    options.random_seed = cfg.seed
-    options.mapper.random_seed = cfg.seed
+    options.random_seed = seed
+    options.mapper.random_seed = seed
     options.mapper.num_threads = 1
-    options.triangulation.random_seed = cfg.seed
+    options.triangulation.random_seed = seed
     options.ba_global_frames_ratio = cfg.ba_global_ratio
     options.ba_global_points_ratio = cfg.ba_global_ratio
     options.ba_global_max_num_iterations = cfg.ba_global_max_iterations
@@ -315,8 +355,7 @@ def _map(pycolmap, database: Path, image_dir: Path, mapper_dir: Path, *, fixed_c
         options.ba_refine_extra_params = False
         options.mapper.abs_pose_refine_focal_length = False
         options.mapper.abs_pose_refine_extra_params = False
-    mapper_dir.mkdir()
-    return pycolmap.incremental_mapping(database, image_dir, mapper_dir, options=options)
+    return options
 
 
 def _write_model(reconstructions: dict, names: list[str], tmp_out: Path, *, image_dir: Path, cfg: SfmConfig,

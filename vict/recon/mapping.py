@@ -1,0 +1,182 @@
+"""Camera poses from a verified COLMAP database: several mappers, the model the pairs agree with.
+
+On endoscopic video COLMAP's incremental mapper is bistable. The first frames of a sinus video
+look down the nasal corridor: smooth near walls without corners and distant structure without
+parallax, where a small sideways translation and a small rotation move the image alike. Whether
+the mapper resolves that right depends on its random seed and on where it starts: on the default
+study's realistic videos the seed alone turned a model of 1.6 degrees mean rotation error into
+one of 23-29 degrees (centres 1% vs 18% of the path), and no single setting (seed, initial
+triangulation angle, bundle adjustment, frame gaps, corner count) was right on every video.
+
+So :func:`map_candidates` runs several mappers on the same database: COLMAP's incremental mapper
+with ``seeds`` seeds and, optionally, its global mapper (GLOMAP: rotation averaging, then global
+positioning), and :func:`select_model` keeps the model whose relative rotations agree best with
+the pairwise geometries that verification estimated (each verified pair's relative pose from
+its essential matrix). That residual is the quantity rotation averaging minimises, it needs no
+truth, and on the seven synthetic videos where models differed it picked the best or a model
+within 0.4 degrees of the best every time (``python bench/bench_sfm_study.py``; docs/design.md §6).
+
+Every mapper runs on one thread with a fixed seed, so the choice is reproducible.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Candidate", "map_candidates", "select_model", "two_view_rotation_residual"]
+
+log = logging.getLogger(__name__)
+
+#: A candidate's frames must average at least this many observed 3D points: the support with which
+#: COLMAP's incremental mapper registers a frame (``abs_pose_min_num_inliers``). The global mapper
+#: is less strict: it made a 3-frame, 6-point model out of random noise images.
+MIN_OBSERVATIONS_PER_FRAME = 30
+
+#: A candidate must register at least this fraction of the frames that the best-registering one
+#: registers: a model that drops the hard frames would otherwise win on agreement alone (a
+#: correct model dropped 6 of 80 frames where the broken ones kept all 80).
+MIN_REGISTERED_OF_BEST = 0.8
+
+
+@dataclass
+class Candidate:
+    """One mapper's largest model and how well it agrees with the verified pairs."""
+
+    mapper: str
+    """``"incremental"`` or ``"global"``."""
+    seed: int
+    reconstructions: dict
+    """Every model the mapper made (COLMAP ``{index: Reconstruction}``)."""
+    registered: int = 0
+    residual_deg: float = float("inf")
+    """Mean angle between the model's relative rotations and the verified pairs' (degrees)."""
+    pairs: int = 0
+    """Verified pairs with both frames registered, over which the residual is taken."""
+    observations_per_frame: float = 0.0
+
+    @property
+    def supported(self) -> bool:
+        """A model at all: frames registered, each with enough observed points."""
+        return self.registered > 0 and self.observations_per_frame >= MIN_OBSERVATIONS_PER_FRAME
+
+    @property
+    def largest(self):
+        return max(self.reconstructions.values(), key=lambda r: r.num_reg_images(), default=None)
+
+    def summary(self) -> dict:
+        return {"mapper": self.mapper, "seed": self.seed, "registered": self.registered,
+                "rotation_residual_deg": None if not np.isfinite(self.residual_deg) else round(self.residual_deg, 4),
+                "pairs": self.pairs, "observations_per_frame": round(self.observations_per_frame, 1)}
+
+
+def _angle_deg(R: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def two_view_rotation_residual(rec, pair_rotations: dict[tuple[str, str], np.ndarray]) -> tuple[float, int]:
+    """Mean angle (degrees) between ``rec``'s relative rotations and the verified ones, and the pairs used.
+
+    ``pair_rotations`` maps ``(name1, name2)`` to the rotation of camera 2 from camera 1 that two-view
+    verification estimated. Pairs with a frame the model did not register are skipped; no pair gives inf.
+    """
+    poses = {rec.image(i).name: rec.image(i).cam_from_world().matrix() for i in rec.reg_image_ids()}
+    angles = []
+    for (a, b), R_pair in pair_rotations.items():
+        if a in poses and b in poses:
+            R_model = poses[b][:, :3] @ poses[a][:, :3].T
+            angles.append(_angle_deg(R_model @ R_pair.T))
+    return (float(np.mean(angles)) if angles else float("inf")), len(angles)
+
+
+def verified_pair_rotations(pycolmap, database: Path) -> dict[tuple[str, str], np.ndarray]:
+    """Relative rotations of the verified pairs (verification must have run with compute_relative_pose)."""
+    db = pycolmap.Database.open(database)
+    try:
+        names = {im.image_id: im.name for im in db.read_all_images()}
+        pair_ids, geometries = db.read_two_view_geometries()
+    finally:
+        db.close()
+    out = {}
+    for pair_id, geometry in zip(pair_ids, geometries):
+        pose = geometry.cam2_from_cam1
+        if pose is None or geometry.inlier_matches is None or len(geometry.inlier_matches) == 0:
+            continue
+        R = np.asarray(pose.rotation.matrix(), float)
+        if not np.allclose(R, np.eye(3)) or np.linalg.norm(np.asarray(pose.translation)) > 0:
+            i1, i2 = pycolmap.pair_id_to_image_pair(pair_id)
+            out[(names[i1], names[i2])] = R
+    return out
+
+
+def map_candidates(pycolmap, database: Path, image_dir: Path, work_dir: Path, *,
+                   incremental_options: Callable[[int], object], seeds: list[int], use_global: bool,
+                   fixed_camera: bool) -> list[Candidate]:
+    """Run the incremental mapper once per seed (``incremental_options(seed)`` gives its options) and,
+    with ``use_global``, the global mapper; each into a folder of its own under ``work_dir``."""
+    candidates = []
+    for seed in seeds:
+        options = incremental_options(seed)
+        out = work_dir / f"incremental_{seed}"
+        out.mkdir(parents=True)
+        candidates.append(Candidate("incremental", seed,
+                                    pycolmap.incremental_mapping(database, image_dir, out, options=options)))
+    if use_global:
+        seed = seeds[0] if seeds else 0
+        out = work_dir / "global"
+        out.mkdir(parents=True)
+        candidates.append(Candidate("global", seed, pycolmap.global_mapping(
+            database, image_dir, out, options=_global_options(pycolmap, seed, fixed_camera=fixed_camera))))
+    return candidates
+
+
+def _global_options(pycolmap, seed: int, *, fixed_camera: bool):
+    """COLMAP's global mapper on one thread, seeded, on the CPU; a known camera stays fixed."""
+    options = pycolmap.GlobalPipelineOptions()
+    options.random_seed = seed
+    options.num_threads = 1
+    mapper = options.mapper
+    mapper.random_seed = seed
+    mapper.num_threads = 1
+    mapper.rotation_averaging.random_seed = seed
+    mapper.global_positioning.random_seed = seed
+    mapper.retriangulation.random_seed = seed
+    mapper.global_positioning.use_gpu = False
+    mapper.bundle_adjustment.ceres.use_gpu = False
+    if fixed_camera:
+        mapper.bundle_adjustment.refine_focal_length = False
+        mapper.bundle_adjustment.refine_principal_point = False
+        mapper.bundle_adjustment.refine_extra_params = False
+    return options
+
+
+def select_model(candidates: list[Candidate], pair_rotations: dict) -> Candidate | None:
+    """Score every candidate and return the one the verified pairs agree with best (None: no model).
+
+    Candidates whose frames average fewer than :data:`MIN_OBSERVATIONS_PER_FRAME` observed points, or that
+    register fewer than :data:`MIN_REGISTERED_OF_BEST` of the best count, are not chosen; ties go to the
+    earlier candidate; with no pair rotations (nothing verified with a relative pose) the model
+    registering most frames is kept.
+    """
+    for c in candidates:
+        rec = c.largest
+        c.registered = rec.num_reg_images() if rec is not None else 0
+        if c.registered:
+            c.observations_per_frame = rec.compute_num_observations() / c.registered
+        if c.supported and pair_rotations:
+            c.residual_deg, c.pairs = two_view_rotation_residual(rec, pair_rotations)
+    best_count = max((c.registered for c in candidates if c.supported), default=0)
+    eligible = [c for c in candidates if c.supported and c.registered >= MIN_REGISTERED_OF_BEST * best_count]
+    if not eligible:
+        return None
+    if not pair_rotations:
+        return max(eligible, key=lambda c: c.registered)
+    chosen = min(eligible, key=lambda c: c.residual_deg)
+    log.info("SfM models: %s; kept %s seed %d",
+             "; ".join(f"{c.mapper} seed {c.seed}: {c.registered} frames, {c.residual_deg:.2f} deg off the pairs"
+                       for c in candidates), chosen.mapper, chosen.seed)
+    return chosen
