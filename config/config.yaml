@@ -51,9 +51,10 @@ sfm:
   max_features: null
   pair_gaps: null
   # Incremental mapper runs (seeds 0, 1, ...) and whether COLMAP's global mapper runs too; the model
-  # whose relative rotations agree best with the verified frame pairs is kept. With one seed and no
-  # global mapper (COLMAP's plain pipeline) 5 of the 24 realistic videos gave models 15-29 degrees off
-  # (`python bench/bench_sfm_study.py`). null: SfmConfig's value (3 seeds, global on).
+  # whose relative rotations agree best with the verified frame pairs is kept. With one seed (COLMAP's
+  # plain pipeline) 12 of the 24 realistic videos gave models over 5 degrees off (`python
+  # bench/bench_sfm_study.py`). The global mapper won that choice where its positions were wrong. null:
+  # SfmConfig's value (3 seeds, global off).
   mapper_seeds: null
   global_mapper: null
 

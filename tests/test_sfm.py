@@ -45,10 +45,9 @@ def test_sfm_recovers_the_rendered_camera_path(video, tmp_path, features):
     assert report["mean_reprojection_error_px"] < 1.0
     assert report["mean_keypoints_per_frame"] > 150
     assert report["camera_model"] == "PINHOLE"
-    # the candidate mappers (3 incremental seeds and the global mapper) and the one kept
+    # the candidate mappers (3 incremental seeds) and the one kept
     mappers = report["mappers"]
-    assert [(m["mapper"], m["seed"]) for m in mappers] == [("incremental", 0), ("incremental", 1),
-                                                          ("incremental", 2), ("global", 0)]
+    assert [(m["mapper"], m["seed"]) for m in mappers] == [("incremental", 0), ("incremental", 1), ("incremental", 2)]
     kept = [m for m in mappers if m["kept"]]
     assert len(kept) == 1 and kept[0]["registered"] == report["registered"]
     assert all(m["pairs"] > 20 and m["rotation_residual_deg"] < 5 for m in mappers if m["registered"])
@@ -153,3 +152,14 @@ def test_sfm_config_rejects_unknown_options():
     with pytest.raises(ValueError, match="features must be"):
         SfmConfig(features="orb")
     assert SfmConfig.from_options(pair_gaps=[1, 2], max_features=None).pair_gaps == (1, 2)
+
+
+def test_global_mapper_is_a_candidate_when_asked(video, tmp_path):
+    _write_frames(video.frames, tmp_path / "frames")
+    K = video.K
+    intrinsics = {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "width": 160, "height": 120}
+    report = run_sfm(tmp_path / "frames", tmp_path / "sfm", intrinsics=intrinsics, mapper_seeds=1, global_mapper=True)
+    assert [(m["mapper"], m["seed"]) for m in report["mappers"]] == [("incremental", 0), ("global", 0)]
+    glob = report["mappers"][1]
+    assert glob["registered"] >= 23 and glob["rotation_residual_deg"] < 5
+    assert sum(m["kept"] for m in report["mappers"]) == 1

@@ -8,13 +8,14 @@ study's realistic videos the seed alone turned a model of 1.6 degrees mean rotat
 one of 23-29 degrees (centres 1% vs 18% of the path), and no single setting (seed, initial
 triangulation angle, bundle adjustment, frame gaps, corner count) was right on every video.
 
-So :func:`map_candidates` runs several mappers on the same database: COLMAP's incremental mapper
-with ``seeds`` seeds and, optionally, its global mapper (GLOMAP: rotation averaging, then global
-positioning), and :func:`select_model` keeps the model whose relative rotations agree best with
-the pairwise geometries that verification estimated (each verified pair's relative pose from
-its essential matrix). That residual is the quantity rotation averaging minimises, it needs no
-truth, and on the seven synthetic videos where models differed it picked the best or a model
-within 0.4 degrees of the best every time (``python bench/bench_sfm_study.py``; docs/design.md §6).
+So :func:`map_candidates` runs the incremental mapper with several seeds on the same database
+(and, optionally, COLMAP's global mapper, GLOMAP), and :func:`select_model` keeps the model whose
+relative rotations agree best with the pairwise geometries that verification estimated (each
+verified pair's relative pose from its essential matrix). That residual needs no truth; among
+incremental models it picked the right one wherever the seeds disagreed on the study's videos
+(``python bench/bench_sfm_study.py``; docs/design.md §6). The global mapper is off by default:
+rotation averaging minimises this very residual, so its model won the choice in cases where its
+positions were wrong (27.99% of the path against 0.76% for the incremental model).
 
 Every mapper runs on one thread with a fixed seed, so the choice is reproducible.
 """

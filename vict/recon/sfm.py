@@ -11,10 +11,10 @@ Two front ends feed COLMAP's mappers:
 - ``features="sift"``: COLMAP's SIFT on the CPU with sequential (video) or exhaustive matching,
   as COLMAP's own pipeline does; it needs textured tissue.
 
-The verified database goes to several mappers (COLMAP's incremental mapper with ``mapper_seeds``
-seeds, and its global mapper), and the model whose relative rotations agree best with the verified
-pairs' is kept (:mod:`vict.recon.mapping`): one seed alone broke 5 of the study's 24 realistic
-videos.
+The verified database goes to COLMAP's incremental mapper ``mapper_seeds`` times with different
+seeds (and optionally to its global mapper), and the model whose relative rotations agree best with
+the verified pairs' is kept (:mod:`vict.recon.mapping`): one seed alone broke 12 of the study's 24
+realistic videos (``python bench/bench_sfm_study.py``).
 
 With known intrinsics the camera is fixed (PINHOLE when there is no distortion, else OPENCV)
 and bundle adjustment does not refine it; without them one SIMPLE_RADIAL camera is shared by
@@ -97,8 +97,10 @@ class SfmConfig:
     """Incremental mapper runs (seeds seed, seed + 1, ...); the model the verified pairs agree with best
     is kept (:mod:`vict.recon.mapping`). One seed is COLMAP's plain pipeline: on the study's realistic
     videos a single seed broke 5 of 24 models (15-29 degrees off)."""
-    global_mapper: bool = True
-    """Also run COLMAP's global mapper (GLOMAP) as a candidate."""
+    global_mapper: bool = False
+    """Also run COLMAP's global mapper (GLOMAP) as a candidate. Off: it minimises the very agreement the
+    choice scores, so it won where its positions were wrong (study bench: 4 broken models with it, 2
+    without)."""
 
     def __post_init__(self) -> None:
         if self.features not in ("flow", "sift"):
