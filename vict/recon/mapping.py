@@ -11,9 +11,10 @@ triangulation angle, bundle adjustment, frame gaps, corner count) was right on e
 So :func:`map_candidates` runs the incremental mapper with several seeds on the same database
 (and, optionally, COLMAP's global mapper, GLOMAP), and :func:`select_model` keeps the model whose
 relative rotations agree best with the pairwise geometries that verification estimated (each
-verified pair's relative pose from its essential matrix). That residual needs no truth; among
-incremental models it picked the right one wherever the seeds disagreed on the study's videos
-(``python bench/bench_sfm_study.py``; docs/design.md §6). The global mapper is off by default:
+verified pair's relative pose from its essential matrix). That residual needs no truth. On the
+study's 24 realistic videos, three seeds and this choice left 2 models over 5 degrees off where the
+first seed alone left 12 (median rotation error 2.2 against 5.3 degrees), and were never worse than the
+first seed (``python bench/bench_sfm_study.py``; docs/design.md §6). The global mapper is off by default:
 rotation averaging minimises this very residual, so its model won the choice in cases where its
 positions were wrong (27.99% of the path against 0.76% for the incremental model).
 

@@ -96,11 +96,11 @@ class SfmConfig:
     mapper_seeds: int = 3
     """Incremental mapper runs (seeds seed, seed + 1, ...); the model the verified pairs agree with best
     is kept (:mod:`vict.recon.mapping`). One seed is COLMAP's plain pipeline: on the study's realistic
-    videos a single seed broke 5 of 24 models (15-29 degrees off)."""
+    videos a single seed left 12 of 24 models over 5 degrees off, three seeds 2 (bench/bench_sfm_study.py)."""
     global_mapper: bool = False
     """Also run COLMAP's global mapper (GLOMAP) as a candidate. Off: it minimises the very agreement the
-    choice scores, so it won where its positions were wrong (study bench: 4 broken models with it, 2
-    without)."""
+    choice scores, so it won where its positions were wrong (study bench: 4 of 24 models over 5 degrees
+    off with it, 2 without)."""
 
     def __post_init__(self) -> None:
         if self.features not in ("flow", "sift"):
