@@ -6,8 +6,9 @@ Two front ends feed COLMAP's mappers:
   checked optical flow on contrast-equalised frames (:mod:`vict.recon.tracks`), imported into
   COLMAP's database as keypoints and matches between frames 1, 2, 3, 5 and 8 apart, then
   geometrically verified by COLMAP. On real sinus endoscopy (jhu_sinus_seq01, 381 frames at
-  640 x 360) this registered 381 of 381 frames with camera centres 0.65% of the path from the
-  published trajectory, where SIFT registered 110 (``python bench/bench_sfm_real.py``).
+  640 x 360) this registered 381 of 381 frames with camera centres 0.56% of the path from the
+  published trajectory (1.73% with one mapper seed), where SIFT registered 110
+  (``python bench/bench_sfm_real.py``).
 - ``features="sift"``: COLMAP's SIFT on the CPU with sequential (video) or exhaustive matching,
   as COLMAP's own pipeline does; it needs textured tissue.
 
