@@ -67,16 +67,19 @@ def test_closed_pipe_ends_quietly(tmp_path):
 
 def test_ctrl_c_ends_with_one_line_and_status_130(tmp_path):
     """Ctrl-C during a stage (here the simulator, which runs for tens of seconds): status 130, one line, no
-    traceback."""
+    traceback, nothing half-written where the output goes."""
     import signal
     import time
 
     proc = subprocess.Popen([*VICT, "simulate", str(tmp_path / "out"), "--seed", "0", "--preset", "tiny"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
-    time.sleep(4.0)  # start-up imports nothing heavy (test above): the stage is running by now
+    # Interrupt once the stage is at work: its scratch folder (.out.*, renamed to out at the end) exists.
+    deadline = time.monotonic() + 60
+    while not list(tmp_path.glob(".out.*")) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert proc.poll() is None, "the simulator finished before the interrupt; pick a longer stage"
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert err.strip().splitlines()[-1] == "vict: interrupted" and "Traceback" not in err
-    assert not (tmp_path / "out").exists()  # nothing half-written is left where the output goes
+    assert not (tmp_path / "out").exists() and not list(tmp_path.glob(".out.*"))
