@@ -3,7 +3,7 @@
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from vict.geometry import camera_centres, pose_similarity, similarity_align
+from vict.geometry import camera_centres, pose_similarity, rotation_angle_deg, similarity_align
 
 
 def _poses(centres, rotations):
@@ -64,3 +64,9 @@ def test_pose_similarity_is_exact_on_exact_cameras():
     s, R_fit, t, res = pose_similarity(P, _map(P, 2.5, R, np.array([1.0, 2.0, 3.0])))
     assert abs(s - 2.5) < 1e-9 and np.allclose(R_fit, R) and np.allclose(t, [1.0, 2.0, 3.0])
     assert res.max() < 1e-9
+
+
+def test_rotation_angle_of_one_matrix_and_of_a_stack():
+    Rs = Rotation.from_rotvec(np.radians([[0, 0, 0], [0, 30, 0], [0, 0, 179.9]])).as_matrix()
+    np.testing.assert_allclose(rotation_angle_deg(Rs), [0, 30, 179.9], atol=1e-6)
+    assert abs(float(rotation_angle_deg(Rs[1])) - 30) < 1e-6

@@ -33,6 +33,7 @@ from typing import Any, Literal
 import numpy as np
 
 from vict.errors import VictError
+from vict.geometry import rotation_angle_deg
 from vict.io import CT
 from vict.io.ct import to_sitk
 
@@ -114,9 +115,8 @@ def transform_residual(T_est: np.ndarray, T_true: np.ndarray, points_lps: np.nda
     P = np.c_[np.asarray(points_lps, float), np.ones(len(points_lps))]
     d = np.linalg.norm((P @ np.asarray(T_est, float).T - P @ np.asarray(T_true, float).T)[:, :3], axis=1)
     dR = np.asarray(T_est, float)[:3, :3] @ np.asarray(T_true, float)[:3, :3].T
-    cos = np.clip((np.trace(dR) - 1.0) / 2.0, -1.0, 1.0)
     return {"rms_mm": float(np.sqrt(np.mean(d ** 2))), "max_mm": float(d.max()),
-            "rotation_deg": float(np.degrees(np.arccos(cos)))}
+            "rotation_deg": float(rotation_angle_deg(dR))}
 
 
 def read_rescan_truth(path: str | os.PathLike) -> np.ndarray:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["umeyama", "similarity_align", "pose_similarity", "camera_centres", "backproject"]
+__all__ = ["umeyama", "similarity_align", "pose_similarity", "camera_centres", "backproject", "rotation_angle_deg"]
 
 
 def umeyama(src: np.ndarray, dst: np.ndarray, *, with_scale: bool = True) -> tuple[float, np.ndarray, np.ndarray]:
@@ -79,6 +79,13 @@ def pose_similarity(cam_from_world_src: np.ndarray, cam_from_world_dst: np.ndarr
     scale, rot, t = umeyama(src, dst)
     residuals = np.linalg.norm(scale * c_src @ rot.T + t - c_dst, axis=1)
     return scale, rot, t, residuals
+
+
+def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
+    """Angle (degrees) of rotation matrices [..., 3, 3]: arccos((trace R - 1) / 2), clipped to [-1, 1]."""
+    R = np.asarray(R, float)
+    cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    return np.degrees(np.arccos(cos))
 
 
 def camera_centres(cam_from_world: np.ndarray) -> np.ndarray:

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from vict.errors import VictError
-from vict.geometry import backproject, camera_centres, pose_similarity
+from vict.geometry import backproject, camera_centres, pose_similarity, rotation_angle_deg
 
 __all__ = ["recon_qc", "recon_qc_files", "align_to_truth", "rotation_errors_deg", "depth_against_points", "resample_depth", "visible_points"]
 
@@ -54,9 +54,7 @@ def rotation_errors_deg(R_est: np.ndarray, R_true: np.ndarray, R_align: np.ndarr
     coordinates to true ones (``x_true = s R_align x_est + t``), so the estimated camera's
     rotation in the true world is ``R_est R_align^T``.
     """
-    rel = np.einsum("nij,kj,nlk->nil", R_est, R_align, R_true)  # (R_est R_align^T) R_true^T
-    cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
-    return np.degrees(np.arccos(cos))
+    return rotation_angle_deg(np.einsum("nij,kj,nlk->nil", R_est, R_align, R_true))  # (R_est R_align^T) R_true^T
 
 
 def resample_depth(truth: np.ndarray, shape: tuple[int, int]) -> np.ndarray | None:

@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from vict.geometry import rotation_angle_deg
+
 __all__ = ["Candidate", "map_candidates", "select_model", "two_view_rotation_residual"]
 
 log = logging.getLogger(__name__)
@@ -76,10 +78,6 @@ class Candidate:
                 "pairs": self.pairs, "observations_per_frame": round(self.observations_per_frame, 1)}
 
 
-def _angle_deg(R: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
-
-
 def two_view_rotation_residual(rec, pair_rotations: dict[tuple[str, str], np.ndarray]) -> tuple[float, int]:
     """Mean angle (degrees) between ``rec``'s relative rotations and the verified ones, and the pairs used.
 
@@ -87,12 +85,12 @@ def two_view_rotation_residual(rec, pair_rotations: dict[tuple[str, str], np.nda
     verification estimated. Pairs with a frame the model did not register are skipped; no pair gives inf.
     """
     poses = {rec.image(i).name: rec.image(i).cam_from_world().matrix() for i in rec.reg_image_ids()}
-    angles = []
-    for (a, b), R_pair in pair_rotations.items():
-        if a in poses and b in poses:
-            R_model = poses[b][:, :3] @ poses[a][:, :3].T
-            angles.append(_angle_deg(R_model @ R_pair.T))
-    return (float(np.mean(angles)) if angles else float("inf")), len(angles)
+    pairs = [(a, b, R_pair) for (a, b), R_pair in pair_rotations.items() if a in poses and b in poses]
+    if not pairs:
+        return float("inf"), 0
+    # R_model R_pair^T with R_model = R_b R_a^T, for every pair at once
+    offsets = np.array([poses[b][:, :3] @ poses[a][:, :3].T @ R_pair.T for a, b, R_pair in pairs])
+    return float(rotation_angle_deg(offsets).mean()), len(pairs)
 
 
 def verified_pair_rotations(pycolmap, database: Path) -> dict[tuple[str, str], np.ndarray]:
