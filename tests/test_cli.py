@@ -71,24 +71,18 @@ def test_ctrl_c_ends_with_one_line_and_status_130(tmp_path):
     import signal
     import time
 
+    # A command started in the background by a non-interactive shell (`make test &`, CI) inherits SIGINT
+    # ignored, and Python then keeps it ignored: the Ctrl-C would never arrive. Give the child the default.
     proc = subprocess.Popen([*VICT, "simulate", str(tmp_path / "out"), "--seed", "0", "--preset", "tiny"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     # Interrupt once the stage is at work: its scratch folder (.out.*, renamed to out at the end) exists.
     deadline = time.monotonic() + 60
     while not list(tmp_path.glob(".out.*")) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
     assert proc.poll() is None, "the simulator finished before the interrupt; pick a longer stage"
-    # Ctrl-C again each second, as a user would: on a loaded machine a SIGINT to the simulator was now and
-    # then lost (the run completed with status 0; cause not found yet), and this test checks the ending.
-    for _ in range(10):
-        proc.send_signal(signal.SIGINT)
-        try:
-            out, err = proc.communicate(timeout=1.0)
-            break
-        except subprocess.TimeoutExpired:
-            continue
-    else:
-        out, err = proc.communicate(timeout=60)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert err.strip().splitlines()[-1] == "vict: interrupted" and "Traceback" not in err
     assert not (tmp_path / "out").exists() and not list(tmp_path.glob(".out.*"))
