@@ -11,8 +11,9 @@ Targets (issue 11): at least 95% of the 381 frames registered, camera centres wi
 path, under 5 minutes on 2 cores (frames + SfM).
 
 Usage: ``python bench/bench_sfm_real.py [--sift] [--twice] [--width W]``: ``--sift`` also runs
-COLMAP's SIFT front end as the baseline, ``--twice`` reruns the default to check that the model is
-the same, ``--width`` overrides the working width.
+COLMAP's SIFT front end as the baseline, ``--twice`` reruns the default with the mapper seeds one
+after another (``workers=1``) to check that the model is the same and to time the parallel mappers
+against it, ``--width`` overrides the working width.
 """
 
 from __future__ import annotations
@@ -120,7 +121,8 @@ def main() -> None:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sift", action="store_true", help="also run the SIFT front end (baseline)")
-    parser.add_argument("--twice", action="store_true", help="rerun the default and compare the models")
+    parser.add_argument("--twice", action="store_true",
+                        help="rerun the default with the mappers one after another; compare models and times")
     parser.add_argument("--width", default=None, help="working width (default: the study's)")
     args = parser.parse_args()
     if not SEQ.is_dir():
@@ -154,11 +156,15 @@ def main() -> None:
                 note=f"frames {t_frames:.1f} s, SfM stages {report['stage_s']}"),
         ]
         if args.twice:
-            _, again, _, _ = run(tmp, frames_opts, sfm_opts, "again")
+            _, again, _, t_again = run(tmp, frames_opts, {**sfm_opts, "workers": 1}, "again")
             same = ((tmp / "sfm_default" / "cameras.json").read_bytes()
                     == (tmp / "sfm_again" / "cameras.json").read_bytes())
-            rows.append(row("same model twice", int(same), "bool", target=1,
-                            note=f"cameras.json byte-identical; points {report['points3D']} / {again['points3D']}"))
+            rows.append(row("same model twice (mappers in parallel, then one after another)", int(same), "bool",
+                            target=1, note=f"cameras.json byte-identical; points {report['points3D']} / "
+                                           f"{again['points3D']}"))
+            rows.append(row("SfM wall, mapper seeds in parallel", round(t_sfm, 1), "s", baseline=round(t_again, 1),
+                            note=f"one after another (workers=1) {t_again:.1f} s in the same run; mapping "
+                                 f"{report['stage_s']['mapping']:.0f} s against {again['stage_s']['mapping']:.0f} s"))
         if args.sift:
             try:
                 _, sift, _, t_sift = run(tmp, frames_opts, {**sfm_opts, "features": "sift"}, "sift")

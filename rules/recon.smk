@@ -34,7 +34,8 @@ rule sfm:
         f"{RESULTS}/benchmarks/sfm/{{specimen}}_{{interval}}_{{side}}.tsv"
     conda:
         "../envs/vict.yaml"
-    # COLMAP runs on one thread: on two its model differed from run to run (vict.recon.sfm).
+    # COLMAP runs on one thread: on two its model differed from run to run (vict.recon.sfm). With more
+    # threads (--set-threads sfm=3) the mapper seeds run in parallel processes, to the same model.
     threads: 1
     resources:
         mem_mb=4000,

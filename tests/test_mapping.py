@@ -95,3 +95,19 @@ def test_a_model_with_too_little_support_is_no_model():
     sparse.compute_num_observations = lambda: 2 * len(NAMES)  # 2 points a frame: what noise images gave
     chosen = select_model([Candidate("global", 0, {0: sparse})], PAIRS)
     assert chosen is None
+
+
+def test_a_failed_mapper_worker_is_a_user_error_and_the_others_are_ended(tmp_path):
+    """A worker that fails (here: a job file that is not one) stops the SfM with a message, not a hang."""
+    import pytest
+
+    from vict.errors import VictError
+    from vict.recon.mapping import _run_workers
+
+    jobs = []
+    for k in range(3):
+        (tmp_path / f"incremental_{k}").mkdir()
+        jobs.append(tmp_path / f"incremental_{k}" / "job.pickle")
+        jobs[-1].write_bytes(b"not a job")
+    with pytest.raises(VictError, match=r"mapper worker for incremental_\d failed"):
+        _run_workers(jobs, 2)

@@ -119,11 +119,15 @@ def test_umeyama_recovers_a_similarity():
 
 
 def test_flow_sfm_is_reproducible(video, tmp_path):
+    """Same model twice, and the same whether the seeds' mappers run one after another or in parallel."""
     _write_frames(video.frames[:12], tmp_path / "frames")
-    a = run_sfm(tmp_path / "frames", tmp_path / "a", seed=0)
-    run_sfm(tmp_path / "frames", tmp_path / "b", seed=0)
+    a = run_sfm(tmp_path / "frames", tmp_path / "a", seed=0, workers=1)
+    b = run_sfm(tmp_path / "frames", tmp_path / "b", seed=0, workers=2)
     assert a["camera"] == "estimated" and a["camera_model"] == "SIMPLE_RADIAL"
     assert (tmp_path / "a" / "cameras.json").read_bytes() == (tmp_path / "b" / "cameras.json").read_bytes()
+    assert a["mappers"] == b["mappers"]
+    for name in ("points3D.bin", "images.bin"):
+        assert (tmp_path / "a" / "sparse" / name).read_bytes() == (tmp_path / "b" / "sparse" / name).read_bytes()
     assert json.loads((tmp_path / "a" / "sfm_report.json").read_text())["camera"] == "estimated"
 
 

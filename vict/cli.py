@@ -56,7 +56,8 @@ def _cmd_sfm(args: argparse.Namespace) -> int:
     _print_json(run_sfm_on_frames(args.frames, args.out, intrinsics_path=args.intrinsics, features=args.features,
                                   matching=args.matching, max_features=args.max_features,
                                   min_registered_fraction=args.min_registered_fraction,
-                                  mapper_seeds=args.mapper_seeds, global_mapper=args.global_mapper))
+                                  mapper_seeds=args.mapper_seeds, global_mapper=args.global_mapper,
+                                  workers=args.workers))
     return 0
 
 
@@ -203,6 +204,9 @@ def _parser_sfm(sub) -> None:
                         f"(default {sfm_defaults.mapper_seeds}; 1 = COLMAP's plain pipeline)")
     p.add_argument("--global-mapper", action=argparse.BooleanOptionalAction, default=sfm_defaults.global_mapper,
                    help=f"also run COLMAP's global mapper as a candidate (default {sfm_defaults.global_mapper})")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes for the mapper seeds, one thread each; the model is the same for any "
+                        "number (default: one per CPU core, at most one per seed)")
 
 
 def _parser_frames(sub) -> None:

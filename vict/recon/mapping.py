@@ -18,7 +18,8 @@ first seed (``python bench/bench_sfm_study.py``; docs/design.md §6). The global
 rotation averaging minimises this very residual, so its model won the choice in cases where its
 positions were wrong (27.99% of the path against 0.76% for the incremental model).
 
-Every mapper runs on one thread with a fixed seed, so the choice is reproducible.
+Every mapper runs on one thread with a fixed seed, so the choice is reproducible; the incremental runs
+can go to parallel processes (``workers``) without changing it.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vict.errors import VictError
 from vict.geometry import rotation_angle_deg
 
 __all__ = ["Candidate", "map_candidates", "select_model", "two_view_rotation_residual"]
@@ -115,16 +117,34 @@ def verified_pair_rotations(pycolmap, database: Path) -> dict[tuple[str, str], n
 
 def map_candidates(pycolmap, database: Path, image_dir: Path, work_dir: Path, *,
                    incremental_options: Callable[[int], object], seeds: list[int], use_global: bool,
-                   fixed_camera: bool) -> list[Candidate]:
+                   fixed_camera: bool, workers: int = 1) -> list[Candidate]:
     """Run the incremental mapper once per seed (``incremental_options(seed)`` gives its options) and,
-    with ``use_global``, the global mapper; each into a folder of its own under ``work_dir``."""
-    candidates = []
+    with ``use_global``, the global mapper; each into a folder of its own under ``work_dir``.
+
+    With ``workers`` > 1 the incremental runs go to up to that many worker processes (``python -m
+    vict.recon.mapping``, a fresh interpreter that imports none of the caller's script), each running
+    one mapper on one thread. Every model is read back from the folder its mapper wrote, so the
+    candidates are the same whatever ``workers`` is. Threads are not used: two mappers in one process
+    shared state and differed in the eighth digit from run to run.
+    """
+    import pickle
+
+    jobs = []
     for seed in seeds:
-        options = incremental_options(seed)
         out = work_dir / f"incremental_{seed}"
         out.mkdir(parents=True)
-        candidates.append(Candidate("incremental", seed,
-                                    pycolmap.incremental_mapping(database, image_dir, out, options=options)))
+        jobs.append({"database": str(database), "image_dir": str(image_dir), "out": str(out), "seed": seed,
+                     "log_level": pycolmap.logging.minloglevel, "options": incremental_options(seed)})
+    if min(workers, len(jobs)) <= 1:
+        for job in jobs:
+            _incremental_job(job)
+    else:
+        paths = []
+        for job in jobs:
+            paths.append(Path(job["out"]) / "job.pickle")
+            paths[-1].write_bytes(pickle.dumps(job))
+        _run_workers(paths, workers)
+    candidates = [Candidate("incremental", job["seed"], _read_models(pycolmap, Path(job["out"]))) for job in jobs]
     if use_global:
         seed = seeds[0] if seeds else 0
         out = work_dir / "global"
@@ -132,6 +152,54 @@ def map_candidates(pycolmap, database: Path, image_dir: Path, work_dir: Path, *,
         candidates.append(Candidate("global", seed, pycolmap.global_mapping(
             database, image_dir, out, options=_global_options(pycolmap, seed, fixed_camera=fixed_camera))))
     return candidates
+
+
+def _incremental_job(job: dict) -> None:
+    """One incremental mapper run (here or in a worker process); its models go to ``job["out"]``."""
+    import pycolmap
+
+    pycolmap.logging.minloglevel = job["log_level"]
+    pycolmap.set_random_seed(job["seed"])
+    pycolmap.incremental_mapping(job["database"], job["image_dir"], job["out"], options=job["options"])
+
+
+def _run_workers(job_paths: list[Path], workers: int) -> None:
+    """Run every job file in a worker process, at most ``workers`` at once; a failed worker raises."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    env = dict(os.environ)
+    # the worker imports this package from where the caller did, installed or not
+    package_root = str(Path(__file__).resolve().parents[2])
+    env["PYTHONPATH"] = os.pathsep.join([package_root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    pending, running = list(job_paths), []
+    try:
+        while pending or running:
+            while pending and len(running) < workers:
+                path = pending.pop(0)
+                running.append((path, subprocess.Popen([sys.executable, "-m", "vict.recon.mapping", str(path)],
+                                                       env=env)))
+            for path, proc in list(running):
+                code = proc.poll()
+                if code is None:
+                    continue
+                running.remove((path, proc))
+                if code != 0:
+                    raise VictError(f"SfM: COLMAP's mapper worker for {path.parent.name} failed (exit status {code}); "
+                                    "its messages are above; --workers 1 runs the mappers in this process")
+            time.sleep(0.05)
+    finally:
+        for _, proc in running:  # an error or Ctrl-C here ends the other workers too
+            proc.kill()
+            proc.wait()
+
+
+def _read_models(pycolmap, out: Path) -> dict:
+    """The models a mapper wrote to ``out`` (COLMAP numbers them 0, 1, ...)."""
+    folders = sorted((p for p in out.iterdir() if p.is_dir() and p.name.isdigit()), key=lambda p: int(p.name))
+    return {int(p.name): pycolmap.Reconstruction(p) for p in folders}
 
 
 def _global_options(pycolmap, seed: int, *, fixed_camera: bool):
@@ -180,3 +248,20 @@ def select_model(candidates: list[Candidate], pair_rotations: dict) -> Candidate
              "; ".join(f"{c.mapper} seed {c.seed}: {c.registered} frames, {c.residual_deg:.2f} deg off the pairs"
                        for c in candidates), chosen.mapper, chosen.seed)
     return chosen
+
+
+def _worker_main(argv: list[str]) -> int:
+    """``python -m vict.recon.mapping JOB``: one mapper run of :func:`map_candidates`' job file."""
+    import pickle
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it ends the workers
+    (path,) = argv
+    _incremental_job(pickle.loads(Path(path).read_bytes()))
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(_worker_main(sys.argv[1:]))

@@ -26,7 +26,8 @@ the same registered frames.
 
 Everything runs on one thread with seeded RANSAC: on two threads COLMAP gave a different model
 from run to run (test study: 1,743, 1,681 and 1,686 points in three runs), and the study must
-reproduce bit for bit.
+reproduce bit for bit. The mapper runs of the seeds go to parallel processes instead (``workers``),
+one thread each, which gives the same model as one after another.
 
 Outputs, in ``out_dir`` (written to a temporary folder and renamed at the end, so a failed
 run leaves nothing behind):
@@ -50,6 +51,7 @@ import os
 import tempfile
 import time
 from dataclasses import asdict, dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import Literal
 
@@ -127,7 +129,8 @@ class SfmConfig:
 
 
 def run_sfm(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *, intrinsics: dict | None = None,
-            mask_dir: str | os.PathLike | None = None, config: SfmConfig | None = None, **options) -> dict:
+            mask_dir: str | os.PathLike | None = None, config: SfmConfig | None = None, workers: int | None = None,
+            **options) -> dict:
     """Reconstruct camera poses and sparse points from the frames in ``image_dir``.
 
     Parameters
@@ -143,6 +146,9 @@ def run_sfm(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *, intrins
         Optional folder of masks named as the frames (PNG, 255 = tissue): flow tracks stay inside.
     config
         Settings (:class:`SfmConfig`); ``options`` override single fields of it.
+    workers
+        Processes for the incremental mapper runs (one thread each); None: one per CPU core this
+        process may use, at most one per seed. The model does not depend on it.
 
     Returns
     -------
@@ -197,7 +203,8 @@ def run_sfm(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *, intrins
                 stage_s["features_and_matching"] = round(time.perf_counter() - t0, 3)
             t0 = time.perf_counter()
             reconstructions, candidates = _map(pycolmap, database, image_dir, Path(scratch) / "sparse",
-                                               fixed_camera=camera_params is not None, cfg=cfg)
+                                               fixed_camera=camera_params is not None, cfg=cfg,
+                                               workers=_usable_cores() if workers is None else workers)
             stage_s["mapping"] = round(time.perf_counter() - t0, 3)
             report = _write_model(reconstructions, names, tmp_out, image_dir=image_dir, cfg=cfg, stats=stats)
             report["mappers"] = candidates
@@ -324,22 +331,24 @@ def _sift_database(pycolmap, database: Path, image_dir: Path, names: list[str], 
 
 
 def _map(pycolmap, database: Path, image_dir: Path, mapper_dir: Path, *, fixed_camera: bool,
-         cfg: SfmConfig) -> tuple[dict, list[dict]]:
+         cfg: SfmConfig, workers: int) -> tuple[dict, list[dict]]:
     """The candidate mappers (:mod:`vict.recon.mapping`) and the models of the one kept, with every
     candidate's summary for the report."""
     from vict.recon.mapping import map_candidates, select_model, verified_pair_rotations
 
     candidates = map_candidates(pycolmap, database, image_dir, mapper_dir,
-                                incremental_options=lambda seed: _incremental_options(pycolmap, seed, fixed_camera, cfg),
+                                incremental_options=partial(_incremental_options, fixed_camera=fixed_camera, cfg=cfg),
                                 seeds=[cfg.seed + k for k in range(cfg.mapper_seeds)], use_global=cfg.global_mapper,
-                                fixed_camera=fixed_camera)
+                                fixed_camera=fixed_camera, workers=workers)
     chosen = select_model(candidates, verified_pair_rotations(pycolmap, database))
     summaries = [dict(c.summary(), kept=c is chosen) for c in candidates]
     return ({} if chosen is None else chosen.reconstructions), summaries
 
 
-def _incremental_options(pycolmap, seed: int, fixed_camera: bool, cfg: SfmConfig):
+def _incremental_options(seed: int, *, fixed_camera: bool, cfg: SfmConfig):
     """COLMAP's incremental mapper on one thread, seeded; the camera fixed when it is known."""
+    import pycolmap
+
     options = pycolmap.IncrementalPipelineOptions()
     options.num_threads = 1
     options.random_seed = seed
@@ -409,6 +418,14 @@ def _write_model(reconstructions: dict, names: list[str], tmp_out: Path, *, imag
     return report
 
 
+def _usable_cores() -> int:
+    """CPU cores this process may run on (its affinity, e.g. a SLURM allocation; else all)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
 def _mean(values) -> float:
     values = list(values)
     return float(np.mean(values)) if values else 0.0
@@ -454,13 +471,15 @@ def _keypoints_per_image(pycolmap, database: Path) -> dict[str, int]:
 
 
 def run_sfm_on_frames(frames_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
-                      intrinsics_path: str | os.PathLike | None = None, **options) -> dict:
+                      intrinsics_path: str | os.PathLike | None = None, workers: int | None = None,
+                      **options) -> dict:
     """:func:`run_sfm` on the output of the frames stage (or any folder of images).
 
     ``frames_dir/images/`` is used when present, and ``frames_dir/masks/`` keeps flow tracks on
     tissue. Intrinsics of the source video (``intrinsics.json``) are scaled to the working frames
     with the scale recorded in ``frames_dir/frames.json``, so COLMAP sees the intrinsics of the
-    images it reads. ``options`` are :class:`SfmConfig` fields (None keeps the default).
+    images it reads. ``options`` are :class:`SfmConfig` fields (None keeps the default);
+    ``workers`` as in :func:`run_sfm`.
     """
     from vict.recon.frames import scale_intrinsics
 
@@ -476,7 +495,7 @@ def run_sfm_on_frames(frames_dir: str | os.PathLike, out_dir: str | os.PathLike,
             scale = json.loads(frames_json.read_text()).get("scale", 1.0)
             if scale != 1.0:
                 intrinsics = scale_intrinsics(intrinsics, scale)
-    return run_sfm(image_dir, out_dir, intrinsics=intrinsics, mask_dir=mask_dir, config=cfg)
+    return run_sfm(image_dir, out_dir, intrinsics=intrinsics, mask_dir=mask_dir, config=cfg, workers=workers)
 
 
 #: Keys of intrinsics.json; ``dist`` is optional.
