@@ -73,8 +73,8 @@ rule nerf:
 
 rule fuse:
     input:
+        # depth.npz and the cameras.json of its views
         nerf=f"{RECON}/nerf",
-        sfm=f"{RECON}/sfm",
     output:
         directory(f"{RECON}/fuse"),
     log:

@@ -6,7 +6,6 @@ rule place_landmarks:
         landmarks_ct=f"{RESULTS}/specimens/{{synthetic}}/landmarks_ct.fcsv",
         truth=f"{RESULTS}/specimens/{{synthetic}}/truth",
         fuse=f"{RESULTS}/recon/{{synthetic}}/{{interval}}_{{side}}/fuse",
-        sfm=f"{RESULTS}/recon/{{synthetic}}/{{interval}}_{{side}}/sfm",
     output:
         fcsv=f"{RESULTS}/recon/{{synthetic}}/{{interval}}_{{side}}/landmarks_rec.fcsv",
         report=f"{RESULTS}/recon/{{synthetic}}/{{interval}}_{{side}}/landmarks_rec.json",
@@ -52,7 +51,6 @@ rule register:
         landmarks_ct=lambda wc: f"{specimen_root(wc.specimen)}/landmarks_ct.fcsv",
         landmarks_rec=landmarks_rec,
         fuse=lambda wc: _recon(wc, "fuse"),
-        sfm=lambda wc: _recon(wc, "sfm"),
         pct=pct,
     output:
         directory(f"{RESULTS}/register/{{specimen}}/{{interval}}_{{side}}"),

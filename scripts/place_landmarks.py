@@ -14,5 +14,5 @@ report = place_landmarks(inp.landmarks_ct, truth / "anatomy.json", truth / f"cam
                          fuse / "cameras.fcsv", fuse / "recon.stl", out.fcsv, interval=wc.interval, side=wc.side,
                          noise_mm=p.noise_mm, max_snap_mm=p.max_snap_mm, seed=p.seed,
                          truth_depth_npz=truth / f"depth_{wc.interval}_{wc.side}.npz",
-                         rec_cameras_json=Path(inp.sfm) / "cameras.json")  # centres and orientations
+                         rec_cameras_json=fuse / "cameras.json")  # the fused cameras: centres and orientations
 Path(out.report).write_text(json.dumps(report, indent=2, default=str))

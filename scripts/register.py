@@ -15,4 +15,4 @@ fuse = Path(inp.fuse)
 register_files(inp.landmarks_ct, moving, fuse / "recon.stl", fuse / "cameras.fcsv", snakemake.output[0],  # noqa: F821
                mode=p.mode, refine=p.refine, pct=inp.pct, automatic=moving is None, pct_series_uid=p.pct_series,
                icp_max_distance_mm=p.icp_max_distance_mm, icp_near_factor=p.icp_near_factor,
-               cameras_json=Path(inp.sfm) / "cameras.json")
+               cameras_json=fuse / "cameras.json")  # the cameras the surface was fused with

@@ -107,6 +107,8 @@ def test_cameras_fcsv(scene, fused):
     assert rep["origin"]["frame"] == scene["names"][k]
     saved = json.loads((out / "fuse_report.json").read_text())
     assert saved["vertices"] == rep["vertices"] and saved["timing_s"]["total"] > 0
+    # the cameras fused with, beside cameras.fcsv, where `vict register` looks for them
+    assert (out / "cameras.json").read_bytes() == (scene["dir"] / "cameras.json").read_bytes()
 
 
 def test_depth_at_other_resolution_and_subset(scene, tmp_path):

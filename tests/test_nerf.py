@@ -150,9 +150,9 @@ def test_stage_refuses_few_frames(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def test_stage_on_small_tube_writes_finite_depth_and_qc(tmp_path):
-    """The whole stage on a 10-frame 64x48 tube video with true poses: finite depth for every
-    frame at the frames' resolution, PSNR per round in qc.json, depth near the truth."""
+def _tube_stage_inputs(tmp_path):
+    """FRAMES/images and SFM/cameras.json of a 10-frame 64x48 tube video with its true poses and sparse
+    points from the true depth; returns (frames of cameras.json, true depth [10, 48, 64])."""
     import cv2
 
     from vict.simulate.endoscopy import render_video, tube_cavity
@@ -178,6 +178,13 @@ def test_stage_on_small_tube_writes_finite_depth_and_qc(tmp_path):
     (tmp_path / "sfm" / "cameras.json").write_text(json.dumps(
         {"width": 64, "height": 48, "K": video.K.tolist(), "units": "mm", "frames": frames,
          "points": np.concatenate(pts).tolist()}))
+    return frames, truth
+
+
+def test_stage_on_small_tube_writes_finite_depth_and_qc(tmp_path):
+    """The whole stage on a 10-frame 64x48 tube video with true poses: finite depth for every
+    frame at the frames' resolution, PSNR per round in qc.json, depth near the truth."""
+    frames, truth = _tube_stage_inputs(tmp_path)
     cfg = dataclasses.replace(preset("tiny"), render_width=32, iterations=60, iterations_refine=20)
     report = run_nerf_stage(tmp_path / "frames", tmp_path / "sfm", tmp_path / "out", config=cfg, truth_depth=truth)
     out = np.load(tmp_path / "out" / "depth.npz")
@@ -194,6 +201,27 @@ def test_stage_on_small_tube_writes_finite_depth_and_qc(tmp_path):
     # Loose: 60 iterations on 8 forward-moving views constrain depth only roughly (about 0.6).
     assert 0.0 < qc["rounds"][0]["median_rel_depth_error_nerf"] < 1.0
     assert (tmp_path / "out" / "qc.png").stat().st_size > 1000
+    # the cameras of the depth maps, for fusion: the SfM's, unrefined
+    cams = json.loads((tmp_path / "out" / "cameras.json").read_text())
+    assert cams["pose_refinement"] is None and qc["pose_refinement"] is None
+    assert [f["cam_from_world"] for f in cams["frames"]] == [f["cam_from_world"] for f in frames]
+
+
+def test_stage_with_pose_refinement_writes_the_corrected_cameras(tmp_path):
+    """refine_poses: the cameras the depth maps were rendered from go to OUT/cameras.json (the first
+    training frame, the gauge anchor, unmoved) and the report says how far they moved."""
+    frames, _ = _tube_stage_inputs(tmp_path)
+    cfg = dataclasses.replace(preset("tiny"), render_width=32, iterations=60, iterations_refine=20, refine_poses=True,
+                              pose_start=20)
+    report = run_nerf_stage(tmp_path / "frames", tmp_path / "sfm", tmp_path / "out", config=cfg)
+    cams = json.loads((tmp_path / "out" / "cameras.json").read_text())
+    assert cams["pose_refinement"] == "nerf" and [f["name"] for f in cams["frames"]] == [f["name"] for f in frames]
+    moved = [not np.allclose(a["cam_from_world"], b["cam_from_world"], atol=1e-9)
+             for a, b in zip(cams["frames"], frames)]
+    assert not moved[0] and sum(moved) == 9
+    summary = report["pose_refinement"]
+    assert 0 < summary["rotation_deg_median"] <= summary["rotation_deg_max"] < 10
+    assert 0 < summary["centre_median_of_depth"] < 0.5
 
 
 def test_sparse_depth_maps_bins_points_by_working_pixel():

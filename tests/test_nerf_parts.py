@@ -75,6 +75,23 @@ def test_hash_encoding_matches_the_plain_gather_in_value_and_gradient():
     assert torch.allclose(w.sum(-1), torch.ones(64, enc.levels)) and bool((w >= 0).all())
 
 
+def test_hash_encoding_gradient_in_the_points_is_the_trilinear_one():
+    """With points that require a gradient (pose refinement) the encoding is differentiable in them too:
+    the same value, and the gradient of the plain gather-and-weigh written with autograd."""
+    enc = _hash()
+    x = torch.rand(64, 3, generator=torch.Generator().manual_seed(3)) * 0.9 + 0.05
+    xa, xb = x.clone().requires_grad_(True), x.clone().requires_grad_(True)
+    fa = enc(xa)
+    idx, _ = enc.corners(x)
+    fb = (enc.corner_weights(xb)[..., None] * enc.table[idx.long()]).sum(-2).reshape(64, -1)
+    assert torch.allclose(fa, fb, atol=1e-6) and torch.allclose(fa, enc(x), atol=1e-6)
+    probe = torch.randn_like(fa)
+    (fa * probe).sum().backward()
+    (fb * probe).sum().backward()
+    assert torch.allclose(xa.grad, xb.grad, rtol=1e-4, atol=1e-4) and float(xa.grad.abs().max()) > 0.1
+    assert enc(x).requires_grad and not x.requires_grad  # table-only gradient when the points need none
+
+
 def test_frequency_encoding_and_sh_degree_checks():
     enc = N.FrequencyEncoding(octaves=3)
     x = torch.tensor([[0.25, 0.5, 1.0]])
@@ -116,6 +133,47 @@ def test_exposure_without_trained_frames_keeps_gain_one():
         exp.log_gain.fill_(2.0)
     assert np.array_equal(exp.gains(np.zeros(3, bool)), np.ones(3))
     assert N.TipLight(power=0.0, t_ref=0.3, t_min=0.01).factor(torch.tensor([0.1, 5.0])).tolist() == [1.0, 1.0]
+
+
+# --- poses -------------------------------------------------------------------------------------
+
+
+def test_so3_exp_is_rodrigues_and_smooth_at_zero():
+    import cv2
+
+    rng = np.random.default_rng(0)
+    for omega in [*rng.normal(size=(4, 3)), np.array([1e-6, -2e-6, 0.5e-6]), np.zeros(3)]:
+        R = N.so3_exp(torch.as_tensor(omega, dtype=torch.float64)).numpy()
+        assert np.allclose(R, cv2.Rodrigues(omega)[0], atol=1e-10)
+    omega = torch.zeros(2, 3, dtype=torch.float64, requires_grad=True)
+    N.so3_exp(omega)[:, 0, 1].sum().backward()  # d R01 / d omega_z = -1 at zero
+    assert np.allclose(omega.grad.numpy(), [[0, 0, -1], [0, 0, -1]])
+
+
+def test_pose_correction_moves_rays_as_the_corrected_camera_and_keeps_its_anchor():
+    """The rays that PoseCorrection makes of a camera's pixel rays are the corrected camera's pixel rays."""
+    box = N.SceneBox.from_points(np.array([[0.0, 0.0, 0.0], [10.0, 8.0, 6.0]]))
+    cams = np.stack([look_at(np.array([5.0, 1.0, 3.0]), np.array([6.0, 7.0, 2.5])),
+                     look_at(np.array([4.0, 1.5, 3.0]), np.array([5.0, 7.0, 3.0]))])
+    K = np.array([[4.0, 0.0, 2.5], [0.0, 5.0, 1.5], [0.0, 0.0, 1.0]])
+    corr = N.PoseCorrection(2, anchor=0)
+    with torch.no_grad():
+        corr.omega.copy_(torch.tensor([[0.3, 0.0, 0.0], [0.02, -0.05, 0.03]]))
+        corr.tau.copy_(torch.tensor([[1.0, 1.0, 1.0], [0.01, 0.02, -0.015]]))
+    omega, tau = corr.corrections(np.ones(2, bool))
+    assert np.array_equal(omega[0], np.zeros(3)) and np.array_equal(tau[0], np.zeros(3))  # the anchor
+    corrected = N.corrected_cam_from_world(cams, omega, tau, box.scale)
+    assert np.allclose(corrected[0], cams[0])
+    rays = N.pixel_rays(K, cams[1], box, 5, 3, near=0.2)
+    o, d = corr(torch.ones(15, dtype=torch.int64), _t(rays["origins"]), _t(rays["dirs"]))
+    want = N.pixel_rays(K, corrected[1], box, 5, 3, near=0.2)
+    assert np.allclose(o.detach().numpy(), want["origins"], atol=1e-6)
+    assert np.allclose(d.detach().numpy(), want["dirs"], atol=1e-6)
+    # held-out frames (not trained) take the correction interpolated between their neighbours
+    corr3 = N.PoseCorrection(3, anchor=0)
+    with torch.no_grad():
+        corr3.tau.copy_(torch.tensor([[0.0, 0, 0], [5.0, 5, 5], [0.2, 0.4, 0.6]]))
+    assert np.allclose(corr3.corrections(np.array([True, False, True]))[1][1], [0.1, 0.2, 0.3])
 
 
 # --- occupancy ---------------------------------------------------------------------------------

@@ -260,7 +260,9 @@ def _parser_fuse(sub) -> None:
     """Subcommand `vict fuse`."""
     p = _add(sub, "fuse", _cmd_fuse, "TSDF fusion of depth maps into recon.stl and cameras.fcsv")
     p.add_argument("depth", metavar="DEPTH", help="depth.npz or the NeRF stage's folder holding it")
-    p.add_argument("sfm", metavar="SFM", help="cameras.json or the SfM stage's folder holding it")
+    p.add_argument("sfm", metavar="CAMERAS",
+                   help="cameras.json of the depth maps, or a folder holding it: the NeRF stage's (its poses, "
+                        "refined when it refines them) or the SfM stage's")
     p.add_argument("out", metavar="OUT")
     from vict.recon.fuse import FuseConfig
 

@@ -16,6 +16,10 @@ ray-cast truth depth). All outputs are in the cameras' units (``cameras.json`` `
 arbitrary COLMAP units until registration, or mm); ``recon.stl`` and ``cameras.fcsv`` carry
 the LPS/mm labels of their formats, which hold only once registration has mapped them.
 
+``cameras.json`` is a copy of the cameras fused with (the NeRF stage's, which are the SfM's or,
+with pose refinement, its corrected ones), so that the surface, its cameras and ``vict register``
+(which reads the cameras.json beside cameras.fcsv) agree.
+
 ``cameras.fcsv`` holds every camera centre c = -R^T t (label = frame name) and a point
 ``origin``: the paper's single camera origin o_c, from which the update casts one ray to each
 mesh vertex. It is the camera centre nearest the centroid of all centres: a camera centre
@@ -249,7 +253,7 @@ def fuse_depth(depth_npz: str | os.PathLike, cameras_json: str | os.PathLike, ou
         "origin": origin,
     }
     _write_outputs(out_dir, mesh, markups, report, t_start,
-                   {"integrate": t_integrate, "extract": t_extract, "clean": t_clean})
+                   {"integrate": t_integrate, "extract": t_extract, "clean": t_clean}, cam_path)
     log.info("fused %d maps: %d vertices, %d faces, %d of %d components kept", len(inp.fused_poses),
              len(mesh.vertices), len(mesh.faces), len(keep), len(sizes))
     return report
@@ -421,13 +425,15 @@ def _camera_markups(poses: dict[str, np.ndarray]) -> tuple[Any, dict[str, Any]]:
 
 
 def _write_outputs(out_dir: str | os.PathLike, mesh: Any, markups: Any, report: dict, t_start: float,
-                   timings: dict[str, float]) -> None:
-    """recon.stl, cameras.fcsv and fuse_report.json (with the timings, total included), atomically."""
+                   timings: dict[str, float], cameras_json: Path) -> None:
+    """recon.stl, cameras.fcsv, cameras.json (a copy of the cameras fused with) and fuse_report.json
+    (with the timings, total included), atomically."""
     from vict.io import write_fcsv, write_stl
 
     with atomic_dir(out_dir) as tmp:
         write_stl(mesh, tmp / "recon.stl")
         write_fcsv(markups, tmp / "cameras.fcsv")
+        (tmp / "cameras.json").write_bytes(cameras_json.read_bytes())
         report["timing_s"] = {**{k: round(v, 3) for k, v in timings.items()},
                               "total": round(time.perf_counter() - t_start, 3)}
         (tmp / "fuse_report.json").write_text(json.dumps(report, indent=2))

@@ -152,6 +152,19 @@ class NerfConfig:
     every pixel sees tissue. With the tip light a thin fog near the camera, lit more brightly, could
     stand in for an opaque wall (the small test tube after 60 iterations: 62% of rays opaque without
     the term, 99% with it); 0 turns it off."""
+    refine_poses: bool = False
+    """Optimise a rigid correction of every training camera with the field (BARF-style pose
+    refinement, :mod:`vict.recon.nerf.poses`); the corrected cameras render the depth maps and are
+    written to OUT/cameras.json for fusion and registration. Off by default: on a realistic
+    synthetic video with COLMAP's poses (3.00 degrees mean rotation error, centres 0.75 mm RMS
+    after a similarity fit) it moved the cameras away from the truth (3.24 degrees, 1.67 mm at
+    ``pose_lr`` 1e-3; 3.05 degrees, 1.04 mm at 3e-4) and lowered the held-out PSNR (20.7 and 19.9
+    against 21.1 dB), with the median depth error 5.31 -> 4.94 mm: the field at 80 x 45 px absorbs
+    its own errors into the poses."""
+    pose_lr: float = 1e-3
+    """Adam learning rate of the pose corrections (radians and cube units)."""
+    pose_start: int = 100
+    """Training iteration from which the cameras are corrected: the field first takes a coarse shape."""
     threads: int = 1
     """CPU threads of torch; 0 leaves torch's default (all cores). One by default: when another job
     shares the 2 cores, torch's two OpenMP threads ran 3-6x slower than one (measured)."""
@@ -408,6 +421,8 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     model, occ = _field_and_grid(batch, cfg, device)
     light = _tip_light(views["observations"], views["points"], poses, box, cfg)
     exposure = N.Exposure(n, device=device) if cfg.exposure else None
+    pose_corr = N.PoseCorrection(n, anchor=int(train[0]), device=device) if cfg.refine_poses else None
+    poses_sfm = poses
     # Low-resolution camera of the angle search.
     s_small = cfg.search_width / w
     sw, sh = cfg.search_width, max(int(round(h * s_small)), 8)
@@ -436,8 +451,11 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
                             lambda_sparse=cfg.lambda_sparse,
                             generator=gen, optimizer=optimizer, start_iteration=it0,
                             occ_warmup=min(256, cfg.iterations // 4), light=light, exposure=exposure,
-                            lambda_opaque=cfg.lambda_opaque)
+                            lambda_opaque=cfg.lambda_opaque, poses=pose_corr, pose_lr=cfg.pose_lr,
+                            pose_start=cfg.pose_start)
         optimizer, it0 = res.optimizer, it0 + res.iterations
+        if pose_corr is not None:
+            poses = N.corrected_cam_from_world(poses_sfm, *pose_corr.corrections(~held), box.scale)
         t_train = time.perf_counter() - t_round
         gains = exposure.gains(~held) if exposure is not None else np.ones(n)
         for i0 in range(0, n, 8):
@@ -473,11 +491,30 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
               "rounds": rounds, "seconds": round(time.perf_counter() - t_start, 2), "sparse_depth": sparse_info,
               "scene_cube_side": float(1.0 / box.scale), "settings": asdict(cfg),
               "light_reference_distance": None if light is None else float(light.t_ref / box.scale),
-              "exposure_gains": None if exposure is None else [round(float(g), 4) for g in gains]}
+              "exposure_gains": None if exposure is None else [round(float(g), 4) for g in gains],
+              "pose_refinement": _pose_summary(poses_sfm, poses, depth, masks) if pose_corr is not None else None}
+    cameras = json.loads((Path(sfm_dir) / "cameras.json").read_text())
+    by_name = {name: P for name, P in zip(names, poses)}
+    for fr in cameras["frames"]:
+        fr["cam_from_world"] = np.asarray(by_name[str(fr["name"])]).tolist()
+    cameras["pose_refinement"] = "nerf" if pose_corr is not None else None
     _write_stage(out_dir, names, {"depth": full_size(depth), "depth_nerf": full_size(depth_nerf), "valid": valid,
                                   "depth_stereo": stereo, "spread": full_size(spread),
-                                  "opacity": full_size(opacity)}, report)
+                                  "opacity": full_size(opacity)}, report, cameras)
     return report
+
+
+def _pose_summary(before: np.ndarray, after: np.ndarray, depth: np.ndarray, masks: np.ndarray) -> dict:
+    """How far the refinement moved the cameras: rotation (degrees) and centre (world units and
+    fraction of the median depth), median and max over the frames."""
+    from vict.geometry import camera_centres, rotation_angle_deg
+
+    rot = rotation_angle_deg(after[:, :3, :3] @ np.transpose(before[:, :3, :3], (0, 2, 1)))
+    move = np.linalg.norm(camera_centres(after) - camera_centres(before), axis=1)
+    med_depth = float(np.median(depth[masks & np.isfinite(depth)])) if (masks & np.isfinite(depth)).any() else 1.0
+    return {"rotation_deg_median": round(float(np.median(rot)), 4), "rotation_deg_max": round(float(rot.max()), 4),
+            "centre_median": float(np.median(move)), "centre_max": float(move.max()),
+            "centre_median_of_depth": round(float(np.median(move)) / med_depth, 5)}
 
 
 def _render_inputs(images_full: np.ndarray, masks_full: np.ndarray, K_full: np.ndarray, cfg: NerfConfig
@@ -601,9 +638,11 @@ def _field_and_grid(batch, cfg: NerfConfig, device):
     return model, occ
 
 
-def _write_stage(out_dir, names: list[str], maps: dict[str, np.ndarray], report: dict) -> None:
-    """depth.npz (depth NaN where not valid), qc.json and qc.png into ``out_dir``, atomically."""
+def _write_stage(out_dir, names: list[str], maps: dict[str, np.ndarray], report: dict, cameras: dict) -> None:
+    """depth.npz (depth NaN where not valid), cameras.json (the cameras the depth maps belong to),
+    qc.json and qc.png into ``out_dir``, atomically."""
     with atomic_dir(out_dir) as tmp:
+        (tmp / "cameras.json").write_text(json.dumps(cameras))
         np.savez_compressed(tmp / "depth.npz", names=np.array(names),
                             depth=np.where(maps["valid"], maps["depth"], np.nan), depth_nerf=maps["depth_nerf"],
                             valid=maps["valid"], depth_stereo=maps["depth_stereo"], spread=maps["spread"],

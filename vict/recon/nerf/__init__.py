@@ -4,6 +4,7 @@ field components, fields, samplers and renderers apart):
 - :mod:`~vict.recon.nerf.encodings`: the hash, frequency and spherical-harmonics encodings;
 - :mod:`~vict.recon.nerf.field`: the field F(x, d) -> (sigma, c), MLPs over those encodings;
 - :mod:`~vict.recon.nerf.lighting`: the endoscope's tip light and each frame's exposure gain;
+- :mod:`~vict.recon.nerf.poses`: a learned correction of every camera (pose refinement);
 - :mod:`~vict.recon.nerf.occupancy`: the occupancy grid, where the field has density;
 - :mod:`~vict.recon.nerf.sampler`: where the samples along a ray go (empty space skipped);
 - :mod:`~vict.recon.nerf.renderer`: discrete volume rendering to colour, depth and opacity;
@@ -22,11 +23,12 @@ from vict.recon.nerf.encodings import FrequencyEncoding, HashEncoding, sh_encodi
 from vict.recon.nerf.field import NerfField
 from vict.recon.nerf.lighting import Exposure, TipLight
 from vict.recon.nerf.occupancy import OccupancyGrid, visible_cells
+from vict.recon.nerf.poses import PoseCorrection, corrected_cam_from_world, so3_exp
 from vict.recon.nerf.rays import RayBatch, SceneBox, pixel_rays
 from vict.recon.nerf.renderer import RenderOutput, render_image, render_rays, volume_weights
 from vict.recon.nerf.trainer import TrainResult, psnr, train_field
 
 __all__ = ["HashEncoding", "FrequencyEncoding", "sh_encoding", "NerfField", "TipLight", "Exposure",
-           "OccupancyGrid", "SceneBox",
+           "PoseCorrection", "corrected_cam_from_world", "so3_exp", "OccupancyGrid", "SceneBox",
            "RenderOutput", "render_rays", "volume_weights", "RayBatch", "TrainResult", "train_field",
            "render_image", "resolve_device", "psnr", "visible_cells", "pixel_rays"]

@@ -122,11 +122,33 @@ class HashEncoding(module_base()):
             idx.bitwise_and_(self.table_size - 1).add_(self.offset32[:, None])
             return idx, w
 
+    def corner_weights(self, x: "torch.Tensor") -> "torch.Tensor":
+        """The trilinear weights [B, L, 8] of :meth:`corners`, differentiable in ``x`` (same corner order)."""
+        import torch
+
+        pos = x.clamp(0.0, 1.0)[:, :, None] * self.resolution  # [B, 3, L]
+        frac = pos - torch.floor(pos).detach()
+        wx, wy, wz = ((1.0 - frac[:, a], frac[:, a]) for a in range(3))
+        return torch.stack([wx[i] * wy[j] * wz[k] for i in range(2) for j in range(2) for k in range(2)], -1)
+
     def forward(self, x: "torch.Tensor") -> "torch.Tensor":
-        """Encode points ``x`` [B, 3] in [0, 1]^3 (clamped) -> [B, L * F]."""
+        """Encode points ``x`` [B, 3] in [0, 1]^3 (clamped) -> [B, L * F].
+
+        Differentiable in the table and, when ``x`` requires a gradient (pose refinement), in ``x``
+        through the trilinear weights: d f / d x = sum_c (d w_c / d x) table[idx_c].
+        """
+        import torch
+
         b = x.shape[0]
         idx, w = self.corners(x)
-        return _interpolate_table(self.table, idx, w).view(b, -1)
+        out = _interpolate_table(self.table, idx, w)
+        if x.requires_grad and torch.is_grad_enabled():
+            w_x = self.corner_weights(x)
+            # zero in value; its gradient reaches x only (the table's comes from the fast path above)
+            out = out + torch.nn.functional.embedding_bag(
+                idx.reshape(-1, 8), self.table.detach(), per_sample_weights=(w_x - w_x.detach()).reshape(-1, 8),
+                mode="sum").view(out.shape)
+        return out.view(b, -1)
 
 
 def _interpolate_table(table: "torch.Tensor", idx: "torch.Tensor", w: "torch.Tensor") -> "torch.Tensor":

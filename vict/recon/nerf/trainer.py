@@ -25,6 +25,7 @@ if TYPE_CHECKING:
     from vict.recon.nerf.field import NerfField
     from vict.recon.nerf.lighting import Exposure, TipLight
     from vict.recon.nerf.occupancy import OccupancyGrid
+    from vict.recon.nerf.poses import PoseCorrection
     from vict.recon.nerf.rays import RayBatch
 
 __all__ = ["TrainResult", "train_field", "psnr"]
@@ -60,7 +61,8 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
                 lambda_sparse: float = 0.0, optimizer=None, start_iteration: int = 0, occ_every: int = 16,
                 occ_warmup: int = 256,
                 log_every: int = 100, light: TipLight | None = None, exposure: "Exposure | None" = None,
-                lambda_opaque: float = 0.0) -> TrainResult:
+                lambda_opaque: float = 0.0, poses: "PoseCorrection | None" = None, pose_lr: float = 1e-3,
+                pose_start: int = 0) -> TrainResult:
     """Optimise ``field_`` on ``rays`` with L = MSE(rgb) + lambda_d L_depth + lambda_sparse L_sparse.
 
     The depth term is the mean of |z - z*| / z* over rays with a finite target z* (stereo depth),
@@ -73,7 +75,9 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
     ``light`` and ``exposure`` (with ``rays.frame``) model the tip light and each frame's gain;
     the exposure's gains are optimised with the field. ``lambda_opaque`` weighs + mean(1 - sum_k w_k)
     over the masked rays: in a closed cavity every pixel sees tissue, so a dark pixel is a far or
-    dim wall, not empty space in front of a black background.
+    dim wall, not empty space in front of a black background. ``poses`` (with ``rays.frame``) corrects
+    every ray's camera from iteration ``pose_start`` on (counted as ``start_iteration`` is), at its own
+    learning rate ``pose_lr`` (:mod:`vict.recon.nerf.poses`).
 
     Raises
     ------
@@ -84,10 +88,13 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
 
     dev = rays.origins.device
     params = list(field_.parameters()) + (list(exposure.parameters()) if exposure is not None else [])
-    if exposure is not None and rays.frame is None:
-        raise ValueError("an Exposure needs rays.frame (the frame index of every ray)")
+    if (exposure is not None or poses is not None) and rays.frame is None:
+        raise ValueError("an Exposure or PoseCorrection needs rays.frame (the frame index of every ray)")
     if optimizer is None:
-        optimizer = torch.optim.Adam(params, lr=lr, betas=(0.9, 0.99), eps=1e-15, fused=True)
+        groups = [{"params": params}]
+        if poses is not None:
+            groups.append({"params": list(poses.parameters()), "lr": pose_lr})
+        optimizer = torch.optim.Adam(groups, lr=lr, betas=(0.9, 0.99), eps=1e-15, fused=True)
     n_rays = rays.origins.shape[0]
     has_depth = rays.depth is not None and lambda_d > 0
     has_sparse = rays.sparse_depth is not None and lambda_sparse > 0
@@ -106,7 +113,10 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
         target_d = rays.depth[idx] if has_depth else None
         target_s = rays.sparse_depth[idx] if has_sparse else None
         gain = exposure(rays.frame[idx]) if exposure is not None else None
-        loss, mse = step(rays.origins[idx], rays.dirs[idx], rays.near[idx], rays.far[idx], rays.z_per_t[idx],
+        origins, dirs = rays.origins[idx], rays.dirs[idx]
+        if poses is not None and it >= pose_start:
+            origins, dirs = poses(rays.frame[idx], origins, dirs)
+        loss, mse = step(origins, dirs, rays.near[idx], rays.far[idx], rays.z_per_t[idx],
                          rays.rgb[idx], rays.mask[idx], target_d, jitter, occupancy,
                          lambda_d if has_depth else 0.0, target_s, lambda_sparse if has_sparse else 0.0, gain)
         lv = float(loss.detach())
