@@ -234,17 +234,22 @@ def test_sampler_skips_empty_cells_and_prefers_the_first_occupied_stretch():
     occ = N.OccupancyGrid(resolution=8)
     occ.occupied[:] = False
     occ.occupied[4:6] = True  # x in [0.5, 0.75): t in [0.45, 0.70)
-    t, _ = sampler.sample_along(o, d, near, far, 64, occ, None, False, 128)
+    t, _ = sampler.sample_along(o, d, near, far, 640, occ, None, False, 128)
     bin_w = 0.9 / 128  # a candidate bin counts as occupied by its middle: its ends may stick out
-    assert bool(((t >= 0.45 - bin_w) & (t <= 0.70 + bin_w)).all())
+    inside = (t >= 0.45 - bin_w) & (t <= 0.70 + bin_w)
+    # all but the uniform share; that share spreads over [near, far] (0.9 long, 0.25 of it occupied)
+    uniform = sampler._UNIFORM_SHARE
+    assert abs(float(inside.float().mean()) - (1 - uniform + uniform * 0.25 / 0.9)) < 0.01
     # Two occupied cells, x in [0.25, 0.375) and [0.625, 0.75): the second sits behind one occupied
-    # cell, transmittance exp(-1/3) of the first, so it gets 1 / (1 + e^{1/3}) of the samples.
+    # cell, transmittance exp(-1/c) of the first (c = _OCC_DEPTH_CELLS), so it gets 1 / (1 + e^{1/c})
+    # of the occupancy-guided samples.
     occ.occupied[:] = False
     occ.occupied[2] = True
     occ.occupied[5] = True
-    t, _ = sampler.sample_along(o, d, near, far, 256, occ, None, False, 128)
-    share_second = float((t > 0.5).float().mean())
-    assert abs(share_second - 1.0 / (1.0 + math.exp(1.0 / 3.0))) < 0.01
+    t, _ = sampler.sample_along(o, d, near, far, 2560, occ, None, False, 128)
+    share_second = float(((t > 0.5) & (t < 0.75)).float().mean())
+    guided = 1.0 / (1.0 + math.exp(1.0 / sampler._OCC_DEPTH_CELLS))
+    assert abs(share_second - ((1 - uniform) * guided + uniform * 0.25 / 0.9)) < 0.01
 
 
 # --- renderer ----------------------------------------------------------------------------------

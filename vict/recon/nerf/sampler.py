@@ -7,9 +7,18 @@ stratified inverse-CDF sampling, so a fixed number of field evaluations lands in
 (empty space is skipped) and every tensor keeps a fixed shape (friendly to ``torch.compile``).
 Each sample's interval length is the occupied length it stands for, ``delta_k = 1 / (K p(t_k))``,
 i.e. uniform steps through occupied space, as ray marching with empty-space skipping takes them.
-Occupied cells are treated as semi-opaque when building that density (transmittance 1/e per 3
-cells), so samples gather at the first occupied stretch of a ray instead of in never-seen space
-behind a wall.
+Occupied cells are treated as semi-opaque when building that density (transmittance 1/e per 12
+cells), so samples favour the first occupied stretch of a ray over never-seen space behind a wall,
+and a tenth of each ray's samples spread uniformly over [near, far], so that a surface behind an
+early fog is still found.
+
+Both used to be much tighter (1/e per 3 cells, 0.1% uniform), and that starved the far walls: the
+samples gathered in the first cells any fog had marked occupied, the field could put density
+nowhere else, and the fog became the surface. On a realistic synthetic video with COLMAP's poses
+(``/work`` experiment, ethmoid R, 70 frames) the depth came out compressed, -17% at 5-10 mm true
+depth and -55% at 20-30 mm, median error 5.31 mm (p90 20.6 mm, signed -5.31 mm), held-out PSNR
+21.1 dB, 26% of the pixels valid. At 12 cells and 10%: 1.68 mm (p90 6.76, signed -0.40), 25.2 dB,
+44% valid; 12 cells alone, 25% uniform alone and no semi-opacity at all gave 1.70-1.79 mm.
 """
 
 from __future__ import annotations
@@ -29,9 +38,10 @@ CANDIDATE_BINS = 128
 one or two bins (the tiny preset's 32^3 grid, two to four): enough to tell an occupied cell from its
 empty neighbour, and more bins lengthen every ray's cumulative sum without reaching other cells."""
 
-_OCC_DEPTH_CELLS = 3.0
-# Share of each ray's samples spread uniformly over [near, far], so that no stretch goes unseen.
-_UNIFORM_SHARE = 1e-3
+_OCC_DEPTH_CELLS = 12.0
+"""Occupied cells over which the sample density falls by 1/e along a ray (module docstring)."""
+_UNIFORM_SHARE = 0.1
+"""Share of each ray's samples spread uniformly over [near, far], so that no stretch goes unseen."""
 
 
 def sample_along(origins: "torch.Tensor", dirs: "torch.Tensor", near: "torch.Tensor", far: "torch.Tensor",
@@ -72,7 +82,7 @@ def sample_with_jitter(origins: "torch.Tensor", dirs: "torch.Tensor", near: "tor
         mid = 0.5 * (t_edges[:, 1:] + t_edges[:, :-1])
         occ = occupancy.lookup(origins[:, None, :] + dirs[:, None, :] * mid[..., None]).float()
         # Treat occupied space as semi-opaque (transmittance 1/e per `_OCC_DEPTH_CELLS` cells), so
-        # samples gather at the first occupied stretch rather than in unseen space behind a wall.
+        # samples favour the first occupied stretch over unseen space behind a wall.
         occ_len = torch.cumsum(occ, 1) * (span / n_candidates) - occ * (span / n_candidates)
         pdf = occ * torch.exp(-occ_len * occupancy.resolution / _OCC_DEPTH_CELLS)
         pdf = pdf / pdf.sum(1, keepdim=True).clamp(min=1e-12)
