@@ -146,12 +146,12 @@ update:
   occlusion_pixels: [64, 48]
   # Confidence of the carving (occlusion mode). min_views: a voxel is carved only where the free space of
   # this many cameras crosses it; margin_rel: rays stop this fraction of their length short of the surface.
-  # Both trade recall for precision, neither raises the removal DSC (synth01, `python
-  # bench/bench_error_budget.py --variants "as run" --set update.min_views=2`: precision 0.626 -> 0.659,
-  # recall 0.325 -> 0.306, false air deeper than 0.5 mm 0.20 -> 0.15 mL a side); the registration and the
-  # depth limit the carving, not the rule (with both true, precision 0.74 and recall 0.68).
-  min_views: 1
-  margin_rel: 0.0
+  # Since the NeRF's depth reaches the far walls, rays carve most of the resection and, unchecked, through
+  # walls where the depth overshoots: on synth02's 6 cases 1 view / no margin gave removal precision 0.25,
+  # recall 0.60, removal DSC 0.35, false air deeper than 0.5 mm 1.57 mL a side; 4 views / 0.15 give 0.62,
+  # 0.39, 0.47 and 0.14 mL (vict.update.UpdateConfig).
+  min_views: 4
+  margin_rel: 0.15
   # Write the viCT without the pCT's patient identity (DICOM basic confidentiality profile: pseudonymous
   # patient, new study / frame-of-reference UIDs, no dates or institution), for sharing. Default: the pCT's
   # patient and study, so the viCT files in beside the pCT in a PACS or in Slicer.

@@ -32,7 +32,7 @@ W, H = 64, 48
 
 
 def _specimen_inputs(work: Path) -> None:
-    """The test specimen's pCT, and nerf/ and sfm/ holding the exact depth of its true surface."""
+    """The test specimen's pCT, and nerf/ holding the exact depth of its true surface and its cameras."""
     import open3d as o3d
     from skimage import measure
 
@@ -60,11 +60,10 @@ def _specimen_inputs(work: Path) -> None:
         poses.append(T)
     names = [f"frame_{k:05d}" for k in range(len(poses))]
     (work / RECON / "nerf").mkdir(parents=True)
-    (work / RECON / "sfm").mkdir(parents=True)
     np.savez(work / RECON / "nerf/depth.npz", names=np.array(names), depth=np.stack(depth).astype(np.float32))
     cams = {"width": W, "height": H, "K": K.tolist(), "units": "mm",
             "frames": [{"name": n, "cam_from_world": T.tolist()} for n, T in zip(names, poses)]}
-    (work / RECON / "sfm/cameras.json").write_text(json.dumps(cams))
+    (work / RECON / "nerf/cameras.json").write_text(json.dumps(cams))  # the NeRF stage's: its depth maps' cameras
 
 
 def _register_as_identity(work: Path) -> None:
@@ -73,7 +72,7 @@ def _register_as_identity(work: Path) -> None:
     reg.mkdir(parents=True)
     shutil.copy(work / RECON / "fuse/recon.stl", reg / "registered.stl")
     shutil.copy(work / RECON / "fuse/cameras.fcsv", reg / "registered_cameras.fcsv")
-    shutil.copy(work / RECON / "sfm/cameras.json", reg / "registered_cameras.json")
+    shutil.copy(work / RECON / "nerf/cameras.json", reg / "registered_cameras.json")
 
 
 @pytest.fixture(scope="module")
@@ -110,7 +109,7 @@ def test_vict_fuse_by_hand_reproduces_the_rule(rule_outputs, tmp_path):
     from vict.io.mesh import read_stl_arrays
 
     work = rule_outputs
-    res = subprocess.run([*VICT, "fuse", str(work / RECON / "nerf"), str(work / RECON / "sfm"), str(tmp_path / "fuse")],
+    res = subprocess.run([*VICT, "fuse", str(work / RECON / "nerf"), str(work / RECON / "nerf"), str(tmp_path / "fuse")],
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     rule, hand = work / RECON / "fuse", tmp_path / "fuse"

@@ -390,8 +390,9 @@ def test_update_ct_files_writes_derived_series_and_never_the_pct(tmp_path, fmt):
     write_fcsv(Markups(labels=["cam1", "origin", "cam2"],
                        points_lps=[centre + 1, cam_origin, centre - 1]), tmp_path / "cameras.fcsv")
     out = tmp_path / "vict" / "interval"
+    # the rule itself (UpdateConfig's margin off), compared with update_volume's
     report = update_ct_files(pct, out, meshes=[tmp_path / "recon.stl"], cameras=[tmp_path / "cameras.fcsv"],
-                             mode="paper")
+                             mode="paper", margin_rel=0.0)
 
     assert _tree_hash(pct) == before
     source = read_ct(pct)
@@ -447,7 +448,8 @@ def test_update_ct_files_occlusion_reads_registered_cameras_json(tmp_path):
     write_stl(trimesh.Trimesh(vertices=verts, faces=faces, process=False), tmp_path / "registered.stl")
     fcsv = tmp_path / "registered_cameras.fcsv"
     write_fcsv(Markups(labels=["origin"], points_lps=[[20.0, 9.0, 9.0]]), fcsv)
-    opts = dict(meshes=[tmp_path / "registered.stl"], mode="occlusion", occlusion_pixels=(32, 32))
+    opts = dict(meshes=[tmp_path / "registered.stl"], mode="occlusion", occlusion_pixels=(32, 32), min_views=1,
+                margin_rel=0.0)  # the rule itself, as update_volume's defaults
     with pytest.raises(VictError, match="registered_cameras.json"):
         update_ct_files(pct, tmp_path / "a", cameras=[fcsv], **opts)
     cams = {"width": width, "height": height, "K": K.tolist(), "units": "mm",

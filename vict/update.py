@@ -94,14 +94,18 @@ class UpdateConfig:
     """Occlusion mode: ``(n_u, n_v)`` pixel rays cast from each camera."""
     occlusion_depth_filter: int = 3
     """Occlusion mode: ray depths become their minimum over this many neighbours per image axis."""
-    min_views: int = 1
+    min_views: int = 4
     """Occlusion mode: a voxel is carved only when the free space of at least this many cameras crosses it
-    (several views agree); 1 carves what any camera saw through. On synth01 2 raised the removal precision
-    0.626 -> 0.659 and lowered the recall 0.325 -> 0.306 (`bench/bench_error_budget.py`), so 1 stays."""
-    margin_rel: float = 0.0
+    (several views agree); 1 carves what any camera saw through. With the NeRF's depth reaching the far
+    walls (the sampler fix) the rays carve most of the resection but also through walls where the depth
+    overshoots: on synth02's 6 cases, 1 view and no margin gave removal precision 0.247, recall 0.599,
+    removal DSC 0.345, false air deeper than 0.5 mm 1.57 mL a side; 4 views and ``margin_rel`` 0.15 give
+    0.617, 0.393, 0.469 and 0.135 mL, ROI DSC 0.942 -> 0.973 (static pCT 0.970). Before that fix, when
+    the depth stopped short, 2 views only cost recall (synth01: 0.325 -> 0.306)."""
+    margin_rel: float = 0.15
     """Rays stop ``surface_offset + margin_rel * l`` short of the surface they reach (``l`` their length): a
-    margin that grows with the depth, whose error grows with it (0 = the fixed offset alone). Like
-    ``min_views`` it trades recall for precision (0.05 on synth01: precision +0.03, recall -0.02)."""
+    margin that grows with the depth, whose error grows with it (0 = the fixed offset alone); see
+    ``min_views`` for what the two do together."""
     anonymize: bool = False
     """Write the viCT without the pCT's patient identity (DICOM basic confidentiality profile)."""
 
@@ -546,12 +550,15 @@ def update_volume(
     occlusion_max_cameras: int = _DEFAULTS.occlusion_max_cameras,
     occlusion_pixels: tuple[int, int] = _DEFAULTS.occlusion_pixels,
     occlusion_depth_filter: int = _DEFAULTS.occlusion_depth_filter,
-    min_views: int = _DEFAULTS.min_views,
-    margin_rel: float = _DEFAULTS.margin_rel,
+    min_views: int = 1,
+    margin_rel: float = 0.0,
 ) -> UpdateResult:
     """Apply the viCT rule to a CT volume (module docstring for the formulas).
 
-    Defaults are :class:`UpdateConfig`'s, the study's (``update_volume(..., **config.volume_options())``).
+    Defaults are :class:`UpdateConfig`'s, the study's (``update_volume(..., **config.volume_options())``),
+    except the confidence of the carving: ``min_views`` 1 and ``margin_rel`` 0 here are the rule itself,
+    every ray carving to its surface; the study, ``vict update`` and :func:`update_ct_files` pass
+    UpdateConfig's (4 views, 0.15).
 
     Parameters
     ----------

@@ -122,8 +122,8 @@ properties:
         minItems: 2
         maxItems: 2
         default: [64, 48]
-      min_views: {type: integer, minimum: 1, default: 1}
-      margin_rel: {type: number, minimum: 0, exclusiveMaximum: 1, default: 0.0}
+      min_views: {type: integer, minimum: 1, default: 4}
+      margin_rel: {type: number, minimum: 0, exclusiveMaximum: 1, default: 0.15}
       anonymize: {type: boolean, default: false}
   evaluate:
     type: object
