@@ -183,7 +183,8 @@ def main() -> None:
             note=f"p90 {100 * nerf_only['p90_rel_error']:.1f}%"),
         row("median relative depth error, final, at the camera paths' scale", round(100 * at_path_scale["median_rel_error"], 2),
             "%", note=f"scale {path_scale:.4g} from the camera centres' similarity, against {final['scale']:.4g} "
-                      "fitted to the depths: the NeRF sees the walls too close"),
+                      "fitted to the depths: at its own path's scale the NeRF sees the walls "
+                      f"{abs(path_scale / final['scale'] - 1):.0%} too {'far' if path_scale > final['scale'] else 'close'}"),
         row("median relative depth error, final, without the visibility test", round(100 * plain["median_rel_error"], 2),
             "%", note=f"{plain['compared_points']} points; scale {plain['scale']:.4g} vs {final['scale']:.4g}"),
         row("median relative depth error at vict's own SfM points, final", round(100 * own["depth"], 2), "%",
