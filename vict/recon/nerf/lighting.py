@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from vict.recon.nerf.base import module_base
+from vict.recon.nerf.base import fill_untrained_frames, module_base
 
 if TYPE_CHECKING:
     import torch
@@ -71,8 +71,4 @@ class Exposure(module_base()):
 
     def gains(self, trained: np.ndarray) -> np.ndarray:
         """Gain [N] of every frame: learned for ``trained`` (bool [N]), interpolated for the others."""
-        s = self.log_gain.detach().cpu().numpy().astype(np.float64)
-        idx = np.flatnonzero(trained)
-        if len(idx) == 0:
-            return np.ones(len(s))
-        return np.exp(np.interp(np.arange(len(s)), idx, s[idx]))
+        return np.exp(fill_untrained_frames(self.log_gain.detach().cpu().numpy(), trained))

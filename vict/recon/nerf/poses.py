@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from vict.recon.nerf.base import module_base
+from vict.recon.nerf.base import fill_untrained_frames, module_base
 
 if TYPE_CHECKING:
     import torch
@@ -73,17 +73,8 @@ class PoseCorrection(module_base()):
 
     def corrections(self, trained: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(omega [N, 3], tau [N, 3]) of every frame: learned for ``trained``, interpolated for the others."""
-        omega = (self.omega * self.free).detach().cpu().numpy().astype(np.float64)
-        tau = (self.tau * self.free).detach().cpu().numpy().astype(np.float64)
-        idx = np.flatnonzero(trained)
-        if len(idx) == 0:
-            return np.zeros_like(omega), np.zeros_like(tau)
-        frames = np.arange(len(omega))
-
-        def interp(a):
-            return np.stack([np.interp(frames, idx, a[idx, j]) for j in range(3)], 1)
-
-        return interp(omega), interp(tau)
+        return tuple(fill_untrained_frames((a * self.free).detach().cpu().numpy(), trained)
+                     for a in (self.omega, self.tau))
 
 
 def corrected_cam_from_world(cam_from_world: np.ndarray, omega: np.ndarray, tau: np.ndarray,
