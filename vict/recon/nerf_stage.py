@@ -189,7 +189,8 @@ def load_views(frames_dir: str | Path, sfm_dir: str | Path, *, min_track: int = 
 
     Returns a dict with ``names`` (list), ``images`` float32 [N, H, W, 3] in [0, 1], ``masks`` bool
     [N, H, W], ``K`` (3, 3), ``cam_from_world`` [N, 4, 4], ``points`` (M, 3) or None, and
-    ``observations``: per frame (u, v, z) [M_i, 3] of the sparse points it sees, or None.
+    ``observations``: per frame (u, v, z) [M_i, 3] of the sparse points it sees, or None, and
+    ``cameras``: cameras.json as read.
     """
     import cv2
 
@@ -232,7 +233,7 @@ def load_views(frames_dir: str | Path, sfm_dir: str | Path, *, min_track: int = 
         obs = None
     return {"names": names, "images": np.stack(images), "masks": np.stack(masks), "K": K,
             "cam_from_world": np.stack(poses), "points": None if pts is None else np.asarray(pts, float),
-            "observations": obs}
+            "observations": obs, "cameras": cams}
 
 
 def _sparse_observations(model_dir: Path, names: list[str], poses: np.ndarray, *, min_track: int = 3
@@ -493,7 +494,7 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
               "light_reference_distance": None if light is None else float(light.t_ref / box.scale),
               "exposure_gains": None if exposure is None else [round(float(g), 4) for g in gains],
               "pose_refinement": _pose_summary(poses_sfm, poses, depth, masks) if pose_corr is not None else None}
-    cameras = json.loads((Path(sfm_dir) / "cameras.json").read_text())
+    cameras = views["cameras"]
     by_name = {name: P for name, P in zip(names, poses)}
     for fr in cameras["frames"]:
         fr["cam_from_world"] = np.asarray(by_name[str(fr["name"])]).tolist()
