@@ -139,10 +139,16 @@ def map_candidates(pycolmap, database: Path, image_dir: Path, work_dir: Path, *,
         for job in jobs:
             _incremental_job(job)
     else:
+        import shutil
+
         paths = []
         for job in jobs:
+            # each worker maps from its own copy of the database: COLMAP opens it for writing, and two
+            # workers opening one file at once failed under load ("No registered database factory")
+            copy = Path(job["out"]).parent / f"{Path(job['out']).name}.db"
+            shutil.copyfile(database, copy)
             paths.append(Path(job["out"]) / "job.pickle")
-            paths[-1].write_bytes(pickle.dumps(job))
+            paths[-1].write_bytes(pickle.dumps({**job, "database": str(copy)}))
         _run_workers(paths, workers)
     candidates = [Candidate("incremental", job["seed"], _read_models(pycolmap, Path(job["out"]))) for job in jobs]
     if use_global:
