@@ -200,11 +200,35 @@ def test_stage_on_small_tube_writes_finite_depth_and_qc(tmp_path):
     assert len(qc["rounds"]) == 2 and all(e["heldout_psnr_db"] > 12.0 for e in qc["rounds"])
     # Loose: 60 iterations on 8 forward-moving views constrain depth only roughly (about 0.6).
     assert 0.0 < qc["rounds"][0]["median_rel_depth_error_nerf"] < 1.0
+    last = qc["rounds"][-1]
+    assert 0.0 < last["change_pixels_fraction"] <= 1.0
+    assert qc["converged"] == (last["median_rel_depth_change"] < qc["tol"])
     assert (tmp_path / "out" / "qc.png").stat().st_size > 1000
     # the cameras of the depth maps, for fusion: the SfM's, unrefined
     cams = json.loads((tmp_path / "out" / "cameras.json").read_text())
     assert cams["pose_refinement"] is None and qc["pose_refinement"] is None
     assert [f["cam_from_world"] for f in cams["frames"]] == [f["cam_from_world"] for f in frames]
+
+
+def test_depth_change_counts_only_the_pixels_fusion_keeps():
+    """The convergence test's change is taken where both rounds' depth is used: a black field-stop
+    surround (or fog) whose depth swings between rounds must not hold the rounds open."""
+    from vict.recon.nerf_stage import _depth_change
+
+    prev = np.full((2, 4, 4), 10.0)
+    depth = prev.copy()
+    depth[:, :, 1:] *= 1.005  # kept pixels: 0.5% change
+    depth[:, :, 0] = 30.0  # the surround: 200%
+    used = np.ones_like(prev, bool)
+    used[:, :, 0] = False
+    on_used, on_all = _depth_change(depth, prev, used)
+    assert on_used == pytest.approx(0.005)
+    assert on_all == pytest.approx(0.005)  # the median over all still 0.5% here (3 of 4 columns) ...
+    depth[:, :, :3] = 30.0  # ... but not once the surround is most of the frame
+    used[:, :, :3] = False
+    on_used, on_all = _depth_change(depth, prev, used)
+    assert on_used == pytest.approx(0.005) and on_all == pytest.approx(2.0)
+    assert _depth_change(depth, prev, np.zeros_like(used))[0] == float("inf")
 
 
 def test_stage_with_pose_refinement_writes_the_corrected_cameras(tmp_path):

@@ -3,7 +3,8 @@
 Round 0 trains the field on colour and, where the SfM's sparse points are seen, on their depth
 (DS-NeRF's sparse depth supervision, on in every round; ``lambda_sparse`` = 0 turns it off). After every round the field renders every registered
 view (colour, depth); the held-out views give PSNR. Unless the depth maps changed by less than
-``tol`` (median relative change against the previous round) or the round limit is reached,
+``tol`` (median relative change against the previous round, over the pixels that fusion keeps in both
+rounds: inside the field stop, opaque and with a narrow weight spread) or the round limit is reached,
 each training view gets a virtual-stereo depth map (:mod:`vict.recon.stereo`) at a baseline that
 grows by ``baseline_growth`` per round, and the next round trains with the depth term on.
 Colour is rendered with the endoscope's light at the camera (a falloff with each sample's
@@ -101,7 +102,9 @@ class NerfConfig:
     The median is the default: final (stereo-refined) median |depth error| 2.00 vs 2.19 mm at the
     default size and 2.31 vs 2.89 mm at the tiny one (true poses, synthetic specimen)."""
     tol: float = 0.01
-    """Stop when the median relative depth change between rounds is below this."""
+    """Stop when the median relative depth change between rounds is below this, over the pixels kept for
+    fusion in both rounds (qc.json also gives the change over every pixel, which counts the black
+    surround of a round field stop and the fog that fusion drops)."""
     max_rounds: int = 2
     """Most rounds, the colour-only round 0 included."""
     holdout_every: int = 8
@@ -337,10 +340,19 @@ def _renderer(model, occ, light, box, near: float, cfg: NerfConfig):
     return render_many
 
 
+def _depth_change(depth: np.ndarray, prev_depth: np.ndarray, used: np.ndarray) -> tuple[float, float]:
+    """Median relative depth change against the previous round over the pixels ``used`` (inside the
+    field stop and kept for fusion in both rounds), and over every pixel."""
+    rel = np.abs(depth - prev_depth) / np.maximum(prev_depth, 1e-12)
+    on_used = float(np.median(rel[used])) if used.any() else float("inf")
+    return on_used, float(np.median(rel))
+
+
 def _round_entry(rnd: int, res, t_train: float, t_render: float, rgb_all, images, masks, held, occ, depth,
-                 prev_depth, stereo, baseline, stereo_views, truth_depth, full_size) -> tuple[dict, float | None]:
+                 prev_depth, used, stereo, baseline, stereo_views, truth_depth, full_size
+                 ) -> tuple[dict, float | None]:
     """One round's qc.json entry (timings, PSNR, occupancy, depth change and, with truth, depth errors) and
-    the median relative depth change against the previous round (None in round 0)."""
+    the median relative depth change against the previous round (None in round 0) on the ``used`` pixels."""
     from vict.recon import nerf as N
 
     psnr_held = [N.psnr(rgb_all[i], images[i], masks[i]) for i in np.flatnonzero(held)]
@@ -352,8 +364,10 @@ def _round_entry(rnd: int, res, t_train: float, t_render: float, rgb_all, images
         entry["baseline"] = float(baseline)
     change = None
     if prev_depth is not None:
-        change = float(np.median(np.abs(depth - prev_depth) / np.maximum(prev_depth, 1e-12)))
+        change, change_all = _depth_change(depth, prev_depth, used)
         entry["median_rel_depth_change"] = round(change, 5)
+        entry["median_rel_depth_change_all_pixels"] = round(change_all, 5)
+        entry["change_pixels_fraction"] = round(float(used.mean()), 4)
     if truth_depth is not None:
         entry["median_rel_depth_error_nerf"] = _rel_err(full_size(depth), truth_depth)
         if stereo is not None:
@@ -436,7 +450,8 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
             [cv2.resize(x, (w_full, h_full), interpolation=cv2.INTER_NEAREST) for x in a])
 
     rounds, optimizer, it0 = [], None, 0
-    prev_depth, depth_nerf, stereo, baseline = None, None, None, None
+    prev_depth, prev_keep, depth_nerf, stereo, baseline = None, None, None, None, None
+    converged = False
     depth = np.zeros((n, h, w), np.float32)
     opacity = np.zeros((n, h, w), np.float32)
     spread = np.zeros((n, h, w), np.float32)
@@ -465,12 +480,15 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
         t_render = time.perf_counter() - t_round - t_train
         if not np.all(np.isfinite(depth)):
             raise VictError(f"NeRF depth is NaN after round {rnd}; training diverged: lower NerfConfig.lr")
+        keep = _kept(depth, opacity, spread, masks, cfg)
         entry, change = _round_entry(rnd, res, t_train, t_render, rgb_all, images, masks, held, occ, depth,
-                                     prev_depth, stereo, baseline, stereo_views, truth_depth, full_size)
+                                     prev_depth, keep & prev_keep if prev_keep is not None else None, stereo,
+                                     baseline, stereo_views, truth_depth, full_size)
         if rnd == 0:
             depth_nerf = depth.copy()
-        prev_depth = depth.copy()
-        done = rnd + 1 >= cfg.max_rounds or (change is not None and change < cfg.tol)
+        prev_depth, prev_keep = depth.copy(), keep
+        converged = change is not None and change < cfg.tol
+        done = rnd + 1 >= cfg.max_rounds or converged
         if not done:
             t_st = time.perf_counter()
             stereo, baseline, thetas = _virtual_stereo(render_many, images, masks, K, K_small, (sw, sh), poses,
@@ -484,12 +502,12 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
         if done:
             break
 
-    valid = full_size((np.isfinite(depth) & (opacity > 0.5) & (spread < cfg.max_depth_spread)
-                       & masks).astype(np.uint8)) > 0
+    valid = full_size(_kept(depth, opacity, spread, masks, cfg).astype(np.uint8)) > 0
     stereo = full_size(stereo) if stereo is not None else np.full((n, h_full, w_full), np.nan, np.float32)
     report = {"frames": n, "held_out": int(held.sum()), "width": w_full, "height": h_full,
               "render_width": w, "render_height": h, "device": str(device),
-              "rounds": rounds, "seconds": round(time.perf_counter() - t_start, 2), "sparse_depth": sparse_info,
+              "rounds": rounds, "converged": bool(converged), "tol": cfg.tol,
+              "seconds": round(time.perf_counter() - t_start, 2), "sparse_depth": sparse_info,
               "scene_cube_side": float(1.0 / box.scale), "settings": asdict(cfg),
               "light_reference_distance": None if light is None else float(light.t_ref / box.scale),
               "exposure_gains": None if exposure is None else [round(float(g), 4) for g in gains],
@@ -503,6 +521,12 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
                                   "depth_stereo": stereo, "spread": full_size(spread),
                                   "opacity": full_size(opacity)}, report, cameras)
     return report
+
+
+def _kept(depth: np.ndarray, opacity: np.ndarray, spread: np.ndarray, masks: np.ndarray, cfg: NerfConfig
+          ) -> np.ndarray:
+    """Pixels whose depth fusion keeps: inside the field stop, opaque, and with a narrow weight spread."""
+    return np.isfinite(depth) & (opacity > 0.5) & (spread < cfg.max_depth_spread) & masks
 
 
 def _pose_summary(before: np.ndarray, after: np.ndarray, depth: np.ndarray, masks: np.ndarray) -> dict:
