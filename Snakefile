@@ -32,6 +32,7 @@ rule all:
     input:
         all_targets(),
         qc_targets(),
+        [f"{RESULTS}/tables/recon_qc.csv"] if qc_targets() else [],
         STUDY_TARGETS,
         case_figure_targets(),
         f"{RESULTS}/provenance.json",

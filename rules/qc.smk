@@ -22,3 +22,28 @@ rule recon_qc:
         runtime=10,
     script:
         "../scripts/recon_qc.py"
+
+
+# Every synthetic case's QC in one table, with a summary over the cases (NeRF convergence count, depth, surface, TRE).
+rule qc_table:
+    input:
+        qc_targets(),
+    output:
+        csv=report(
+            f"{RESULTS}/tables/recon_qc.csv",
+            caption="../report/recon_qc_table.rst",
+            category="Study",
+            labels={"type": "table", "name": "reconstruction QC"},
+        ),
+        summary_csv=f"{RESULTS}/tables/recon_qc_summary.csv",
+        summary_md=f"{RESULTS}/tables/recon_qc_summary.md",
+    log:
+        f"{RESULTS}/logs/qc_table.log",
+    conda:
+        "../envs/vict.yaml"
+    threads: 1
+    resources:
+        mem_mb=1000,
+        runtime=5,
+    script:
+        "../scripts/qc_table.py"

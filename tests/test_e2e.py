@@ -86,6 +86,9 @@ def test_study_tables_and_report(study):
     runtime = pd.read_csv(work / "results/tables/runtime.csv").set_index("step")
     assert runtime.loc["total per video (frames + sfm + nerf + fuse)", "n_jobs"] == 1
     assert (work / "results/figures/study/summary.png").stat().st_size > 30_000
+    qc = pd.read_csv(work / "results/tables/recon_qc.csv")
+    assert list(qc["side"]) == ["L"] and qc["nerf_rounds"].item() >= 1 and qc["tre_mean_mm"].item() >= 0
+    assert "NeRF rounds converged in" in (work / "results/tables/recon_qc_summary.md").read_text()
     report = work / "report.html"
     res = subprocess.run([*cmd, "--report", str(report)], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pandas as pd
 import pytest
 from scipy.spatial.transform import Rotation
 
@@ -79,6 +80,53 @@ def test_known_depth_bias_and_registration_shift_are_measured(tmp_path):
     assert q["depth"]["final"]["median_abs_mm"] == pytest.approx(0.5, abs=1e-4)
     assert q["registration"]["tre_mean_mm"] == pytest.approx(1.5)
     assert q["registration"]["surface_displacement_mm"]["max"] == pytest.approx(1.5)
+
+
+def test_cameras_of_the_depth_maps_are_scored_when_the_nerf_wrote_them(tmp_path):
+    """With NERF/cameras.json (the cameras of the depth maps, refined or not), those are scored, not the SfM's;
+    the NeRF's rounds, convergence and time come from its qc.json."""
+    kw = _scene(tmp_path)
+    sfm_cams = json.loads((kw["sfm_dir"] / "cameras.json").read_text())
+    (kw["nerf_dir"] / "cameras.json").write_text(json.dumps(sfm_cams))
+    shifted = json.loads(json.dumps(sfm_cams))
+    shifted["frames"][3]["cam_from_world"][0][3] += 0.5  # the SfM's cameras now differ from the NeRF's
+    (kw["sfm_dir"] / "cameras.json").write_text(json.dumps(shifted))
+    (kw["nerf_dir"] / "qc.json").write_text(json.dumps(
+        {"rounds": [{"heldout_psnr_db": 20.0}, {"heldout_psnr_db": 21.5, "median_rel_depth_change": 0.004}],
+         "converged": True, "seconds": 12.5}))
+    q = recon_qc(**kw)
+    assert q["pose"]["cameras"] == "nerf" and q["pose"]["centre_rms_mm"] < 1e-9
+    assert q["nerf"] == {"heldout_psnr_db": [20.0, 21.5], "train_psnr_db": [None, None], "heldout_psnr_final_db": 21.5,
+                         "rounds": 2, "converged": True, "depth_change": 0.004, "seconds": 12.5}
+    (kw["nerf_dir"] / "cameras.json").unlink()
+    q = recon_qc(**kw)
+    assert q["pose"]["cameras"] == "sfm" and q["pose"]["centre_rms_mm"] > 0.1
+
+
+def test_qc_tables_tabulate_every_case_and_count_convergence(tmp_path):
+    from vict.report.qc_table import qc_summary, qc_table, write_qc_tables
+
+    kw = _scene(tmp_path)
+    (kw["nerf_dir"] / "qc.json").write_text(json.dumps({"rounds": [{}, {"median_rel_depth_change": 0.02}],
+                                                        "converged": False, "seconds": 100.0}))
+    qc_dir = tmp_path / "qc" / "synth09"
+    qc_dir.mkdir(parents=True)
+    q = recon_qc(**kw)
+    (qc_dir / "complete_L.json").write_text(json.dumps(q))
+    q["side"], q["nerf"]["converged"], q["nerf"]["seconds"] = "R", True, 200.0
+    del q["surface"]  # a case without a fused surface: NaN, left out of the summary
+    (qc_dir / "complete_R.json").write_text(json.dumps(q))
+    paths = sorted(qc_dir.glob("*.json"))
+    table = qc_table(paths)
+    assert list(table["side"]) == ["L", "R"] and set(table["specimen"]) == {"synth09"}
+    assert list(table["nerf_converged"]) == [0.0, 1.0] and np.isnan(table["surface_within_1mm"][1])
+    summ = qc_summary(table).set_index("measure")
+    assert summ.loc["nerf_seconds", "mean"] == 150.0 and summ.loc["nerf_seconds", "max"] == 200.0
+    assert summ.loc["surface_within_1mm", "n"] == 1 and summ.loc["surface_within_1mm", "mean"] == 1.0
+    out = {k: tmp_path / f"{k}.{ext}" for k, ext in (("csv", "csv"), ("summary_csv", "csv"), ("summary_md", "md"))}
+    write_qc_tables(paths, **out)
+    assert "converged in 1 of 2 cases" in out["summary_md"].read_text()
+    assert len(pd.read_csv(out["csv"])) == 2
 
 
 def test_rotation_error_and_backprojection():

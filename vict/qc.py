@@ -3,7 +3,8 @@
 A synthetic specimen knows every camera pose (``truth/cameras_<interval>_<side>.json``, pCT LPS mm)
 and the true z-depth of every video frame (``truth/depth_<interval>_<side>.npz``). The
 reconstruction lives in COLMAP's frame and units, so everything is compared after the similarity
-that best maps the estimated camera centres onto the true ones (Umeyama):
+that best maps the estimated camera centres onto the true ones (Umeyama). The cameras are those of the
+depth maps (NERF/cameras.json: the SfM's, or the NeRF's refined ones), as fusion and registration use them:
 
 - pose: camera-centre residuals after that alignment (RMS and max, mm and % of the path length) and
   the rotation error of each camera (degrees);
@@ -14,7 +15,7 @@ that best maps the estimated camera centres onto the true ones (Umeyama):
 - surface: the fused surface mapped into the pCT against the true visible surface (the points the
   true depth maps see): accuracy (reconstruction to truth) and completeness (truth to reconstruction),
   mean and 95th percentile, mm;
-- the NeRF's held-out PSNR from its qc.json;
+- the NeRF's held-out PSNR, rounds, whether they converged, and its time, from its qc.json;
 - registration (when the register folder is given): the registered transform against the true one
   (the same camera alignment): target registration error at every CT landmark of the side (placed
   or not) and the displacement of the registered surface's vertices, mm.
@@ -148,7 +149,10 @@ def recon_qc(sfm_dir: str | os.PathLike, nerf_dir: str | os.PathLike, fuse_dir: 
     from scipy.spatial import cKDTree
 
     sfm_dir, nerf_dir, fuse_dir, truth_dir = map(Path, (sfm_dir, nerf_dir, fuse_dir, truth_dir))
-    names, P_est, P_true, (s, R, t, res) = align_to_truth(sfm_dir, truth_dir, interval, side)
+    # The cameras of the depth maps (the NeRF's, refined or the SfM's as they were), as fusion and
+    # registration use them; an older NeRF folder without cameras.json: the SfM's.
+    cams_dir = nerf_dir if (nerf_dir / "cameras.json").is_file() else sfm_dir
+    names, P_est, P_true, (s, R, t, res) = align_to_truth(cams_dir, truth_dir, interval, side)
     c_true = camera_centres(P_true)
     true = _load_json(truth_dir / f"cameras_{interval}_{side}.json", "true cameras")  # K, every true pose
     true_by = {_stem(f["name"]): np.asarray(f["cam_from_world"], float) for f in true["frames"]}
@@ -159,15 +163,20 @@ def recon_qc(sfm_dir: str | os.PathLike, nerf_dir: str | os.PathLike, fuse_dir: 
         "pose": {"frames_compared": len(names), "scale_mm_per_unit": float(s), "path_length_mm": path_mm,
                  "centre_rms_mm": float(np.sqrt(np.mean(res ** 2))), "centre_max_mm": float(res.max()),
                  "centre_rms_percent_of_path": float(100 * np.sqrt(np.mean(res ** 2)) / max(path_mm, 1e-9)),
-                 "rotation_mean_deg": float(rot.mean()), "rotation_max_deg": float(rot.max())},
+                 "rotation_mean_deg": float(rot.mean()), "rotation_max_deg": float(rot.max()),
+                 "cameras": "nerf" if cams_dir == nerf_dir else "sfm"},
     }
 
     nerf_qc_path = nerf_dir / "qc.json"
     if nerf_qc_path.is_file():
-        rounds = _load_json(nerf_qc_path, "NeRF qc.json").get("rounds", [])
+        nerf_qc = _load_json(nerf_qc_path, "NeRF qc.json")
+        rounds = nerf_qc.get("rounds", [])
         report["nerf"] = {"heldout_psnr_db": [r.get("heldout_psnr_db") for r in rounds],
                           "train_psnr_db": [r.get("train_psnr_db") for r in rounds],
-                          "rounds": len(rounds)}
+                          "heldout_psnr_final_db": rounds[-1].get("heldout_psnr_db") if rounds else None,
+                          "rounds": len(rounds), "converged": nerf_qc.get("converged"),
+                          "depth_change": rounds[-1].get("median_rel_depth_change") if rounds else None,
+                          "seconds": nerf_qc.get("seconds")}
 
     truth_depth = np.load(truth_dir / f"depth_{interval}_{side}.npz")
     tdepth = {_stem(n): i for i, n in enumerate(truth_depth["names"])}
