@@ -2,7 +2,8 @@
 
 For every synthetic case `make study` reconstructed, the placed landmarks (results/recon/.../
 landmarks_rec.fcsv) and the fused surface are registered to the pCT again in a scratch folder with
-each variant: landmarks alone, landmarks refined robustly (anchored by the landmarks), and refined by
+each variant: landmarks alone, landmarks refined robustly (anchored by the landmarks; also with the pairs
+that lie over 1 mm inside the pCT's tissue dropped, where the surgery may have removed it), and refined by
 plain ICP (coarse to fine, a single 2 mm distance, all vertices instead of the near ones). Each is
 scored against the truth as :mod:`vict.qc` scores the study's (TRE at every landmark of the side,
 placed or not, under the similarity that maps the SfM's camera centres onto the true ones).
@@ -28,13 +29,19 @@ from common import row, timer, write  # noqa: E402
 
 from vict.io import read_ct, read_fcsv  # noqa: E402
 from vict.qc import align_to_truth  # noqa: E402
-from vict.register import apply_transform, register_files  # noqa: E402
+from vict.register import RobustRefine, apply_transform, register_files  # noqa: E402
+
+
+def _cameras(rec: Path) -> Path:
+    """The cameras of the fused surface (fuse/cameras.json, the NeRF's), as the study registers with; an older
+    study's folder: the SfM's."""
+    return rec / "fuse/cameras.json" if (rec / "fuse/cameras.json").is_file() else rec / "sfm/cameras.json"
 
 
 def true_landmarks(rec: Path, root: Path, interval: str, side: str) -> tuple[np.ndarray, np.ndarray]:
     """The side's CT landmarks (mm) and their true positions in the reconstruction's frame, under the
     similarity of the SfM's camera centres onto the true ones (as :func:`vict.qc.recon_qc` scores them)."""
-    _, _, _, (s, R, t, _) = align_to_truth(rec / "sfm", root / "truth", interval, side)
+    _, _, _, (s, R, t, _) = align_to_truth(_cameras(rec).parent, root / "truth", interval, side)
     sides = {m["label"]: m.get("side") for m in json.loads((root / "truth/anatomy.json").read_text())["landmarks"]}
     marks = read_fcsv(root / "landmarks_ct.fcsv")
     p_ct = np.array([marks.point(lab) for lab in marks.labels if sides.get(lab, side) == side])
@@ -45,6 +52,8 @@ RESULTS = Path(os.environ.get("VICT_RESULTS", "results"))
 VARIANTS = {
     "landmarks only": {"refine": "none"},
     "landmarks + robust (anchored, guarded)": {"refine": "robust"},
+    "landmarks + robust, resection-aware (pairs > 1 mm inside pCT tissue dropped)": {
+        "refine": "robust", "robust": RobustRefine(behind_mm=1.0)},
     "landmarks + ICP (study: 2 then 1 mm, near vertices)": {"icp": True, "icp_max_distance_mm": (2.0, 1.0),
                                                             "icp_near_factor": 1.5},
     "landmarks + ICP, 2 mm only, near vertices": {"icp": True, "icp_max_distance_mm": (2.0,), "icp_near_factor": 1.5},
@@ -73,7 +82,7 @@ def main(specimens: list[str]) -> int:
                 out = Path(tmp) / spec / rec.name / name[:20].replace(" ", "_")
                 report = register_files(root / "landmarks_ct.fcsv", lm, rec / "fuse/recon.stl",
                                         rec / "fuse/cameras.fcsv", out, pct=cts[spec],
-                                        cameras_json=rec / "sfm/cameras.json", **opts)
+                                        cameras_json=_cameras(rec), **opts)
                 err = np.linalg.norm(apply_transform(np.array(report["rec_to_ct"]), p_rec) - p_ct, axis=1)
                 tre[name].append(float(err.mean()))
                 worst[name].append(float(err.max()))

@@ -429,6 +429,34 @@ def test_icp_schedule_ignores_a_region_that_moved_away():
         refine_icp(moved, surface, max_distance_mm=[1.0, 0.0])
 
 
+def test_resection_aware_refinement_ignores_a_wall_that_moved_behind_the_pct():
+    """A patch pushed 1.6 mm into the pCT's tissue (against the normals, which point into air), as a resection
+    leaves the wall behind the pCT's surface: the symmetric kernel pulls the fit toward it, ``behind_mm`` 1
+    drops those pairs and recovers the offset of the rest."""
+    import trimesh
+
+    from vict.register import RobustRefine, refine_anchored
+
+    surface = bumpy_surface()
+    points, faces = trimesh.sample.sample_surface(surface, 4000, seed=5)
+    patch = np.linalg.norm(points[:, :2] - points[:, :2].mean(0), axis=1) < 8.0
+    changed = points - 1.6 * surface.face_normals[faces] * patch[:, None]
+    offset = similarity(1.0, [0.02, -0.03, 0.01], [0.5, -0.4, 0.3])
+    moved = apply_transform(offset, changed)
+    lm = points[[0, 500, 1000, 1500]]
+    args = (moved, surface, apply_transform(offset, lm), lm)
+
+    def err(settings):
+        T, info = refine_anchored(*args, settings=settings)
+        assert info["accepted"]
+        return np.linalg.norm(apply_transform(T, moved[~patch]) - points[~patch], axis=1).mean(), info
+
+    e_sym, _ = err(RobustRefine(landmark_share=0.05))
+    e_aware, info = err(RobustRefine(landmark_share=0.05, behind_mm=1.0))
+    assert info["behind_mm"] == 1.0
+    assert e_aware < 0.1 and e_aware < 0.6 * e_sym, (e_sym, e_aware)
+
+
 @pytest.fixture(scope="module")
 def heldout(tmp_path_factory):
     """A held-out registration check on the phantom: the post-operative surface the endoscope sees (within

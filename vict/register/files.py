@@ -45,7 +45,7 @@ from vict.fsutil import atomic_dir
 from vict.io import Markups, read_ct, read_fcsv, read_stl, write_fcsv, write_stl
 from vict.register.automatic import register_automatic
 from vict.register.landmarks import estimate_transform, pair_landmarks, registration_report
-from vict.register.refine import refine_anchored, refine_icp
+from vict.register.refine import RobustRefine, refine_anchored, refine_icp
 from vict.register.surface import ct_surface
 from vict.register.transforms import Mode, apply_transform, cameras_to_ct, transform_scale, write_itk_transform
 
@@ -114,7 +114,7 @@ def _read_inputs(fixed_fcsv, moving_fcsv, mesh_stl, cameras_fcsv, cameras_json, 
 
 
 def _estimate(mesh, cameras, pairs, surface, *, automatic: bool, refine: str, mode: Mode, voxel_mm: float,
-              icp_max_distance_mm, icp_near_factor) -> tuple[np.ndarray, dict[str, Any]]:
+              icp_max_distance_mm, icp_near_factor, robust: RobustRefine) -> tuple[np.ndarray, dict[str, Any]]:
     """``rec_to_ct`` by the landmarks (refined), or automatically; with the report's method entries."""
     report: dict[str, Any] = {}
     if automatic:
@@ -134,7 +134,8 @@ def _estimate(mesh, cameras, pairs, surface, *, automatic: bool, refine: str, mo
         vertices = np.asarray(mesh.vertices, dtype=float)
         used = _near_cameras(vertices, cameras, icp_near_factor)
         T_delta, info = refine_anchored(apply_transform(rec_to_ct, vertices[used]), surface,
-                                        apply_transform(rec_to_ct, moving_pts), fixed_pts, mode=mode)
+                                        apply_transform(rec_to_ct, moving_pts), fixed_pts, mode=mode,
+                                        settings=robust)
         rec_to_ct = T_delta @ rec_to_ct
         report["refine"] = {"method": "robust", **info, "near_factor": icp_near_factor,
                             "vertices_used": int(used.sum()), "delta": T_delta.tolist()}
@@ -191,7 +192,8 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
                    refine: Literal["none", "robust", "icp"] = "none",
                    icp_max_distance_mm: float | Sequence[float] = (2.0, 1.0), voxel_mm: float = 2.0,
                    margin_mm: float = 20.0, cameras_json: str | os.PathLike | None = None,
-                   icp_near_factor: float | None = 1.5, pct_series_uid: str | None = None) -> dict[str, Any]:
+                   icp_near_factor: float | None = 1.5, pct_series_uid: str | None = None,
+                   robust: RobustRefine | None = None) -> dict[str, Any]:
     """Register a reconstruction to the pCT and write the registered files into ``out_dir``.
 
     Writes (atomically, the whole folder at once) ``registered.stl``,
@@ -241,6 +243,8 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
         ``cameras_fcsv``, and no ``registered_cameras.json`` when there is none.
     pct_series_uid
         The series to read when the pCT's DICOM folder holds several.
+    robust
+        Settings of the robust refinement (:class:`RobustRefine`; its defaults when None).
 
     Returns
     -------
@@ -276,7 +280,7 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
                              around_lps=fixed.points_lps if fixed is not None else None, margin_mm=margin_mm)
     rec_to_ct, method = _estimate(mesh, cameras, pairs, surface, automatic=automatic, refine=refine, mode=mode,
                                   voxel_mm=voxel_mm, icp_max_distance_mm=icp_max_distance_mm,
-                                  icp_near_factor=icp_near_factor)
+                                  icp_near_factor=icp_near_factor, robust=robust or RobustRefine())
     report: dict[str, Any] = {"mode": mode, "inputs": {k: None if v is None else str(v) for k, v in inputs.items()},
                               **method}
     scale = transform_scale(rec_to_ct)

@@ -113,6 +113,10 @@ class RobustRefine:
     """Most iterations; the fit stops earlier once a step moves it by under 1e-6."""
     guard_mm: float = 2.0
     """Refuse the refinement (keep the landmarks' transform) when it moves a clicked landmark farther."""
+    behind_mm: float = float("inf")
+    """Pairs whose reconstruction point lies more than this behind the pCT's surface (inside its tissue,
+    along the surface normal) are dropped: surgery only removes tissue, so the wall it leaves may lie
+    behind the pCT's surface, never in front of it. inf (the default) treats both sides alike."""
 
 
 def _weighted_similarity(src: np.ndarray, dst: np.ndarray, w: np.ndarray, with_scale: bool) -> np.ndarray:
@@ -138,7 +142,9 @@ def refine_anchored(points_ct: np.ndarray, surface: Any, moving_ct: np.ndarray, 
     Each iteration pairs every reconstruction point with its nearest pCT surface vertex, takes the foot of
     the point on that vertex's tangent plane (point-to-plane), weighs the pair by a Cauchy kernel of their
     distance (0 beyond ``cut_mm``), adds the clicked landmark pairs with ``landmark_share`` of the total
-    weight, and solves the weighted similarity in closed form. Deterministic (no sampling).
+    weight, and solves the weighted similarity in closed form. With a finite ``behind_mm``, pairs whose point
+    lies that far inside the pCT's tissue (where the surgery may have removed it) carry no weight.
+    Deterministic (no sampling).
 
     Parameters
     ----------
@@ -172,7 +178,8 @@ def refine_anchored(points_ct: np.ndarray, surface: Any, moving_ct: np.ndarray, 
         d, j = tree.query(p)
         r = ((p - tgt[j]) * normals[j]).sum(1)
         foot = p - r[:, None] * normals[j]
-        w = np.where(d <= settings.cut_mm, 1.0 / (1.0 + (d / settings.sigma_mm) ** 2), 0.0)
+        w = np.where((d <= settings.cut_mm) & (r >= -settings.behind_mm),
+                     1.0 / (1.0 + (d / settings.sigma_mm) ** 2), 0.0)
         if w.sum() <= 0:
             break
         share = settings.landmark_share
@@ -187,7 +194,8 @@ def refine_anchored(points_ct: np.ndarray, surface: Any, moving_ct: np.ndarray, 
     info = {"accepted": moved <= settings.guard_mm, "landmark_moved_max_mm": moved, "guard_mm": settings.guard_mm,
             "inliers": float(np.mean(d1 <= settings.cut_mm)), "median_distance_mm_before": float(np.median(d0)),
             "median_distance_mm_after": float(np.median(d1)), "iterations": it,
-            "landmark_share": settings.landmark_share, "sigma_mm": settings.sigma_mm, "cut_mm": settings.cut_mm}
+            "landmark_share": settings.landmark_share, "sigma_mm": settings.sigma_mm, "cut_mm": settings.cut_mm,
+            "behind_mm": settings.behind_mm if np.isfinite(settings.behind_mm) else None}
     if not info["accepted"]:
         log.warning("robust refinement refused: it moved a clicked landmark by %.2f mm (guard %.1f mm); keeping "
                     "the landmarks' registration", moved, settings.guard_mm)
