@@ -116,6 +116,27 @@ def test_training_is_deterministic_and_learns():
     assert r1.loss[-1] < r1.loss[0]
 
 
+def test_learning_rate_decays_within_a_round_and_restarts_in_the_next():
+    rays = _toy_rays(500)
+    torch.manual_seed(3)
+    field = N.NerfField(levels=4, log2_table_size=10, max_resolution=32, hidden=8)
+    kw = dict(batch_rays=64, n_samples=8, lr=1e-2, lambda_d=0.0, occupancy=None, generator=torch.Generator().manual_seed(0))
+    res = N.train_field(field, rays, iterations=11, lr_final_fraction=0.1, **kw)
+    assert res.optimizer.param_groups[0]["lr"] == pytest.approx(1e-3)  # the last iteration ran at 10%
+    seen = []
+    real_step = res.optimizer.step
+
+    def spy(*a, **k):
+        seen.append(res.optimizer.param_groups[0]["lr"])
+        return real_step(*a, **k)
+
+    res.optimizer.step = spy
+    N.train_field(field, rays, iterations=3, lr_final_fraction=0.25, optimizer=res.optimizer, start_iteration=11, **kw)
+    assert seen == pytest.approx([1e-2, 5e-3, 2.5e-3])  # from the base again, geometric
+    with pytest.raises(ValueError, match="lr_final_fraction"):
+        N.train_field(field, rays, iterations=1, lr_final_fraction=0.0, **kw)
+
+
 def test_nan_loss_raises_clear_error():
     rays = _toy_rays(500)
     rays.rgb[:] = float("nan")

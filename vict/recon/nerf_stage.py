@@ -81,6 +81,9 @@ class NerfConfig:
     """Cells per axis of the occupancy grid."""
     lr: float = 3e-3
     """Adam learning rate."""
+    lr_final_fraction: float = 1.0
+    """Fraction of ``lr`` (and ``pose_lr``) left at the end of each round: the rate decays exponentially
+    within a round and starts again from ``lr`` in the next. 1 keeps it constant (the default)."""
     lambda_d: float = 0.1
     """Weight of the depth term (mean relative L1 z-depth error against the stereo depth)."""
     lambda_sparse: float = 0.1
@@ -468,7 +471,7 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
                             generator=gen, optimizer=optimizer, start_iteration=it0,
                             occ_warmup=min(256, cfg.iterations // 4), light=light, exposure=exposure,
                             lambda_opaque=cfg.lambda_opaque, poses=pose_corr, pose_lr=cfg.pose_lr,
-                            pose_start=cfg.pose_start)
+                            pose_start=cfg.pose_start, lr_final_fraction=cfg.lr_final_fraction)
         optimizer, it0 = res.optimizer, it0 + res.iterations
         if pose_corr is not None:
             poses = N.corrected_cam_from_world(poses_sfm, *pose_corr.corrections(~held), box.scale)

@@ -62,7 +62,7 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
                 occ_warmup: int = 256,
                 log_every: int = 100, light: TipLight | None = None, exposure: "Exposure | None" = None,
                 lambda_opaque: float = 0.0, poses: "PoseCorrection | None" = None, pose_lr: float = 1e-3,
-                pose_start: int = 0) -> TrainResult:
+                pose_start: int = 0, lr_final_fraction: float = 1.0) -> TrainResult:
     """Optimise ``field_`` on ``rays`` with L = MSE(rgb) + lambda_d L_depth + lambda_sparse L_sparse.
 
     The depth term is the mean of |z - z*| / z* over rays with a finite target z* (stereo depth),
@@ -77,7 +77,9 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
     over the masked rays: in a closed cavity every pixel sees tissue, so a dark pixel is a far or
     dim wall, not empty space in front of a black background. ``poses`` (with ``rays.frame``) corrects
     every ray's camera from iteration ``pose_start`` on (counted as ``start_iteration`` is), at its own
-    learning rate ``pose_lr`` (:mod:`vict.recon.nerf.poses`).
+    learning rate ``pose_lr`` (:mod:`vict.recon.nerf.poses`). ``lr_final_fraction`` < 1 decays every learning
+    rate exponentially over this call's iterations, from its base to that fraction of it; each call (a
+    round) starts again from the base, so a round ends on a settled field.
 
     Raises
     ------
@@ -95,6 +97,11 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
         if poses is not None:
             groups.append({"params": list(poses.parameters()), "lr": pose_lr})
         optimizer = torch.optim.Adam(groups, lr=lr, betas=(0.9, 0.99), eps=1e-15, fused=True)
+        for g in optimizer.param_groups:
+            g["base_lr"] = g["lr"]
+    if not 0.0 < lr_final_fraction <= 1.0:
+        raise ValueError(f"lr_final_fraction must be in (0, 1], got {lr_final_fraction}")
+    bases = [g.setdefault("base_lr", g["lr"]) for g in optimizer.param_groups]
     n_rays = rays.origins.shape[0]
     has_depth = rays.depth is not None and lambda_d > 0
     has_sparse = rays.sparse_depth is not None and lambda_sparse > 0
@@ -103,6 +110,10 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
     start = time.perf_counter()
     mse_acc, n_acc = 0.0, 0
     for it in range(start_iteration, start_iteration + iterations):
+        if lr_final_fraction < 1.0:
+            f = lr_final_fraction ** ((it - start_iteration) / max(iterations - 1, 1))
+            for g, base in zip(optimizer.param_groups, bases):
+                g["lr"] = base * f
         if occupancy is not None and it >= occ_warmup and it % occ_every == 0:
             # Empty where crossing a whole cell would absorb under 1% of the light:
             # 1 - exp(-sigma / n) < 0.01.
