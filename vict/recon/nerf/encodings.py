@@ -157,8 +157,10 @@ def _interpolate_table(table: "torch.Tensor", idx: "torch.Tensor", w: "torch.Ten
 
     class _Interp(torch.autograd.Function):
         # Forward: embedding_bag fuses the gather and the weighted sum (int32 rows are fine
-        # there). Backward: one index_add_ into the flat table with int64 indices (int32, embedding_bag's own backward and
-        # index_select's 2-D scatter were all slower on the CPU).
+        # there). Backward: one 1-D index_add_ per feature column, all sharing one int64 row index: 6.6x faster on
+        # the CPU than one index_add_ into the flattened table with a row * F + feature index (that index is F times
+        # longer and 1-D index_add_ has the fast path; int32 indices, embedding_bag's own backward, a 2-D index_add_
+        # and index_put_ were all slower; bench/bench_nerf.py).
         @staticmethod
         def forward(ctx, tab, idx_, w_):
             ctx.save_for_backward(idx_, w_)
@@ -171,10 +173,10 @@ def _interpolate_table(table: "torch.Tensor", idx: "torch.Tensor", w: "torch.Ten
         def backward(ctx, grad):
             idx_, w_ = ctx.saved_tensors
             n, f = ctx.shape
-            g = (grad[..., None, :] * w_[..., None]).reshape(-1)
-            flat_idx = ((idx_.long() * f)[..., None] + torch.arange(f, device=idx_.device)).reshape(-1)
-            return torch.zeros(n * f, dtype=grad.dtype, device=grad.device).index_add_(0, flat_idx, g).view(n, f), \
-                None, None
+            rows = idx_.reshape(-1).long()
+            cols = [torch.zeros(n, dtype=grad.dtype, device=grad.device).index_add_(
+                0, rows, (grad[..., k:k + 1] * w_).reshape(-1)) for k in range(f)]
+            return torch.stack(cols, 1), None, None
 
     return _Interp.apply(table, idx, w)
 
