@@ -83,7 +83,11 @@ class NerfConfig:
     """Adam learning rate."""
     lr_final_fraction: float = 1.0
     """Fraction of ``lr`` (and ``pose_lr``) left at the end of each round: the rate decays exponentially
-    within a round and starts again from ``lr`` in the next. 1 keeps it constant (the default)."""
+    within a round and starts again from ``lr`` in the next. 1 keeps it constant (the default). Measured on
+    synth02 ethmoid R (study's SfM), 0.1 with ``max_rounds`` 3 against the default: rounds still
+    unconverged (median change 3.0% then 2.7% on the kept pixels), round 0's held-out PSNR 22.2 against
+    25.5 dB (400 iterations decayed leave the field undertrained), final depth median 1.38 against
+    1.17 mm, p90 5.84 against 6.75 mm, signed -1.14 against -0.39 mm, 33% of pixels kept against 44%."""
     lambda_d: float = 0.1
     """Weight of the depth term (mean relative L1 z-depth error against the stereo depth)."""
     lambda_sparse: float = 0.1
