@@ -135,7 +135,7 @@ def test_a_new_specimen_reruns_only_its_jobs_and_the_aggregates(study):
             assert "tiny02" in block and "tiny01" not in block.split("wildcards:")[1].split("\n")[0], block
         else:
             assert rule in {"all", "aggregate_metrics", "runtime_table", "case_summary", "study_figures",
-                            "provenance"}, block
+                            "qc_table", "provenance"}, block
 
 
 def test_rerun_has_nothing_to_do(study):

@@ -457,8 +457,7 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
             [cv2.resize(x, (w_full, h_full), interpolation=cv2.INTER_NEAREST) for x in a])
 
     rounds, optimizer, it0 = [], None, 0
-    prev_depth, prev_keep, depth_nerf, stereo, baseline = None, None, None, None, None
-    converged = False
+    prev_depth, prev_keep, depth_nerf, stereo, baseline, converged = None, None, None, None, None, False
     depth = np.zeros((n, h, w), np.float32)
     opacity = np.zeros((n, h, w), np.float32)
     spread = np.zeros((n, h, w), np.float32)
