@@ -1,7 +1,7 @@
 """Benchmark: the hash grid's backward pass, which took over half of the NeRF stage's time (py-spy on a study job).
 
 The table's gradient is a scatter-add of every corner's weighted output gradient into the table. The library
-(:func:`vict.recon.nerf.encodings._interpolate_table`) does one 1-D ``index_add_`` per feature column, sharing one
+(:func:`vict.recon.nerf.encodings._scatter_columns`) does one 1-D ``index_add_`` per feature column, sharing one
 int64 row index; the baseline, kept here as it was, did one ``index_add_`` into the flattened table with a
 ``row * F + feature`` index. Both add every row's contributions in the same order, so the gradients must be
 bitwise equal (checked). Timed: the default field's forward + backward on one training batch (1024 rays x 32
@@ -34,26 +34,6 @@ def flat_backward(grad: torch.Tensor, idx: torch.Tensor, w: torch.Tensor, n: int
     g = (grad[..., None, :] * w[..., None]).reshape(-1)
     flat_idx = ((idx.long() * f)[..., None] + torch.arange(f, device=idx.device)).reshape(-1)
     return torch.zeros(n * f, dtype=grad.dtype, device=grad.device).index_add_(0, flat_idx, g).view(n, f)
-
-
-def baseline_interpolate(table: torch.Tensor, idx: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """The library's table interpolation with the baseline's backward (:func:`flat_backward`)."""
-
-    class _Flat(torch.autograd.Function):
-        @staticmethod
-        def forward(ctx, tab, idx_, w_):
-            ctx.save_for_backward(idx_, w_)
-            ctx.shape = tab.shape
-            out = torch.nn.functional.embedding_bag(idx_.reshape(-1, 8), tab, per_sample_weights=w_.reshape(-1, 8),
-                                                    mode="sum")
-            return out.view(*idx_.shape[:-1], tab.shape[1])
-
-        @staticmethod
-        def backward(ctx, grad):
-            idx_, w_ = ctx.saved_tensors
-            return flat_backward(grad, idx_, w_, *ctx.shape), None, None
-
-    return _Flat.apply(table, idx, w)
 
 
 def _median_time(fn) -> float:
@@ -90,21 +70,24 @@ def main() -> int:
         torch.autograd.grad(o, enc.table, grad_out)
 
     def baseline_backward():
-        o = baseline_interpolate(enc.table, idx, w)
-        torch.autograd.grad(o, enc.table, grad_out)
+        E._scatter_columns = flat_backward
+        try:
+            library_backward()
+        finally:
+            E._scatter_columns = library
 
     def step():
         field.zero_grad(set_to_none=True)
         s, c = field(pts, dirs)
         (s.sum() + c.sum()).backward()
 
-    library = E._interpolate_table
+    library = E._scatter_columns
     t_lib, t_base, t_step = _median_time(library_backward), _median_time(baseline_backward), _median_time(step)
-    E._interpolate_table = baseline_interpolate  # the whole step again, with the baseline's backward
+    E._scatter_columns = flat_backward  # the whole step again, with the baseline's backward
     try:
         t_step_base = _median_time(step)
     finally:
-        E._interpolate_table = library
+        E._scatter_columns = library
     note = f"{cfg.batch_rays} rays x {cfg.samples} samples, {cfg.levels} levels x 2^{cfg.log2_table_size} x {f}; median of {REPEATS}"
     rows = [
         row("table forward + backward, per-feature index_add_ (library)", round(t_lib * 1e3, 1), "ms",

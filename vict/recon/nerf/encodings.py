@@ -151,16 +151,29 @@ class HashEncoding(module_base()):
         return out.view(b, -1)
 
 
-def _interpolate_table(table: "torch.Tensor", idx: "torch.Tensor", w: "torch.Tensor") -> "torch.Tensor":
-    """sum_c w[..., c] table[idx[..., c]] for idx (int32), w [B, L, 8] -> [B, L, F], differentiable in ``table``."""
+def _scatter_columns(grad: "torch.Tensor", idx: "torch.Tensor", w: "torch.Tensor", n: int, f: int) -> "torch.Tensor":
+    """The table's gradient [n, f]: every corner's weighted output gradient added into its row, one 1-D
+    ``index_add_`` per feature column sharing one int64 row index. In the same run it was 1.7x faster (table
+    forward + backward; the field's step 1.5x) than one ``index_add_`` into the flattened table with a
+    ``row * f + feature`` index, and it adds in the same order, so the gradients are bitwise equal
+    (bench/bench_hash_backward.py). int32 indices, embedding_bag's own backward and index_put_ were slower."""
     import torch
 
+    rows = idx.reshape(-1).long()
+    cols = [torch.zeros(n, dtype=grad.dtype, device=grad.device).index_add_(0, rows, (grad[..., k:k + 1] * w).reshape(-1))
+            for k in range(f)]
+    return torch.stack(cols, 1)
+
+
+def _interpolate_table(table: "torch.Tensor", idx: "torch.Tensor", w: "torch.Tensor") -> "torch.Tensor":
+    """sum_c w[..., c] table[idx[..., c]] for idx (int32), w [B, L, 8] -> [B, L, F], differentiable in ``table``
+    (backward: :func:`_scatter_columns`, looked up at call time so that a benchmark can swap it)."""
+    import torch
+
+    scatter = _scatter_columns
+
     class _Interp(torch.autograd.Function):
-        # Forward: embedding_bag fuses the gather and the weighted sum (int32 rows are fine
-        # there). Backward: one 1-D index_add_ per feature column, all sharing one int64 row index: 6.6x faster on
-        # the CPU than one index_add_ into the flattened table with a row * F + feature index (that index is F times
-        # longer and 1-D index_add_ has the fast path; int32 indices, embedding_bag's own backward, a 2-D index_add_
-        # and index_put_ were all slower; bench/bench_nerf.py).
+        # Forward: embedding_bag fuses the gather and the weighted sum (int32 rows are fine there).
         @staticmethod
         def forward(ctx, tab, idx_, w_):
             ctx.save_for_backward(idx_, w_)
@@ -172,11 +185,7 @@ def _interpolate_table(table: "torch.Tensor", idx: "torch.Tensor", w: "torch.Ten
         @staticmethod
         def backward(ctx, grad):
             idx_, w_ = ctx.saved_tensors
-            n, f = ctx.shape
-            rows = idx_.reshape(-1).long()
-            cols = [torch.zeros(n, dtype=grad.dtype, device=grad.device).index_add_(
-                0, rows, (grad[..., k:k + 1] * w_).reshape(-1)) for k in range(f)]
-            return torch.stack(cols, 1), None, None
+            return scatter(grad, idx_, w_, *ctx.shape), None, None
 
     return _Interp.apply(table, idx, w)
 
