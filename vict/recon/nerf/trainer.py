@@ -97,11 +97,9 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
         if poses is not None:
             groups.append({"params": list(poses.parameters()), "lr": pose_lr})
         optimizer = torch.optim.Adam(groups, lr=lr, betas=(0.9, 0.99), eps=1e-15, fused=True)
-        for g in optimizer.param_groups:
-            g["base_lr"] = g["lr"]
     if not 0.0 < lr_final_fraction <= 1.0:
         raise ValueError(f"lr_final_fraction must be in (0, 1], got {lr_final_fraction}")
-    bases = [g.setdefault("base_lr", g["lr"]) for g in optimizer.param_groups]
+    bases = [g.setdefault("base_lr", g["lr"]) for g in optimizer.param_groups]  # kept across rounds
     n_rays = rays.origins.shape[0]
     has_depth = rays.depth is not None and lambda_d > 0
     has_sparse = rays.sparse_depth is not None and lambda_sparse > 0
