@@ -104,16 +104,15 @@ place_landmarks:
 register:
   # similarity (COLMAP has no scale) or rigid (metric reconstructions).
   mode: similarity
-  # Refinement after the landmarks, against the pCT's air/tissue surface: none; robust (anchored by the
-  # landmarks, which keep half the weight; Cauchy kernel, pairs over 3 mm dropped; refused when it moves a
-  # clicked landmark over 2 mm); or icp (similarity ICP at each icp_max_distance_mm in turn, then
-  # point-to-plane). icp_near_factor: only the mesh vertices within this factor x the median
-  # vertex-to-camera distance take part (null: all). Off by default: on the default study's 18 realistic
-  # reconstructions the true TRE was 5.06 mm with the landmarks, 5.00 robust (better in 6 of 18 cases)
-  # and 8.13 with icp, which drifts (`python bench/bench_registration.py`); on a held-out surface with
-  # unbiased depth robust lowered it 0.54 -> 0.36 mm, but a depth bias toward the camera (as the NeRF's on
-  # realistic video) turns both into a loss: the reconstruction, not the fit, limits the registration now.
-  refine: none
+  # Refinement after the landmarks, against the pCT's air/tissue surface: robust (the default; anchored by
+  # the landmarks, which keep half the weight; Cauchy kernel, pairs over 3 mm dropped; refused when it moves
+  # a clicked landmark over 2 mm); icp (similarity ICP at each icp_max_distance_mm in turn, then
+  # point-to-plane); or none. icp_near_factor: only the mesh vertices within this factor x the median
+  # vertex-to-camera distance take part (null: all). On the 2026-12-19 study's reconstructions the true TRE
+  # was 1.59 mm with the landmarks alone, 1.46 robust (better in 7 of 9 cases) and 2.13 with icp, which
+  # drifts (`python bench/bench_registration.py`). `vict register` does the same (its --refine auto: robust
+  # when given --pct).
+  refine: robust
   icp_max_distance_mm: [2.0, 1.0]
   icp_near_factor: 1.5
   # A data specimen's case without landmarks_rec_<interval>_<side>.fcsv (or .mrk.json): false stops that case

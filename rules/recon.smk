@@ -10,6 +10,7 @@ rule frames:
         f"{RESULTS}/logs/frames/{{specimen}}_{{interval}}_{{side}}.log",
     benchmark:
         f"{RESULTS}/benchmarks/frames/{{specimen}}_{{interval}}_{{side}}.tsv"
+    priority: 20
     conda:
         "../envs/vict.yaml"
     threads: 1
@@ -32,6 +33,7 @@ rule sfm:
         f"{RESULTS}/logs/sfm/{{specimen}}_{{interval}}_{{side}}.log",
     benchmark:
         f"{RESULTS}/benchmarks/sfm/{{specimen}}_{{interval}}_{{side}}.tsv"
+    priority: 20
     conda:
         "../envs/vict.yaml"
     # COLMAP runs on one thread: on two its model differed from run to run (vict.recon.sfm). With more
@@ -56,6 +58,7 @@ rule nerf:
         f"{RESULTS}/logs/nerf/{{specimen}}_{{interval}}_{{side}}.log",
     benchmark:
         f"{RESULTS}/benchmarks/nerf/{{specimen}}_{{interval}}_{{side}}.tsv"
+    priority: 10
     conda:
         "../envs/vict.yaml"
     # One torch thread: two ran 3-6x slower than one when another job shared the cores, so two NeRF

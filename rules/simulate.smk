@@ -18,6 +18,9 @@ rule simulate:
         f"{RESULTS}/logs/simulate/{{synthetic}}.log",
     benchmark:
         f"{RESULTS}/benchmarks/simulate/{{synthetic}}.tsv"
+    # Priorities (simulate > frames, sfm > nerf > the rest) start every specimen's long chain early: without
+    # them Snakemake ran one specimen's simulation last, and its videos' NeRFs made the study's tail.
+    priority: 30
     conda:
         "../envs/vict.yaml"
     threads: 2

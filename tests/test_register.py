@@ -404,8 +404,9 @@ def test_cameras_registered_into_tissue_are_refused(tmp_path):
     ct, _ = _ball_case(tmp_path)
     write_fcsv(Markups(["frame_0001", "frame_0002", "origin"], [[0, 0, -0.2], [0.1, 0, -0.2], [0, 0, -0.1]]),
                tmp_path / "inside.fcsv")  # 2.4 mm from the centre, 9 mm inside the tissue (8.5 to voxel centres)
-    with pytest.raises(VictError, match=r"registration refused \(landmarks\): the registered cameras lie inside "
-                                        r"tissue \(median [89]\.\d mm from the pCT's air"):
+    # Given the pCT, the default refines robustly after the landmarks (register_files' refine="auto").
+    with pytest.raises(VictError, match=r"registration refused \(landmarks\+robust\): the registered cameras lie "
+                                        r"inside tissue \(median [89]\.\d mm from the pCT's air"):
         _register(tmp_path, ct, cameras="inside.fcsv")
 
 

@@ -297,10 +297,10 @@ def _parser_register(sub) -> None:
     p.add_argument("out", metavar="OUT")
     p.add_argument("--mode", choices=["similarity", "rigid"], default="similarity",
                    help="similarity (COLMAP has no scale) or rigid for metric reconstructions")
-    p.add_argument("--refine", choices=["none", "robust", "icp"], default="none",
+    p.add_argument("--refine", choices=["auto", "none", "robust", "icp"], default="auto",
                    help="after the landmarks, refine on the pCT's surface (needs --pct): robust (anchored by the "
                         "landmarks, guarded) or icp (plain; drifts on changed or distorted surfaces); default "
-                        "none, as the study")
+                        "auto, as the study: robust with --pct, none without")
     p.add_argument("--icp", action="store_true", help="same as --refine icp")
     p.add_argument("--automatic", action="store_true", help="landmark-free: global features then ICP (needs --pct)")
     p.add_argument("--pct", metavar="PCT",

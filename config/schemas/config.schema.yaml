@@ -95,7 +95,7 @@ properties:
     default: {}
     properties:
       mode: {type: string, enum: [similarity, rigid], default: similarity}
-      refine: {type: string, enum: [none, robust, icp], default: none}
+      refine: {type: string, enum: [auto, none, robust, icp], default: robust}
       icp_max_distance_mm:
         type: array
         items: {type: number, exclusiveMinimum: 0}

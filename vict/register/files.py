@@ -189,7 +189,7 @@ def _check_against_pct(ct, registered_vertices: np.ndarray, camera_centres: np.n
 def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.PathLike | None,
                    mesh_stl: str | os.PathLike, cameras_fcsv: str | os.PathLike, out_dir: str | os.PathLike, *,
                    mode: Mode = "similarity", icp: bool = False, pct: Any = None, automatic: bool = False,
-                   refine: Literal["none", "robust", "icp"] = "none",
+                   refine: Literal["auto", "none", "robust", "icp"] = "auto",
                    icp_max_distance_mm: float | Sequence[float] = (2.0, 1.0), voxel_mm: float = 2.0,
                    margin_mm: float = 20.0, cameras_json: str | os.PathLike | None = None,
                    icp_near_factor: float | None = 1.5, pct_series_uid: str | None = None,
@@ -221,9 +221,11 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
     refine
         After the landmarks: ``"robust"`` (:func:`refine_anchored`: anchored by the landmarks, robust
         kernel, a guard on the landmarks' movement), ``"icp"`` (:func:`refine_icp`, plain coarse-to-fine
-        ICP; it drifted on the default study's maxillary cases) or ``"none"`` (the default: neither
-        refinement lowered the true TRE on the default study's realistic reconstructions, whose depth
-        is biased; ``python bench/bench_registration.py``). Both refinements need ``pct``.
+        ICP; it drifted on the default study's maxillary cases), ``"none"``, or ``"auto"`` (the default,
+        as the study's ``register: refine``): robust when ``pct`` is given, else none. On the default
+        study's reconstructions the robust refinement lowered the true TRE from 1.59 to 1.46 mm (better
+        in 7 of 9 cases) where ICP raised it to 2.13 mm (``python bench/bench_registration.py``). Both
+        refinements need ``pct``.
     pct
         The pCT (a path for :func:`vict.io.read_ct`, or a ``CT``); needed for ``icp`` and ``automatic``,
         and for the checks.
@@ -255,8 +257,10 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
 
     if icp:
         refine = "icp"
+    if refine == "auto":
+        refine = "robust" if pct is not None else "none"
     if refine not in ("none", "robust", "icp"):
-        raise ValueError(f"refine must be none, robust or icp, not {refine!r}")
+        raise ValueError(f"refine must be auto, none, robust or icp, not {refine!r}")
     if automatic:
         refine = "none"  # automatic mode ends in its own ICP
     if (refine != "none" or automatic) and pct is None:
