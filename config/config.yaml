@@ -57,6 +57,11 @@ sfm:
   # SfmConfig's value (3 seeds, global off).
   mapper_seeds: null
   global_mapper: null
+  # flow only: each frame divided by its local mean (Gaussian sigma in pixels of the frames) before
+  # tracking, so that the tip light's shading, which moves with the scope, does not drag the flow; 0 =
+  # off. null: SfmConfig's value (15). Off, the drag bent 8 of the 24 realistic videos' trajectories by
+  # 9-34 degrees (2026-12-20 run).
+  flatten_sigma_px: null
 
 # NeRF stage: hash-grid NeRF with virtual-stereo depth supervision (vict.recon.nerf_stage.NerfConfig).
 # Keys left null take the preset's value.

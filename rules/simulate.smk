@@ -18,12 +18,14 @@ rule simulate:
         f"{RESULTS}/logs/simulate/{{synthetic}}.log",
     benchmark:
         f"{RESULTS}/benchmarks/simulate/{{synthetic}}.tsv"
-    # Priorities (simulate > frames, sfm > nerf > the rest) start every specimen's long chain early: without
-    # them Snakemake ran one specimen's simulation last, and its videos' NeRFs made the study's tail.
+    # Priorities (simulate > frames, sfm > nerf > the rest) start every specimen's chain early. They need
+    # simulate on one thread: a two-thread job waits until both cores are free at once, and one-thread jobs
+    # kept taking the core that freed first (2026-12-20: synth02's simulation waited behind synth01's NeRFs).
+    # The videos do not depend on the thread count; --set-threads simulate=2 renders two at a time.
     priority: 30
     conda:
         "../envs/vict.yaml"
-    threads: 2
+    threads: 1
     resources:
         mem_mb=4000,
         runtime=10,

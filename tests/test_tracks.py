@@ -87,3 +87,30 @@ def test_bad_input():
         track_features([np.zeros((20, 20), np.uint8), np.zeros((20, 30), np.uint8)])
     with pytest.raises(ValueError, match="masks for"):
         track_features([np.zeros((20, 20), np.uint8)], [])
+
+
+def test_flatten_removes_a_smooth_shading_and_keeps_the_texture():
+    """A texture under a smooth light falloff, flattened, is the texture alone (up to the blur's reach), so the
+    flow no longer sees a shading that moves with the camera; outside the mask it is black."""
+    import cv2
+
+    from vict.recon.tracks import flatten
+
+    rng = np.random.default_rng(0)
+    h, w = 120, 160
+    texture = 0.8 + 0.4 * cv2.GaussianBlur(rng.random((h, w)).astype(np.float32), (0, 0), 1.5)
+    yy, xx = np.mgrid[0:h, 0:w]
+    shading = 1.0 / (1.0 + ((xx - 30) ** 2 + (yy - 40) ** 2) / 60.0 ** 2)  # brightest near one corner
+    valid = np.ones((h, w), bool)
+    valid[:, :10] = False
+    lit = np.clip(150 * texture * shading, 0, 255).astype(np.uint8)
+    flat_lit = flatten(lit, valid, 8.0).astype(float)
+    flat_unlit = flatten(np.clip(150 * texture, 0, 255).astype(np.uint8), valid, 8.0).astype(float)
+    inner = (slice(20, -20), slice(30, -20))
+    raw_ratio = (shading[inner].max() / shading[inner].min())
+    assert raw_ratio > 3  # the shading varies a lot over the image
+    assert np.median(np.abs(flat_lit[inner] - flat_unlit[inner])) < 4  # of about 128: the shading is gone
+    corr_flat = np.corrcoef(flat_lit[inner].ravel(), texture[inner].ravel())[0, 1]
+    corr_raw = np.corrcoef(lit[inner].astype(float).ravel(), texture[inner].ravel())[0, 1]
+    assert corr_flat > 0.8 and corr_raw < 0.5, (corr_flat, corr_raw)
+    assert (flatten(np.full((h, w), 200, np.uint8), valid, 8.0)[:, :10] == 0).all()

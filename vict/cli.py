@@ -57,7 +57,7 @@ def _cmd_sfm(args: argparse.Namespace) -> int:
                                   matching=args.matching, max_features=args.max_features,
                                   min_registered_fraction=args.min_registered_fraction,
                                   mapper_seeds=args.mapper_seeds, global_mapper=args.global_mapper,
-                                  workers=args.workers))
+                                  flatten_sigma_px=args.flatten_sigma_px, workers=args.workers))
     return 0
 
 
@@ -199,6 +199,9 @@ def _parser_sfm(sub) -> None:
                    help=f"flow: corners tracked a frame (default {sfm_defaults.max_features})")
     p.add_argument("--min-registered-fraction", type=float, default=sfm_defaults.min_registered_fraction,
                    help=f"fail below this fraction of registered frames (default {sfm_defaults.min_registered_fraction})")
+    p.add_argument("--flatten-sigma", dest="flatten_sigma_px", type=float, default=sfm_defaults.flatten_sigma_px,
+                   metavar="PX", help="flow only: divide each frame by its local mean (Gaussian of this sigma) before "
+                                      f"tracking, against the tip light's moving shading; 0 = off (default {sfm_defaults.flatten_sigma_px:g})")
     p.add_argument("--mapper-seeds", type=int, default=sfm_defaults.mapper_seeds,
                    help="incremental mapper runs; the model the verified pairs agree with best is kept "
                         f"(default {sfm_defaults.mapper_seeds}; 1 = COLMAP's plain pipeline)")

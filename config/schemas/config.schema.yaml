@@ -59,6 +59,7 @@ properties:
       pair_gaps: {type: [array, "null"], items: {type: integer, minimum: 1}, minItems: 1, default: null}
       mapper_seeds: {type: [integer, "null"], minimum: 1, default: null}
       global_mapper: {type: [boolean, "null"], default: null}
+      flatten_sigma_px: {type: [number, "null"], minimum: 0, default: null}
   nerf:
     type: object
     additionalProperties: false

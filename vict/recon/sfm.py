@@ -86,6 +86,13 @@ class SfmConfig:
     """Flow only: CLAHE clip limit before tracking (0 = off)."""
     fb_max_px: float = 0.7
     """Flow only: largest forward-backward round-trip error of a tracked point."""
+    flatten_sigma_px: float = 15.0
+    """Flow only: each frame is divided by its local mean (a Gaussian of this sigma, in pixels of the
+    frames) before tracking, so that the tip light's shading, which travels with the scope, does not drag
+    the flow (:func:`vict.recon.tracks.flatten`); 0 = off. On the 2026-12-20 study's videos, 8 of 24
+    trajectories were bent 9-34 degrees without it; with 15 px the camera rotation error fell from 23.5 to 4.8 degrees (synth03 maxillary L), 34.3 to 1.9
+    (synth01 ethmoid R), 16.5 to 2.2 and 14.7 to 1.7, and rose from 17.0 to 29.8 on synth02 maxillary R; on
+    the real sequence 381 of 381 frames, centres 0.71% of the path off the published ones (0.56% without)."""
     min_registered_fraction: float = 0.5
     """Fail unless at least this fraction of the frames is registered."""
     max_image_size: int | None = None
@@ -256,7 +263,8 @@ def _flow_database(pycolmap, database: Path, image_dir: Path, names: list[str], 
             mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
         masks.append(np.ones(img.shape, bool) if mask is None else mask > 127)
     tracks = track_features(images, masks, config=TrackerConfig(max_features=cfg.max_features,
-                                                                clahe_clip=cfg.clahe_clip, fb_max_px=cfg.fb_max_px))
+                                                                clahe_clip=cfg.clahe_clip, fb_max_px=cfg.fb_max_px,
+                                                                flatten_sigma_px=cfg.flatten_sigma_px))
     pycolmap.Database.open(database).close()  # import_images wants the file to exist
     pycolmap.import_images(database, image_dir, camera_mode=pycolmap.CameraMode.SINGLE, image_names=names,
                            options=_reader_options(pycolmap, camera_model, camera_params))

@@ -11,8 +11,14 @@ with new corners wherever the tracks have thinned out. The result is what COLMAP
 have produced: keypoints per frame and, for every pair of frames, the keypoints that belong to
 one track (:func:`pair_matches`), which :mod:`vict.recon.sfm` imports as matches.
 
-Both images are contrast-limited histogram equalised (CLAHE; Zuiderveld, Graphics Gems IV, 1994)
-first, which lifts the faint vessels and folds of dim mucosa out of the noise. Everything runs on
+Each frame is first divided by its own local mean (``flatten_sigma_px``): the scope's tip light
+shades the mucosa by distance and angle, and that shading moves with the camera, not with the tissue;
+Lucas-Kanade flow assumes that brightness moves with the tissue, so a shading gradient drags every
+track the same way frame after frame. On the study's realistic videos that drag bent COLMAP's
+trajectory (camera rotation 23.5 degrees off the truth on synth03 maxillary L, 34.3 on synth01 ethmoid R;
+with the camera self-calibrated instead, COLMAP fitted a barrel distortion of k = -0.056 to it).
+Then both images are contrast-limited histogram equalised (CLAHE; Zuiderveld, Graphics Gems IV, 1994),
+which lifts the faint vessels and folds of dim mucosa out of the noise. Everything runs on
 one thread with fixed parameters, so the same frames give the same tracks.
 
 Coordinates: keypoints are returned in COLMAP's convention (the image's top-left corner is (0, 0),
@@ -28,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Tracks", "TrackerConfig", "track_features", "pair_matches", "equalize"]
+__all__ = ["Tracks", "TrackerConfig", "track_features", "pair_matches", "equalize", "flatten"]
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +59,9 @@ class TrackerConfig:
     """CLAHE clip limit (OpenCV's, per 8x8 tile grid)."""
     border_px: int = 4
     """Corners and tracks within this distance of the mask's edge are dropped (the stop's rim)."""
+    flatten_sigma_px: float = 0.0
+    """Divide each frame by its own Gaussian blur of this sigma (over the mask) before CLAHE, so that the tip
+    light's shading, which moves with the camera, does not move the flow; 0 = off."""
 
 
 @dataclass
@@ -84,6 +93,19 @@ def equalize(gray: np.ndarray, clip: float) -> np.ndarray:
     if clip <= 0:
         return gray
     return cv2.createCLAHE(clipLimit=float(clip), tileGridSize=(8, 8)).apply(gray)
+
+
+def flatten(gray: np.ndarray, valid: np.ndarray, sigma: float) -> np.ndarray:
+    """``gray`` over its local mean (a Gaussian of ``sigma`` px, normalised over ``valid``), as uint8 with 1 -> 128."""
+    import cv2
+
+    g = gray.astype(np.float32)
+    m = valid.astype(np.float32)
+    num = cv2.GaussianBlur(g * m, (0, 0), sigma)
+    den = cv2.GaussianBlur(m, (0, 0), sigma)
+    local = num / np.maximum(den, 1e-3)
+    ratio = g / np.maximum(local, 1.0)
+    return np.clip(128.0 * ratio, 0, 255).astype(np.uint8) * (m > 0)
 
 
 def _inside(pts: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -136,8 +158,10 @@ def track_features(images: Sequence[np.ndarray], masks: Sequence[np.ndarray] | N
         gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
         if prev is not None and gray.shape != prev.shape:
             raise ValueError(f"frame {k} is {gray.shape[::-1]}, frame 0 {prev.shape[::-1]}: one size for all")
-        eq = equalize(gray, config.clahe_clip)
         valid = np.ones(gray.shape, np.uint8) if masks is None else np.asarray(masks[k], np.uint8)
+        if config.flatten_sigma_px > 0:
+            gray = flatten(gray, valid > 0, config.flatten_sigma_px)
+        eq = equalize(gray, config.clahe_clip)
         valid = cv2.erode(valid, kernel) > 0
         if prev is not None and len(pts):
             fwd, st1, _ = cv2.calcOpticalFlowPyrLK(prev, eq, pts.reshape(-1, 1, 2), None, **lk)
