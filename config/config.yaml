@@ -115,7 +115,7 @@ register:
   # point-to-plane); or none. icp_near_factor: only the mesh vertices within this factor x the median
   # vertex-to-camera distance take part (null: all). On the 2026-12-19 study's reconstructions the true TRE
   # was 1.59 mm with the landmarks alone, 1.46 robust (better in 7 of 9 cases) and 2.13 with icp, which
-  # drifts (`python bench/bench_registration.py`). `vict register` does the same (its --refine auto: robust
+  # drifts; on 2026-12-20's run 2, 4.61 / 4.38 (12 of 17) / 4.66 (`python bench/bench_registration.py`). `vict register` does the same (its --refine auto: robust
   # when given --pct).
   refine: robust
   icp_max_distance_mm: [2.0, 1.0]

@@ -89,10 +89,10 @@ class SfmConfig:
     flatten_sigma_px: float = 15.0
     """Flow only: each frame is divided by its local mean (a Gaussian of this sigma, in pixels of the
     frames) before tracking, so that the tip light's shading, which travels with the scope, does not drag
-    the flow (:func:`vict.recon.tracks.flatten`); 0 = off. On the 2026-12-20 study's videos, 8 of 24
-    trajectories were bent 9-34 degrees without it; with 15 px the camera rotation error fell from 23.5 to 4.8 degrees (synth03 maxillary L), 34.3 to 1.9
-    (synth01 ethmoid R), 16.5 to 2.2 and 14.7 to 1.7, and rose from 17.0 to 29.8 on synth02 maxillary R; on
-    the real sequence 381 of 381 frames, centres 0.71% of the path off the published ones (0.56% without)."""
+    the flow (:func:`vict.recon.tracks.flatten`); 0 = off. Without it 8 of the 24 study videos' trajectories
+    were bent 9-34 degrees (2026-12-20, run 2), with it 5 (run 3): e.g. 34.3 -> 1.9 degrees on synth01
+    ethmoid R and 23.5 -> 4.8 on synth03 maxillary L, but 1.55 -> 30.5 on synth02 maxillary L. Real
+    sequence: 381 of 381 frames, centres 0.71% of the path off the published ones (0.56% without)."""
     min_registered_fraction: float = 0.5
     """Fail unless at least this fraction of the frames is registered."""
     max_image_size: int | None = None

@@ -59,9 +59,10 @@ class TrackerConfig:
     """CLAHE clip limit (OpenCV's, per 8x8 tile grid)."""
     border_px: int = 4
     """Corners and tracks within this distance of the mask's edge are dropped (the stop's rim)."""
-    flatten_sigma_px: float = 0.0
+    flatten_sigma_px: float = 15.0
     """Divide each frame by its own Gaussian blur of this sigma (over the mask) before CLAHE, so that the tip
-    light's shading, which moves with the camera, does not move the flow; 0 = off."""
+    light's shading, which moves with the camera, does not move the flow; 0 = off. The same default as
+    :class:`vict.recon.sfm.SfmConfig`'s, which passes its own value."""
 
 
 @dataclass
