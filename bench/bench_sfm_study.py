@@ -2,14 +2,14 @@
 
 Reruns the sfm stage (:func:`vict.recon.sfm.run_sfm_on_frames`) on each case's frames as the study
 wrote them (``results/recon/<specimen>/<interval>_<side>/frames``, the specimen's intrinsics.json)
-with the checkout's defaults and with one incremental mapper seed only (COLMAP's plain pipeline),
-and scores both against ``results/specimens/<specimen>/truth/cameras_<interval>_<side>.json``
+with the checkout's defaults, without the global mapper (``no_global``: the incremental seeds alone)
+and with one incremental mapper seed only (COLMAP's plain pipeline), and scores each against ``results/specimens/<specimen>/truth/cameras_<interval>_<side>.json``
 after the similarity that best ties centres and orientations (:func:`vict.qc.align_to_truth`):
 mean rotation error, centre RMS error as % of the path, frames registered, wall time. A case
 counts as broken when its mean rotation error exceeds 5 degrees.
 
 Usage: ``python bench/bench_sfm_study.py --results /path/to/study/results [--cases synth01/complete_R,...]
-[--variants default,one_seed] [--name sfm_study]``. Per-case rows go to bench/results/<name>.md.
+[--variants default,no_global,one_seed] [--name sfm_study]``. Per-case rows go to bench/results/<name>.md.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from common import RESULTS, row, write  # noqa: E402
 
-VARIANTS = {"default": {}, "one_seed": {"mapper_seeds": 1, "global_mapper": False}}
+VARIANTS = {"default": {}, "no_global": {"global_mapper": False}, "one_seed": {"mapper_seeds": 1, "global_mapper": False}}
 BROKEN_DEG = 5.0
 
 

@@ -50,11 +50,13 @@ sfm:
   # flow only: corners tracked a frame, and the frame gaps matched through shared tracks.
   max_features: null
   pair_gaps: null
-  # Incremental mapper runs (seeds 0, 1, ...) and whether COLMAP's global mapper runs too; the model
-  # whose relative rotations agree best with the verified frame pairs is kept. With one seed (COLMAP's
-  # plain pipeline) 12 of the 24 realistic videos gave models over 5 degrees off (`python
-  # bench/bench_sfm_study.py`). The global mapper won that choice where its positions were wrong. null:
-  # SfmConfig's value (3 seeds, global off).
+  # Incremental mapper runs (seeds 0, 1, ...) and whether COLMAP's global mapper runs too; the
+  # incremental model whose relative rotations agree best with the verified frame pairs is kept, unless
+  # the global model (restricted to frames an incremental run registered) agrees better by over 0.2
+  # degrees. With one seed (COLMAP's plain pipeline) 12 of the 24 realistic videos gave models over 5
+  # degrees off (`python bench/bench_sfm_study.py`); with the global mapper beside the three seeds the
+  # mean rotation error of the 24 fell from 5.44 to 2.16 degrees (2026-12-21). null: SfmConfig's value
+  # (3 seeds, global on).
   mapper_seeds: null
   global_mapper: null
   # flow only: each frame divided by its local mean (Gaussian sigma in pixels of the frames) before

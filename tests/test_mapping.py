@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from vict.recon.mapping import Candidate, select_model, two_view_rotation_residual
+from vict.recon.mapping import Candidate, drop_unconfirmed_frames, select_model, two_view_rotation_residual
 
 
 class _Pose:
@@ -76,6 +76,27 @@ def test_the_model_the_pairs_agree_with_is_kept_whatever_its_place():
     assert [c.registered for c in candidates] == [10, 10, 10] and candidates[0].residual_deg > 1
 
 
+def test_a_global_model_replaces_the_incremental_ones_only_when_clearly_closer_to_the_pairs():
+    from vict.recon.mapping import GLOBAL_MARGIN_DEG
+
+    def turning(deg_per_frame):
+        return _Model({n: _about_y(deg_per_frame * i) for i, n in enumerate(NAMES)})
+
+    mean_gap = np.mean([int(b[6:9]) - int(a[6:9]) for a, b in PAIRS])  # 1.92 frames
+    # the incremental seed turns 1.2 degrees a frame: 0.38 degrees off the pairs on average
+    candidates = [Candidate("incremental", 0, {0: turning(1.2)}), Candidate("global", 0, {0: turning(1.0)})]
+    assert select_model(candidates, PAIRS) is candidates[1]
+    assert abs(candidates[1].gain_deg - 0.2 * mean_gap) < 1e-5
+    assert candidates[1].summary()["gain_deg"] == round(candidates[1].gain_deg, 4)
+    # 1.05 degrees a frame: the global model is closer, by 0.1 degrees, within the margin
+    assert 0.05 * mean_gap < GLOBAL_MARGIN_DEG < 0.2 * mean_gap
+    candidates = [Candidate("incremental", 0, {0: turning(1.05)}), Candidate("global", 0, {0: turning(1.0)})]
+    assert select_model(candidates, PAIRS) is candidates[0] and abs(candidates[1].gain_deg - 0.05 * mean_gap) < 1e-5
+    # without an incremental model the global one is kept
+    candidates = [Candidate("incremental", 0, {}), Candidate("global", 0, {0: turning(1.05)})]
+    assert select_model(candidates, PAIRS) is candidates[1] and candidates[1].gain_deg is None
+
+
 def test_a_model_that_drops_most_frames_is_not_chosen_for_agreeing():
     few = {n: TRUE[n] for n in NAMES[:7]}  # 7 of the best's 10 frames: under 80%
     bent = {n: _about_y(1.2 * i) for i, n in enumerate(NAMES)}
@@ -95,6 +116,48 @@ def test_a_model_with_too_little_support_is_no_model():
     sparse.compute_num_observations = lambda: 2 * len(NAMES)  # 2 points a frame: what noise images gave
     chosen = select_model([Candidate("global", 0, {0: sparse})], PAIRS)
     assert chosen is None
+
+
+def _synthetic_model(frames=12):
+    import pycolmap
+
+    options = pycolmap.SyntheticDatasetOptions()
+    options.num_rigs, options.num_frames_per_rig, options.num_points3D = 1, frames, 200
+    return pycolmap.synthesize_dataset(options)
+
+
+def _names(rec):
+    return sorted(rec.image(i).name for i in rec.reg_image_ids())
+
+
+def test_the_global_model_keeps_only_frames_an_incremental_mapper_registered():
+    import pycolmap
+
+    full = _synthetic_model()
+    names = _names(full)
+    seed0, seed1 = pycolmap.Reconstruction(full), pycolmap.Reconstruction(full)
+    for rec, gone in ((seed0, names[-4:]), (seed1, names[-3:])):  # seed 1 registered one frame more
+        for i in list(rec.reg_image_ids()):
+            if rec.image(i).name in gone:
+                rec.deregister_frame(rec.image(i).frame_id)
+    candidates = [Candidate("incremental", 0, {0: seed0}), Candidate("incremental", 1, {0: seed1}),
+                  Candidate("global", 0, {0: pycolmap.Reconstruction(full)})]
+    drop_unconfirmed_frames(candidates)
+    glob = candidates[2]
+    assert glob.dropped == names[-3:] and _names(glob.largest) == names[:-3]
+    assert glob.summary()["dropped"] == names[-3:]
+    assert candidates[0].dropped == [] and _names(candidates[0].largest) == names[:-4]  # incremental ones untouched
+    # every point the model keeps is still seen twice or more; its 200 points lost only observations
+    assert min(p.track.length() for p in glob.largest.points3D.values()) >= 2
+
+
+def test_without_an_incremental_model_the_global_one_is_left_whole():
+    import pycolmap
+
+    full = _synthetic_model()
+    candidates = [Candidate("incremental", 0, {}), Candidate("global", 0, {0: pycolmap.Reconstruction(full)})]
+    drop_unconfirmed_frames(candidates)
+    assert candidates[1].dropped == [] and candidates[1].largest.num_reg_images() == 12
 
 
 def test_a_failed_mapper_worker_is_a_user_error_and_the_others_are_ended(tmp_path):

@@ -8,15 +8,20 @@ study's realistic videos the seed alone turned a model of 1.6 degrees mean rotat
 one of 23-29 degrees (centres 1% vs 18% of the path), and no single setting (seed, initial
 triangulation angle, bundle adjustment, frame gaps, corner count) was right on every video.
 
-So :func:`map_candidates` runs the incremental mapper with several seeds on the same database
-(and, optionally, COLMAP's global mapper, GLOMAP), and :func:`select_model` keeps the model whose
-relative rotations agree best with the pairwise geometries that verification estimated (each
-verified pair's relative pose from its essential matrix). That residual needs no truth. On the
-study's 24 realistic videos, three seeds and this choice left 2 models over 5 degrees off where the
-first seed alone left 12 (median rotation error 2.2 against 5.3 degrees), and were never worse than the
-first seed (``python bench/bench_sfm_study.py``; docs/design.md §6). The global mapper is off by default:
-rotation averaging minimises this very residual, so its model won the choice in cases where its
-positions were wrong (27.99% of the path against 0.76% for the incremental model).
+So :func:`map_candidates` runs the incremental mapper with several seeds on the same database and
+COLMAP's global mapper (GLOMAP), and :func:`select_model` keeps the model whose relative rotations agree
+best with the pairwise geometries that verification estimated (each verified pair's relative pose from its
+essential matrix). That residual needs no truth. Where a video's tracks are biased every incremental
+seed can bend the same way (after the SfM frames were flattened, 5 of the study's 24 videos had all
+three seeds 8.6-31 degrees off), while rotation averaging, which fits all the pairs at once, did not. The
+global mapper's weakness is the other way round: it also places the frames that the incremental runs
+refuse, featureless close-ups at the ends of the videos, and placed them 30-100 degrees off. So
+:func:`drop_unconfirmed_frames` takes out of its model every frame that no incremental run registered
+before the choice. On the 24 videos (2026-12-21, the candidates of every case scored against the true
+cameras; ``python bench/bench_sfm_study.py --variants default,no_global`` compares the two): mean rotation error
+2.16 degrees against 5.44 for the incremental seeds alone, 1 case over 9 degrees against 5, centres 1.29%
+of the path against 2.80%. Before the SfM frames were flattened the global mapper's model won the choice
+where its positions were wrong (27.99% of the path against 0.76%), and it was off by default.
 
 Every mapper runs on one thread with a fixed seed, so the choice is reproducible; the incremental runs
 can go to parallel processes (``workers``) without changing it.
@@ -26,7 +31,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +39,8 @@ import numpy as np
 from vict.errors import VictError
 from vict.geometry import rotation_angle_deg
 
-__all__ = ["Candidate", "map_candidates", "select_model", "two_view_rotation_residual"]
+__all__ = ["Candidate", "map_candidates", "select_model", "two_view_rotation_residual", "pair_residuals",
+           "drop_unconfirmed_frames"]
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +53,13 @@ MIN_OBSERVATIONS_PER_FRAME = 30
 #: registers: a model that drops the hard frames would otherwise win on agreement alone (a
 #: correct model dropped 6 of 80 frames where the broken ones kept all 80).
 MIN_REGISTERED_OF_BEST = 0.8
+
+#: A global model replaces the best incremental one only when its relative rotations are this much closer to
+#: the verified pairs' (mean over the pairs both register, degrees). Where every incremental seed had bent
+#: (6 of the study's 24 videos, 4.5-30.5 degrees off) the global model was 0.25-1.6 degrees closer; on the
+#: real sequence, where all four models were within 0.1 degrees of one another, it was 0.045 closer but its
+#: centres were 1.13% of the path off the published ones against 0.71% (2026-12-21).
+GLOBAL_MARGIN_DEG = 0.2
 
 
 @dataclass
@@ -64,6 +77,11 @@ class Candidate:
     pairs: int = 0
     """Verified pairs with both frames registered, over which the residual is taken."""
     observations_per_frame: float = 0.0
+    gain_deg: float | None = None
+    """Global models: how much less their relative rotations differ from the verified pairs' than the best
+    incremental model's do, over the pairs both register (degrees; :func:`select_model`)."""
+    dropped: list[str] = field(default_factory=list)
+    """Frames taken out of the model by :func:`drop_unconfirmed_frames` (names)."""
 
     @property
     def supported(self) -> bool:
@@ -77,7 +95,8 @@ class Candidate:
     def summary(self) -> dict:
         return {"mapper": self.mapper, "seed": self.seed, "registered": self.registered,
                 "rotation_residual_deg": None if not np.isfinite(self.residual_deg) else round(self.residual_deg, 4),
-                "pairs": self.pairs, "observations_per_frame": round(self.observations_per_frame, 1)}
+                "pairs": self.pairs, "observations_per_frame": round(self.observations_per_frame, 1),
+                "gain_deg": None if self.gain_deg is None else round(self.gain_deg, 4), "dropped": list(self.dropped)}
 
 
 def two_view_rotation_residual(rec, pair_rotations: dict[tuple[str, str], np.ndarray]) -> tuple[float, int]:
@@ -86,13 +105,21 @@ def two_view_rotation_residual(rec, pair_rotations: dict[tuple[str, str], np.nda
     ``pair_rotations`` maps ``(name1, name2)`` to the rotation of camera 2 from camera 1 that two-view
     verification estimated. Pairs with a frame the model did not register are skipped; no pair gives inf.
     """
+    per_pair = pair_residuals(rec, pair_rotations)
+    if not per_pair:
+        return float("inf"), 0
+    return float(np.mean(list(per_pair.values()))), len(per_pair)
+
+
+def pair_residuals(rec, pair_rotations: dict[tuple[str, str], np.ndarray]) -> dict[tuple[str, str], float]:
+    """Angle (degrees) between ``rec``'s relative rotation and the verified one, for every pair it registered."""
     poses = {rec.image(i).name: rec.image(i).cam_from_world().matrix() for i in rec.reg_image_ids()}
     pairs = [(a, b, R_pair) for (a, b), R_pair in pair_rotations.items() if a in poses and b in poses]
     if not pairs:
-        return float("inf"), 0
+        return {}
     # R_model R_pair^T with R_model = R_b R_a^T, for every pair at once
     offsets = np.array([poses[b][:, :3] @ poses[a][:, :3].T @ R_pair.T for a, b, R_pair in pairs])
-    return float(rotation_angle_deg(offsets).mean()), len(pairs)
+    return {(a, b): float(e) for (a, b, _), e in zip(pairs, np.atleast_1d(rotation_angle_deg(offsets)))}
 
 
 def verified_pair_rotations(pycolmap, database: Path) -> dict[tuple[str, str], np.ndarray]:
@@ -155,8 +182,15 @@ def map_candidates(pycolmap, database: Path, image_dir: Path, work_dir: Path, *,
         seed = seeds[0] if seeds else 0
         out = work_dir / "global"
         out.mkdir(parents=True)
-        candidates.append(Candidate("global", seed, pycolmap.global_mapping(
-            database, image_dir, out, options=_global_options(pycolmap, seed, fixed_camera=fixed_camera))))
+        # its solver logs failed Levenberg-Marquardt steps, which it retries, as warnings; --debug keeps them
+        level = pycolmap.logging.minloglevel
+        pycolmap.logging.minloglevel = level if level == 0 else max(level, 2)
+        try:
+            models = pycolmap.global_mapping(database, image_dir, out,
+                                             options=_global_options(pycolmap, seed, fixed_camera=fixed_camera))
+        finally:
+            pycolmap.logging.minloglevel = level
+        candidates.append(Candidate("global", seed, models))
     return candidates
 
 
@@ -228,13 +262,45 @@ def _global_options(pycolmap, seed: int, *, fixed_camera: bool):
     return options
 
 
+def drop_unconfirmed_frames(candidates: list[Candidate]) -> None:
+    """Take out of the global mapper's model every frame that no incremental mapper registered.
+
+    The incremental mapper registers a frame only when RANSAC finds at least 30 of its points in the model
+    (COLMAP's ``abs_pose_min_num_inliers``); the global mapper places every frame the view graph reaches,
+    weak ones too. On the study's videos those were the last frames, featureless close-ups of a sinus wall
+    with a few wrong pair geometries: 30-100 degrees off while the rest of the model was right, which took
+    its mean rotation error from 1.6 to 9.6 degrees (synth01 complete R). The incremental runs thus confirm
+    frames, the global one gives them their poses. Nothing changes without both kinds of candidate.
+    """
+    confirmed = set()
+    for c in candidates:
+        if c.mapper == "incremental" and c.largest is not None:
+            confirmed.update(c.largest.image(i).name for i in c.largest.reg_image_ids())
+    if not confirmed:
+        return
+    for c in candidates:
+        rec = c.largest
+        if c.mapper != "global" or rec is None:
+            continue
+        drop = sorted((rec.image(i) for i in rec.reg_image_ids() if rec.image(i).name not in confirmed),
+                      key=lambda im: im.name)
+        for im in drop:
+            rec.deregister_frame(im.frame_id)
+        c.dropped = [im.name for im in drop]
+        if drop:
+            log.info("SfM: global mapper's model: %d frame(s) no incremental mapper registered taken out (%s)",
+                     len(drop), ", ".join(c.dropped[:10]) + (" ..." if len(drop) > 10 else ""))
+
+
 def select_model(candidates: list[Candidate], pair_rotations: dict) -> Candidate | None:
     """Score every candidate and return the one the verified pairs agree with best (None: no model).
 
     Candidates whose frames average fewer than :data:`MIN_OBSERVATIONS_PER_FRAME` observed points, or that
-    register fewer than :data:`MIN_REGISTERED_OF_BEST` of the best count, are not chosen; ties go to the
-    earlier candidate; with no pair rotations (nothing verified with a relative pose) the model
-    registering most frames is kept.
+    register fewer than :data:`MIN_REGISTERED_OF_BEST` of the best count, are not chosen. Among the rest the
+    incremental model with the least residual is kept (ties: the earlier seed), unless a global model agrees
+    better with the pairs both register by more than :data:`GLOBAL_MARGIN_DEG` (its ``gain_deg``); without an
+    eligible incremental model the global one with the least residual is. With no pair rotations (nothing
+    verified with a relative pose) the model registering most frames is kept.
     """
     for c in candidates:
         rec = c.largest
@@ -249,9 +315,22 @@ def select_model(candidates: list[Candidate], pair_rotations: dict) -> Candidate
         return None
     if not pair_rotations:
         return max(eligible, key=lambda c: c.registered)
-    chosen = min(eligible, key=lambda c: c.residual_deg)
+    incremental = [c for c in eligible if c.mapper != "global"]
+    chosen = min(incremental or eligible, key=lambda c: c.residual_deg)
+    if incremental:
+        base = pair_residuals(chosen.largest, pair_rotations)
+        for c in eligible:
+            if c.mapper != "global":
+                continue
+            own = pair_residuals(c.largest, pair_rotations)
+            common = [k for k in own if k in base]
+            c.gain_deg = float(np.mean([base[k] - own[k] for k in common])) if common else None
+            if c.gain_deg is not None and c.gain_deg > GLOBAL_MARGIN_DEG and (
+                    chosen.mapper != "global" or c.gain_deg > chosen.gain_deg):
+                chosen = c
     log.info("SfM models: %s; kept %s seed %d",
              "; ".join(f"{c.mapper} seed {c.seed}: {c.registered} frames, {c.residual_deg:.2f} deg off the pairs"
+                       + (f" ({c.gain_deg:+.2f} against the best incremental)" if c.gain_deg is not None else "")
                        for c in candidates), chosen.mapper, chosen.seed)
     return chosen
 

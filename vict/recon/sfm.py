@@ -13,9 +13,9 @@ Two front ends feed COLMAP's mappers:
   as COLMAP's own pipeline does; it needs textured tissue.
 
 The verified database goes to COLMAP's incremental mapper ``mapper_seeds`` times with different
-seeds (and optionally to its global mapper), and the model whose relative rotations agree best with
-the verified pairs' is kept (:mod:`vict.recon.mapping`): one seed alone broke 12 of the study's 24
-realistic videos (``python bench/bench_sfm_study.py``).
+seeds and to its global mapper (whose model keeps only the frames an incremental run registered), and
+the model whose relative rotations agree best with the verified pairs' is kept (:mod:`vict.recon.mapping`):
+one seed alone broke 12 of the study's 24 realistic videos (``python bench/bench_sfm_study.py``).
 
 With known intrinsics the camera is fixed (PINHOLE when there is no distortion, else OPENCV)
 and bundle adjustment does not refine it; without them one SIMPLE_RADIAL camera is shared by
@@ -107,10 +107,15 @@ class SfmConfig:
     """Incremental mapper runs (seeds seed, seed + 1, ...); the model the verified pairs agree with best
     is kept (:mod:`vict.recon.mapping`). One seed is COLMAP's plain pipeline: on the study's realistic
     videos a single seed left 12 of 24 models over 5 degrees off, three seeds 2 (bench/bench_sfm_study.py)."""
-    global_mapper: bool = False
-    """Also run COLMAP's global mapper (GLOMAP) as a candidate. Off: it minimises the very agreement the
-    choice scores, so it won where its positions were wrong (study bench: 4 of 24 models over 5 degrees
-    off with it, 2 without)."""
+    global_mapper: bool = True
+    """Also run COLMAP's global mapper (GLOMAP) as a candidate, restricted to the frames an incremental run
+    registered (:func:`vict.recon.mapping.drop_unconfirmed_frames`) and kept only when its rotations agree
+    with the verified pairs clearly better than the best incremental model's
+    (:data:`vict.recon.mapping.GLOBAL_MARGIN_DEG`). On the flattened frames of the 24 study videos
+    (2026-12-21) that took the mean rotation error from 5.44 to 2.16 degrees, the cases over 9 degrees from 5
+    to 1 and the centres from 2.80% to 1.30% of the path; the real sequence kept its incremental model
+    (0.71% of the path). Before the flattening (2026-12-19) its positions were wrong where it won, and it
+    was off."""
 
     def __post_init__(self) -> None:
         if self.features not in ("flow", "sift"):
@@ -342,12 +347,13 @@ def _map(pycolmap, database: Path, image_dir: Path, mapper_dir: Path, *, fixed_c
          cfg: SfmConfig, workers: int) -> tuple[dict, list[dict]]:
     """The candidate mappers (:mod:`vict.recon.mapping`) and the models of the one kept, with every
     candidate's summary for the report."""
-    from vict.recon.mapping import map_candidates, select_model, verified_pair_rotations
+    from vict.recon.mapping import drop_unconfirmed_frames, map_candidates, select_model, verified_pair_rotations
 
     candidates = map_candidates(pycolmap, database, image_dir, mapper_dir,
                                 incremental_options=partial(_incremental_options, fixed_camera=fixed_camera, cfg=cfg),
                                 seeds=[cfg.seed + k for k in range(cfg.mapper_seeds)], use_global=cfg.global_mapper,
                                 fixed_camera=fixed_camera, workers=workers)
+    drop_unconfirmed_frames(candidates)
     chosen = select_model(candidates, verified_pair_rotations(pycolmap, database))
     summaries = [dict(c.summary(), kept=c is chosen) for c in candidates]
     return ({} if chosen is None else chosen.reconstructions), summaries
