@@ -57,6 +57,13 @@ def study_config() -> dict:
     return yaml.safe_load((REPO / "config" / "config.yaml").read_text())
 
 
+def specimen_seed(spec: str, cfg: dict) -> int:
+    """The seed the study's place_landmarks rule gives ``spec``'s simulated clicks (config/specimens.tsv)."""
+    from vict.config import load_study
+
+    return load_study(cfg, REPO).specimens[spec].seed
+
+
 def _write_mesh(vertices: np.ndarray, faces: np.ndarray, path: Path) -> None:
     import trimesh
 
@@ -142,7 +149,8 @@ def register_study_recon(results: Path, spec: str, interval: str, side: str, rec
     place_landmarks(root / "landmarks_ct.fcsv", root / "truth" / "anatomy.json",
                     root / "truth" / f"cameras_{interval}_{side}.json", recon / "fuse" / "cameras.fcsv",
                     recon / "fuse" / "recon.stl", work / "landmarks_rec.fcsv", interval=interval, side=side,
-                    noise_mm=cfg["place_landmarks"]["noise_mm"], seed=0,
+                    noise_mm=cfg["place_landmarks"]["noise_mm"], max_snap_mm=cfg["place_landmarks"]["max_snap_mm"],
+                    seed=specimen_seed(spec, cfg),
                     truth_depth_npz=root / "truth" / f"depth_{interval}_{side}.npz",
                     rec_cameras_json=recon / "sfm" / "cameras.json")
     reg = cfg["register"]
