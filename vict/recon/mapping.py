@@ -302,13 +302,16 @@ def select_model(candidates: list[Candidate], pair_rotations: dict) -> Candidate
     eligible incremental model the global one with the least residual is. With no pair rotations (nothing
     verified with a relative pose) the model registering most frames is kept.
     """
+    per_pair = {}
     for c in candidates:
         rec = c.largest
         c.registered = rec.num_reg_images() if rec is not None else 0
         if c.registered:
             c.observations_per_frame = rec.compute_num_observations() / c.registered
         if c.supported and pair_rotations:
-            c.residual_deg, c.pairs = two_view_rotation_residual(rec, pair_rotations)
+            per_pair[id(c)] = pair_residuals(rec, pair_rotations)
+            if per_pair[id(c)]:
+                c.residual_deg, c.pairs = float(np.mean(list(per_pair[id(c)].values()))), len(per_pair[id(c)])
     best_count = max((c.registered for c in candidates if c.supported), default=0)
     eligible = [c for c in candidates if c.supported and c.registered >= MIN_REGISTERED_OF_BEST * best_count]
     if not eligible:
@@ -318,16 +321,16 @@ def select_model(candidates: list[Candidate], pair_rotations: dict) -> Candidate
     incremental = [c for c in eligible if c.mapper != "global"]
     chosen = min(incremental or eligible, key=lambda c: c.residual_deg)
     if incremental:
-        base = pair_residuals(chosen.largest, pair_rotations)
+        best, base = chosen, per_pair[id(chosen)]
         for c in eligible:
             if c.mapper != "global":
                 continue
-            own = pair_residuals(c.largest, pair_rotations)
+            own = per_pair[id(c)]
             common = [k for k in own if k in base]
             c.gain_deg = float(np.mean([base[k] - own[k] for k in common])) if common else None
-            if c.gain_deg is not None and c.gain_deg > GLOBAL_MARGIN_DEG and (
-                    chosen.mapper != "global" or c.gain_deg > chosen.gain_deg):
-                chosen = c
+            if c.gain_deg is not None and c.gain_deg > max(GLOBAL_MARGIN_DEG, best.gain_deg or GLOBAL_MARGIN_DEG):
+                best = c
+        chosen = best
     log.info("SfM models: %s; kept %s seed %d",
              "; ".join(f"{c.mapper} seed {c.seed}: {c.registered} frames, {c.residual_deg:.2f} deg off the pairs"
                        + (f" ({c.gain_deg:+.2f} against the best incremental)" if c.gain_deg is not None else "")
