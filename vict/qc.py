@@ -219,7 +219,7 @@ def recon_qc(sfm_dir: str | os.PathLike, nerf_dir: str | os.PathLike, fuse_dir: 
         K = np.asarray(true["K"], float)
         # The stride is in pixels of a 320-wide frame, so the truth sampled is the same at any video size.
         step = max(1, round(surface_step * td.shape[2] / 320))
-        pts = np.concatenate([backproject(truth_depth["depth_mm"][j], K, true_by[n], step=step)
+        pts = np.concatenate([backproject(td[j], K, true_by[n], step=step)
                               for n, j in tdepth.items() if n in true_by])
         d_acc, _ = cKDTree(pts).query(v)
         d_com, _ = cKDTree(v).query(pts)
