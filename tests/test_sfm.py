@@ -46,23 +46,22 @@ def test_sfm_recovers_the_rendered_camera_path(video, tmp_path, features):
     assert report["mean_reprojection_error_px"] < 1.0
     assert report["mean_keypoints_per_frame"] > 150
     assert report["camera_model"] == "PINHOLE"
-    # the candidate mappers (3 incremental seeds and the global mapper) and the one kept
+    # the candidate mappers (2 incremental seeds and the global mapper) and the one kept
     mappers = report["mappers"]
-    assert [(m["mapper"], m["seed"]) for m in mappers] == [("incremental", 0), ("incremental", 1), ("incremental", 2),
-                                                            ("global", 0)]
+    assert [(m["mapper"], m["seed"]) for m in mappers] == [("incremental", 0), ("incremental", 1), ("global", 0)]
     kept = [m for m in mappers if m["kept"]]
     assert len(kept) == 1 and kept[0]["registered"] == report["registered"]
     assert all(m["pairs"] > 20 and m["rotation_residual_deg"] < 5 for m in mappers if m["registered"])
     eligible = [m for m in mappers if m["registered"] >= 0.8 * max(n["registered"] for n in mappers)]
     best_incremental = min(m["rotation_residual_deg"] for m in eligible if m["mapper"] == "incremental")
-    glob = mappers[3]
+    glob = mappers[-1]
     if kept[0]["mapper"] == "global":
         assert glob["gain_deg"] > GLOBAL_MARGIN_DEG
     else:
         assert kept[0]["rotation_residual_deg"] == best_incremental
         assert glob["gain_deg"] is None or glob["gain_deg"] <= GLOBAL_MARGIN_DEG
     # the global model holds no frame that no incremental run registered
-    assert glob["registered"] <= max(m["registered"] for m in mappers[:3])
+    assert glob["registered"] <= max(m["registered"] for m in mappers[:-1])
     assert json.loads((out / "sfm_report.json").read_text())["registered"] == report["registered"]
     assert {p.name for p in (out / "sparse").iterdir()} >= {"cameras.bin", "images.bin", "points3D.bin"}
 

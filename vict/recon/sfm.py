@@ -103,10 +103,15 @@ class SfmConfig:
     """Iterations of each global bundle adjustment."""
     seed: int = 0
     """Seeds RANSAC and the mapper."""
-    mapper_seeds: int = 3
+    mapper_seeds: int = 2
     """Incremental mapper runs (seeds seed, seed + 1, ...); the model the verified pairs agree with best
     is kept (:mod:`vict.recon.mapping`). One seed is COLMAP's plain pipeline: on the study's realistic
-    videos a single seed left 12 of 24 models over 5 degrees off, three seeds 2 (bench/bench_sfm_study.py)."""
+    videos a single seed left 12 of 24 models over 5 degrees off, three seeds 2 (bench/bench_sfm_study.py,
+    without the global mapper). With the global mapper, two seeds chose models 2.19 degrees off on average
+    over run 4's 24 videos against three seeds' 2.16 (1 over 9 degrees either way; centres 1.35% against
+    1.30% of the path) and the same model of the real sequence, for one mapper run less: the two seeds run
+    side by side in the two worker processes. One seed with the global mapper was better on the study (1.72
+    degrees) but kept the real sequence's model whose centres are 1.06% of the path off (the target is 1%)."""
     global_mapper: bool = True
     """Also run COLMAP's global mapper (GLOMAP) as a candidate, restricted to the frames an incremental run
     registered (:func:`vict.recon.mapping.drop_unconfirmed_frames`) and kept only when its rotations agree
