@@ -198,3 +198,52 @@ def test_depth_against_points_at_a_given_scale_and_hidden_points():
     vis = visible_points(sphere, np.zeros(3))
     assert 0.3 < len(vis) / len(sphere) < 0.6
     assert np.all(sphere[vis, 2] < 10.2)  # the cap that faces the camera
+
+
+def _model_and_truth(tmp_path, *, truth_scale):
+    """A noise-free COLMAP model (pycolmap's synthetic dataset, one pinhole camera) written to SFM/sparse, and
+    its truth: the same scene ``truth_scale`` times larger, depth maps holding each observation's true z."""
+    import pycolmap
+
+    from vict.qc import sfm_points_qc
+
+    options = pycolmap.SyntheticDatasetOptions()
+    options.num_rigs, options.num_frames_per_rig, options.num_points3D = 1, 8, 300
+    options.camera_model_id = pycolmap.CameraModelId.PINHOLE
+    options.camera_params = [400.0, 400.0, 320.0, 240.0]
+    options.camera_width, options.camera_height = 640, 480
+    options.num_points2D_without_point3D = 0
+    rec = pycolmap.synthesize_dataset(options)
+    (tmp_path / "sparse").mkdir(parents=True)
+    rec.write(tmp_path / "sparse")
+    images = sorted((rec.image(i) for i in rec.reg_image_ids()), key=lambda im: im.name)
+    true_by, depth = {}, {}
+    for im in images:
+        stem = im.name.rsplit(".", 1)[0]
+        P = np.vstack([im.cam_from_world().matrix(), [0, 0, 0, 1]])
+        P[:3, 3] *= truth_scale
+        true_by[stem] = P
+        d = np.full((480, 640), np.nan, np.float32)
+        for p2 in im.points2D:
+            if p2.has_point3D():
+                X = rec.points3D[p2.point3D_id].xyz * truth_scale
+                d[int(p2.xy[1]), int(p2.xy[0])] = P[2, :3] @ X + P[2, 3]
+        depth[stem] = d
+    K = np.array([[400.0, 0, 320], [0, 400, 240], [0, 0, 1]])
+    return sfm_points_qc(tmp_path, depth, K, true_by, scale=5.0)
+
+
+def test_sfm_points_qc_measures_the_models_own_geometry(tmp_path):
+    """The SfM model against its truth: exact points and tracks give zero errors; a model whose scene is 10%
+    too small for the scale given (truth 5.5 mm a unit, scale 5) shows points 10% too near, every frame
+    alike, while its tracks, which do not depend on the scale, stay exact."""
+    exact = _model_and_truth(tmp_path / "a", truth_scale=5.0)
+    assert exact["observations"] > 500
+    assert exact["median_rel_depth_error"] < 1e-4
+    assert exact["frame_depth_ratio_p10"] == pytest.approx(1.0, abs=1e-4)
+    assert exact["track_px_median"] < 0.01 and set(exact["track_px_by_gap"]) >= {"1-1", "2-3", "4-7"}
+    small = _model_and_truth(tmp_path / "b", truth_scale=5.5)
+    assert small["median_rel_depth_error"] == pytest.approx(0.1, abs=1e-4)
+    assert small["frame_depth_ratio_p10"] == pytest.approx(1.1, abs=1e-4)
+    assert small["frame_depth_ratio_p90"] == pytest.approx(1.1, abs=1e-4)
+    assert small["track_px_median"] < 0.01

@@ -15,6 +15,9 @@ depth maps (NERF/cameras.json: the SfM's, or the NeRF's refined ones), as fusion
 - surface: the fused surface mapped into the pCT against the true visible surface (the points the
   true depth maps see): accuracy (reconstruction to truth) and completeness (truth to reconstruction),
   mean and 95th percentile, mm;
+- sfm_points: the SfM model's own geometry, which bounds the NeRF's depth (it trains on the model's cameras
+  and points): its tracks' pixel error against the truth by frame gap and its sparse points' relative depth
+  error (:func:`sfm_points_qc`);
 - the NeRF's held-out PSNR, rounds, whether they converged, and its time, from its qc.json;
 - registration (when the register folder is given): the registered transform against the true one
   (the same camera alignment): target registration error at every CT landmark of the side (placed
@@ -33,7 +36,8 @@ import numpy as np
 from vict.errors import VictError
 from vict.geometry import backproject, camera_centres, pose_similarity, rotation_angle_deg
 
-__all__ = ["recon_qc", "recon_qc_files", "align_to_truth", "rotation_errors_deg", "depth_against_points", "resample_depth", "visible_points"]
+__all__ = ["recon_qc", "recon_qc_files", "align_to_truth", "rotation_errors_deg", "depth_against_points", "resample_depth",
+           "visible_points", "sfm_points_qc"]
 
 # The definition of the depth measure against a reference's sparse points (:func:`depth_against_points`,
 # bench/bench_real_depth.py): fixed, so that its numbers compare from run to run.
@@ -211,6 +215,10 @@ def recon_qc(sfm_dir: str | os.PathLike, nerf_dir: str | os.PathLike, fuse_dir: 
                 "median_rel": float(np.median(np.abs(err) / truth[ok])) if err.size else None,
                 "pixels": int(ok.sum()), "pixel_fraction": float(ok.mean())}
     report["depth"] = depth_report
+    if (sfm_dir / "sparse").is_dir():
+        s_sfm = s if cams_dir == sfm_dir else align_to_truth(sfm_dir, truth_dir, interval, side)[3][0]
+        report["sfm_points"] = sfm_points_qc(sfm_dir, {n: td[j] for n, j in tdepth.items()}, np.asarray(true["K"], float),
+                                             true_by, s_sfm)
 
     stl = fuse_dir / "recon.stl"
     if stl.is_file():
@@ -230,6 +238,73 @@ def recon_qc(sfm_dir: str | os.PathLike, nerf_dir: str | os.PathLike, fuse_dir: 
         report["registration"] = _registration_qc(Path(register_dir), landmarks_ct, truth_dir, side, s, R, t,
                                                   mesh_vertices=np.asarray(mesh.vertices) if stl.is_file() else None)
     return report
+
+
+def sfm_points_qc(sfm_dir: str | os.PathLike, truth_depth: dict[str, np.ndarray], K_true: np.ndarray,
+                  true_by: dict[str, np.ndarray], scale: float) -> dict[str, Any]:
+    """The SfM model's own geometry against the truth, which bounds the NeRF's depth (trained on its cameras
+    and points): its tracks' pixel error and its sparse points' depth error.
+
+    - Tracks: each 3D point's first observation (video order) is lifted with the true depth and the true
+      camera and projected into the point's later frames; the distance to the observation there, in pixels
+      of the SfM's frames, median by gap (1, 2-3, 4-7, 8-15 frames).
+    - Points: each observation's z-depth in its frame (SfM units x ``scale``, the similarity of
+      :func:`align_to_truth`) against the true depth at its pixel: the median relative error, and the 10th and
+      90th percentile over frames of each frame's median ratio truth / SfM (a frame whose local geometry
+      is scaled wrong gives a ratio away from 1).
+
+    ``truth_depth``: true z-depth (mm) by frame stem; ``true_by``: true cam_from_world by stem (video order).
+    """
+    import pycolmap
+
+    rec = pycolmap.Reconstruction(str(Path(sfm_dir) / "sparse"))
+    cam = next(iter(rec.cameras.values()))
+    any_map = next(iter(truth_depth.values()))
+    f = any_map.shape[1] / cam.width  # truth pixels per SfM pixel
+    K_inv = np.linalg.inv(K_true)
+    images = {i: im for i, im in rec.images.items() if im.has_pose and _stem(im.name) in truth_depth}
+    stem = {i: _stem(im.name) for i, im in images.items()}
+    est = {stem[i]: im.cam_from_world().matrix() for i, im in images.items()}
+    order = {n: k for k, n in enumerate(true_by)}
+
+    def z_true(n: str, xy) -> float:
+        d = truth_depth[n]
+        u, v = int(xy[0] * f), int(xy[1] * f)
+        return float(d[v, u]) if 0 <= v < d.shape[0] and 0 <= u < d.shape[1] else float("nan")
+
+    px, gap, ratio, frame = [], [], [], []
+    for p in rec.points3D.values():
+        obs = sorted(((stem[e.image_id], np.asarray(images[e.image_id].points2D[e.point2D_idx].xy))
+                      for e in p.track.elements if e.image_id in images), key=lambda o: order.get(o[0], -1))
+        for n, xy in obs:
+            z, zt = (float(est[n][2, :3] @ p.xyz + est[n][2, 3]) * scale), z_true(n, xy)
+            if z > 0 and zt > 0:  # NaN compares False
+                ratio.append(zt / z)
+                frame.append(n)
+        if len(obs) < 2 or not z_true(obs[0][0], obs[0][1]) > 0:
+            continue
+        n0, xy0 = obs[0]
+        T0 = true_by[n0]
+        X = T0[:3, :3].T @ (K_inv @ np.array([xy0[0] * f, xy0[1] * f, 1.0]) * z_true(n0, xy0) - T0[:3, 3])
+        for n, xy in obs[1:]:
+            y = K_true @ (true_by[n][:3, :3] @ X + true_by[n][:3, 3])
+            px.append(float(np.hypot(y[0] / y[2] / f - xy[0], y[1] / y[2] / f - xy[1])))
+            gap.append(order[n] - order[n0])
+    if not ratio:
+        return {"observations": 0}
+    px, gap, ratio, frame = map(np.asarray, (px, gap, ratio, frame))
+    per_frame = [float(np.median(ratio[frame == n])) for n in np.unique(frame) if (frame == n).sum() >= 10]
+    out: dict[str, Any] = {
+        "observations": int(len(ratio)),
+        "median_rel_depth_error": float(np.median(np.abs(ratio - 1.0))),
+        "frame_depth_ratio_p10": float(np.percentile(per_frame, 10)) if per_frame else None,
+        "frame_depth_ratio_p90": float(np.percentile(per_frame, 90)) if per_frame else None,
+    }
+    if px.size:
+        out["track_px_median"] = float(np.median(px))
+        out["track_px_by_gap"] = {f"{g}-{2 * g - 1}": float(np.median(px[(gap >= g) & (gap < 2 * g)]))
+                                  for g in (1, 2, 4, 8) if ((gap >= g) & (gap < 2 * g)).any()}
+    return out
 
 
 def _registration_qc(register_dir: Path, landmarks_ct: str | os.PathLike | None, truth_dir: Path, side: str,
