@@ -153,3 +153,26 @@ def test_a_depth_map_without_valid_pixels_is_skipped(scene, tmp_path):
     np.savez(tmp_path / "depth.npz", names=np.array(scene["names"]), depth=depth)
     rep = fuse_depth(tmp_path / "depth.npz", scene["dir"] / "cameras.json", tmp_path / "out", voxel_size=0.4)
     assert rep["frames_fused"] == 18 and rep["faces"] > 1000
+
+
+def test_canonical_mesh_order_is_independent_of_the_order_it_was_listed_in():
+    """Open3D lists marching cubes' vertices in its hash map's order, which varies from run to run; the
+    canonical order makes the same mesh the same arrays (and recon.stl the same bytes), winding kept."""
+    from vict.recon.fuse import canonical_mesh_order
+
+    rng = np.random.default_rng(3)
+    vertices = rng.normal(size=(40, 3))
+    faces = np.array([rng.choice(40, 3, replace=False) for _ in range(60)])
+    normals = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    v_a, f_a = canonical_mesh_order(vertices, faces)
+    perm = rng.permutation(40)  # the same mesh, vertices listed in another order, faces rotated and shuffled
+    inv = np.argsort(perm)
+    other = np.roll(inv[faces], 1, axis=1)[rng.permutation(60)]
+    v_b, f_b = canonical_mesh_order(vertices[perm], other)
+    np.testing.assert_array_equal(v_a, v_b)
+    np.testing.assert_array_equal(f_a, f_b)
+    assert np.all(np.diff(v_a[:, 0]) >= 0) and np.all(f_a[:, 0] < f_a[:, 1:].min(axis=1))
+    # every face is still there, wound the same way
+    n_a = np.cross(v_a[f_a[:, 1]] - v_a[f_a[:, 0]], v_a[f_a[:, 2]] - v_a[f_a[:, 0]])
+    key = lambda v, n: {tuple(np.round(np.r_[v.mean(0), nn], 9)) for v, nn in zip(v, n)}  # noqa: E731
+    assert key(v_a[f_a], n_a) == key(vertices[faces], normals)

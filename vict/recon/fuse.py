@@ -46,7 +46,7 @@ from vict.fsutil import atomic_dir
 from vict.geometry import backproject, camera_centres
 from vict.settings import known_options
 
-__all__ = ["FuseConfig", "fuse_depth", "camera_origin"]
+__all__ = ["FuseConfig", "fuse_depth", "camera_origin", "canonical_mesh_order"]
 
 log = logging.getLogger(__name__)
 
@@ -368,11 +368,27 @@ def _extract_mesh(grid: Any, min_observations: int) -> tuple[np.ndarray | None, 
         # (strictly: at 1.0, voxels seen once vanish), hence the half.
         tmesh = grid.extract_triangle_mesh(weight_threshold=float(min_observations) - 0.5)
         if "positions" in tmesh.vertex and "indices" in tmesh.triangle:
-            vertices = tmesh.vertex.positions.cpu().numpy().astype(np.float64)
-            faces = tmesh.triangle.indices.cpu().numpy().astype(np.int64)
+            vertices, faces = canonical_mesh_order(tmesh.vertex.positions.cpu().numpy().astype(np.float64),
+                                                   tmesh.triangle.indices.cpu().numpy().astype(np.int64))
     except RuntimeError as exc:  # open3d 0.20 raises on zero triangles instead of returning an empty mesh
         log.debug("extract_triangle_mesh: %s", exc)
     return vertices, faces
+
+
+def canonical_mesh_order(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The same mesh with its vertices sorted by (x, y, z), each face rotated to start at its smallest
+    index (winding kept) and the faces sorted. Open3D's marching cubes lists the voxel blocks in its
+    hash map's order, which varies from run to run: the study's fused meshes had the same vertices in
+    another order, and the registration, which subsamples the vertices, moved the true TRE by up to
+    0.02 mm (removal precision by up to 0.023) between two runs of the same depth maps."""
+    order = np.lexsort((vertices[:, 2], vertices[:, 1], vertices[:, 0]))
+    rank = np.empty(len(order), np.int64)
+    rank[order] = np.arange(len(order))
+    f = rank[faces]
+    shift = np.argmin(f, axis=1)
+    f = np.take_along_axis(f, (shift[:, None] + np.arange(3)[None]) % 3, axis=1)
+    f = f[np.lexsort((f[:, 2], f[:, 1], f[:, 0]))]
+    return vertices[order], f
 
 
 def _largest_components(vertices: np.ndarray, faces: np.ndarray, min_component_fraction: float,
