@@ -84,7 +84,10 @@ def main(argv: list[str] | None = None) -> int:
         return round(float(col(key).mean()), 4)
 
     corr = float(np.corrcoef(col("sparse_rel"), col("nerf_rel"))[0, 1])
-    note = f"mean over {len(cases)} cases of {args.results}"
+    repo = Path(__file__).resolve().parents[1]
+    where = args.results.resolve()
+    where = where.relative_to(repo) if where.is_relative_to(repo) else where
+    note = f"mean over {len(cases)} cases of {where}"
     rows = [row("NeRF final depth: median relative error", mean("nerf_rel"), note=note),
             row("NeRF round 0 depth: median relative error", mean("nerf_only_rel"), note=note),
             row("SfM sparse points: median relative depth error", mean("sparse_rel"), note=note),
