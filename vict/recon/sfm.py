@@ -85,7 +85,10 @@ class SfmConfig:
     clahe_clip: float = 2.0
     """Flow only: CLAHE clip limit before tracking (0 = off)."""
     fb_max_px: float = 0.7
-    """Flow only: largest forward-backward round-trip error of a tracked point."""
+    """Flow only: largest forward-backward round-trip error of a tracked point. 0.3 made the study's SfM
+    points more accurate (median relative depth error 10.9% against 12.7% over run 5's 24 videos) but
+    registered fewer frames (1682 against 1759), and synth01's 6 cases rerun end to end had worse poses and a
+    worse viCT (rotation 2.62 against 1.85 degrees, removal precision 0.70 against 0.82): not the default."""
     flatten_sigma_px: float = 15.0
     """Flow only: each frame is divided by its local mean (a Gaussian of this sigma, in pixels of the
     frames) before tracking, so that the tip light's shading, which travels with the scope, does not drag
