@@ -281,11 +281,14 @@ def sfm_points_qc(sfm_dir: str | os.PathLike, truth_depth: dict[str, np.ndarray]
             if z > 0 and zt > 0:  # NaN compares False
                 ratio.append(zt / z)
                 frame.append(n)
-        if len(obs) < 2 or not z_true(obs[0][0], obs[0][1]) > 0:
+        if len(obs) < 2:
             continue
         n0, xy0 = obs[0]
+        z0 = z_true(n0, xy0)
+        if not z0 > 0:
+            continue
         T0 = true_by[n0]
-        X = T0[:3, :3].T @ (K_inv @ np.array([xy0[0] * f, xy0[1] * f, 1.0]) * z_true(n0, xy0) - T0[:3, 3])
+        X = T0[:3, :3].T @ (K_inv @ np.array([xy0[0] * f, xy0[1] * f, 1.0]) * z0 - T0[:3, 3])
         for n, xy in obs[1:]:
             y = K_true @ (true_by[n][:3, :3] @ X + true_by[n][:3, 3])
             px.append(float(np.hypot(y[0] / y[2] / f - xy[0], y[1] / y[2] / f - xy[1])))

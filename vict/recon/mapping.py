@@ -105,7 +105,11 @@ def two_view_rotation_residual(rec, pair_rotations: dict[tuple[str, str], np.nda
     ``pair_rotations`` maps ``(name1, name2)`` to the rotation of camera 2 from camera 1 that two-view
     verification estimated. Pairs with a frame the model did not register are skipped; no pair gives inf.
     """
-    per_pair = pair_residuals(rec, pair_rotations)
+    return _mean_residual(pair_residuals(rec, pair_rotations))
+
+
+def _mean_residual(per_pair: dict[tuple[str, str], float]) -> tuple[float, int]:
+    """(mean, count) of per-pair residuals; (inf, 0) when there are none."""
     if not per_pair:
         return float("inf"), 0
     return float(np.mean(list(per_pair.values()))), len(per_pair)
@@ -310,8 +314,7 @@ def select_model(candidates: list[Candidate], pair_rotations: dict) -> Candidate
             c.observations_per_frame = rec.compute_num_observations() / c.registered
         if c.supported and pair_rotations:
             per_pair[id(c)] = pair_residuals(rec, pair_rotations)
-            if per_pair[id(c)]:
-                c.residual_deg, c.pairs = float(np.mean(list(per_pair[id(c)].values()))), len(per_pair[id(c)])
+            c.residual_deg, c.pairs = _mean_residual(per_pair[id(c)])
     best_count = max((c.registered for c in candidates if c.supported), default=0)
     eligible = [c for c in candidates if c.supported and c.registered >= MIN_REGISTERED_OF_BEST * best_count]
     if not eligible:
