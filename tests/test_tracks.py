@@ -114,3 +114,47 @@ def test_flatten_removes_a_smooth_shading_and_keeps_the_texture():
     corr_raw = np.corrcoef(lit[inner].astype(float).ravel(), texture[inner].ravel())[0, 1]
     assert corr_flat > 0.8 and corr_raw < 0.5, (corr_flat, corr_raw)
     assert (flatten(np.full((h, w), 200, np.uint8), valid, 8.0)[:, :10] == 0).all()
+
+
+def test_a_static_field_stop_does_not_hold_the_tracks_back():
+    """Tissue sliding behind a fixed round stop (black outside, as an endoscope's): tracks near the rim follow the
+    tissue when the outside is filled; left black, the rim's edge holds back a tail of them."""
+    import cv2
+
+    h, w = 240, 320
+    base = (100 + (_texture(h + 80, w + 80, seed=3).astype(float) - 40) * (40 / 170)).astype(np.uint8)  # faint
+    yy, xx = np.mgrid[0:h, 0:w]
+    stop = np.hypot(xx - w / 2, yy - h / 2) < 105
+    step = (2.6, 1.1)  # px a frame
+    images = []
+    for k in range(6):
+        M = np.float32([[1, 0, step[0] * k - 40], [0, 1, step[1] * k - 40]])
+        moved = cv2.warpAffine(base, M, (w, h), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+        images.append(np.where(stop, moved, 0).astype(np.uint8))
+
+    def rim_error(config):
+        tracks = track_features(images, [stop] * len(images), config=config)
+        m = pair_matches(tracks, 0, 1)
+        start = tracks.keypoints[0][m[:, 0]]
+        err = np.linalg.norm(tracks.keypoints[1][m[:, 1]] - start - step, axis=1)
+        rim = np.hypot(start[:, 0] - w / 2, start[:, 1] - h / 2) > 80
+        assert rim.sum() > 50
+        return float(np.percentile(err[rim], 90))
+
+    for flat in (0.0, 15.0):  # the fill's level: the median inside, or the flattened frame's 128
+        filled = rim_error(TrackerConfig(max_features=400, flatten_sigma_px=flat, border_px=6))
+        black = rim_error(TrackerConfig(max_features=400, flatten_sigma_px=flat, border_px=6, fill_outside=False))
+        assert filled < 0.4, filled
+        assert black > 1.0, black
+
+
+def test_fill_outside():
+    from vict.recon.tracks import fill_outside
+
+    gray = np.arange(16, dtype=np.uint8).reshape(4, 4)
+    valid = np.zeros((4, 4), bool)
+    valid[1:3, 1:3] = True  # 5, 6, 9, 10: median 7
+    out = fill_outside(gray, valid)
+    assert (out[valid] == gray[valid]).all() and (out[~valid] == 7).all()
+    assert (fill_outside(gray, valid, 128)[~valid] == 128).all()
+    assert fill_outside(gray, np.ones((4, 4), bool)) is gray

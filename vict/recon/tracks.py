@@ -17,6 +17,9 @@ Lucas-Kanade flow assumes that brightness moves with the tissue, so a shading gr
 track the same way frame after frame. On the study's realistic videos that drag bent COLMAP's
 trajectory (camera rotation 23.5 degrees off the truth on synth03 maxillary L, 34.3 on synth01 ethmoid R;
 with the camera self-calibrated instead, COLMAP fitted a barrel distortion of k = -0.056 to it).
+Everything outside the mask (the field stop, specular highlights) is then set to the flattened tissue's
+neutral level: left black, the stop's rim is a strong edge that stays put while the tissue slides past it, and
+it held back the tracks near it and, at the pyramid's coarse levels, those that moved far.
 Then both images are contrast-limited histogram equalised (CLAHE; Zuiderveld, Graphics Gems IV, 1994),
 which lifts the faint vessels and folds of dim mucosa out of the noise. Everything runs on
 one thread with fixed parameters, so the same frames give the same tracks.
@@ -34,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Tracks", "TrackerConfig", "track_features", "pair_matches", "equalize", "flatten"]
+__all__ = ["Tracks", "TrackerConfig", "track_features", "pair_matches", "equalize", "flatten", "fill_outside"]
 
 log = logging.getLogger(__name__)
 
@@ -57,8 +60,20 @@ class TrackerConfig:
     """Largest forward-backward round trip error of a kept point."""
     clahe_clip: float = 2.0
     """CLAHE clip limit (OpenCV's, per 8x8 tile grid)."""
-    border_px: int = 4
-    """Corners and tracks within this distance of the mask's edge are dropped (the stop's rim)."""
+    border_px: int = 12
+    """Corners and tracks within this distance of the mask's edge are dropped (the stop's rim): a little more than
+    half the window, so that a window does not straddle the edge at full resolution. Measured against the truth on
+    3 study videos (synth01 ethmoid L, synth02 complete R, synth03 maxillary L at 640x360; all tracks before any
+    geometric check; median error one frame after a track's first observation, mean of the three; the outside
+    filled): border 4 px 2.02 px, 8 px 1.91, 12 px 1.82, 16 px 1.75 with 5% fewer observations than 12 px. The old
+    default, 4 px and the outside black: 2.21 px, and the 90th percentile 35.7 px (18.3 px now)."""
+    fill_outside: bool = True
+    """Give the pixels outside the mask (the field stop, specular highlights) the tissue's neutral level before the
+    flow sees them. Left black, the stop's rim is the strongest edge in every frame and it does not move: windows
+    near it, and every window at the pyramid's coarse levels, are pulled towards zero motion. On synth01
+    ethmoid L the tracks 160-200 px from the centre (the stop's radius is 216) were 11.5 px off the truth one
+    frame on, moving 9 px less outward than the tissue, and tracks moving 20-100 px a frame stayed almost put
+    (26.6 px short); filled, 1.5 and 4.2 px."""
     flatten_sigma_px: float = 15.0
     """Divide each frame by its own Gaussian blur of this sigma (over the mask) before CLAHE, so that the tip
     light's shading, which moves with the camera, does not move the flow; 0 = off. The same default as
@@ -107,6 +122,16 @@ def flatten(gray: np.ndarray, valid: np.ndarray, sigma: float) -> np.ndarray:
     local = num / np.maximum(den, 1e-3)
     ratio = g / np.maximum(local, 1.0)
     return np.clip(128.0 * ratio, 0, 255).astype(np.uint8) * (m > 0)
+
+
+def fill_outside(gray: np.ndarray, valid: np.ndarray, level: int | None = None) -> np.ndarray:
+    """``gray`` with its pixels outside ``valid`` set to ``level`` (default: the median inside), so that the mask's
+    edge is no edge to the flow."""
+    if valid.all():
+        return gray
+    if level is None:
+        level = int(np.median(gray[valid])) if valid.any() else 0
+    return np.where(valid, gray, np.uint8(level)).astype(np.uint8)
 
 
 def _inside(pts: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -162,6 +187,8 @@ def track_features(images: Sequence[np.ndarray], masks: Sequence[np.ndarray] | N
         valid = np.ones(gray.shape, np.uint8) if masks is None else np.asarray(masks[k], np.uint8)
         if config.flatten_sigma_px > 0:
             gray = flatten(gray, valid > 0, config.flatten_sigma_px)
+        if config.fill_outside:
+            gray = fill_outside(gray, valid > 0, 128 if config.flatten_sigma_px > 0 else None)
         eq = equalize(gray, config.clahe_clip)
         valid = cv2.erode(valid, kernel) > 0
         if prev is not None and len(pts):
