@@ -142,7 +142,7 @@ def test_a_static_field_stop_does_not_hold_the_tracks_back():
         return float(np.percentile(err[rim], 90))
 
     for flat in (0.0, 15.0):  # the fill's level: the median inside, or the flattened frame's 128
-        filled = rim_error(TrackerConfig(max_features=400, flatten_sigma_px=flat, border_px=6))
+        filled = rim_error(TrackerConfig(max_features=400, flatten_sigma_px=flat, border_px=6, fill_outside=True))
         black = rim_error(TrackerConfig(max_features=400, flatten_sigma_px=flat, border_px=6, fill_outside=False))
         assert filled < 0.4, filled
         assert black > 1.0, black

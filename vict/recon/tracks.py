@@ -17,9 +17,10 @@ Lucas-Kanade flow assumes that brightness moves with the tissue, so a shading gr
 track the same way frame after frame. On the study's realistic videos that drag bent COLMAP's
 trajectory (camera rotation 23.5 degrees off the truth on synth03 maxillary L, 34.3 on synth01 ethmoid R;
 with the camera self-calibrated instead, COLMAP fitted a barrel distortion of k = -0.056 to it).
-Everything outside the mask (the field stop, specular highlights) is then set to the flattened tissue's
-neutral level: left black, the stop's rim is a strong edge that stays put while the tissue slides past it, and
-it held back the tracks near it and, at the pyramid's coarse levels, those that moved far.
+Optionally (``fill_outside``, off: measured, it did not make a better viCT) everything outside the mask is
+set to the flattened tissue's neutral level: left black, the stop's rim is a strong edge that stays put while
+the tissue slides past it, and it holds back the tracks near it and, at the pyramid's coarse levels, those that
+move far.
 Then both images are contrast-limited histogram equalised (CLAHE; Zuiderveld, Graphics Gems IV, 1994),
 which lifts the faint vessels and folds of dim mucosa out of the noise. Everything runs on
 one thread with fixed parameters, so the same frames give the same tracks.
@@ -60,20 +61,25 @@ class TrackerConfig:
     """Largest forward-backward round trip error of a kept point."""
     clahe_clip: float = 2.0
     """CLAHE clip limit (OpenCV's, per 8x8 tile grid)."""
-    border_px: int = 12
-    """Corners and tracks within this distance of the mask's edge are dropped (the stop's rim): a little more than
-    half the window, so that a window does not straddle the edge at full resolution. Measured against the truth on
-    3 study videos (synth01 ethmoid L, synth02 complete R, synth03 maxillary L at 640x360; all tracks before any
-    geometric check; median error one frame after a track's first observation, mean of the three; the outside
-    filled): border 4 px 2.02 px, 8 px 1.91, 12 px 1.82, 16 px 1.75 with 5% fewer observations than 12 px. The old
-    default, 4 px and the outside black: 2.21 px, and the 90th percentile 35.7 px (18.3 px now)."""
-    fill_outside: bool = True
+    border_px: int = 4
+    """Corners and tracks within this distance of the mask's edge are dropped (the stop's rim). With the outside
+    filled (``fill_outside``), measured against the truth on 3 study videos (synth01 ethmoid L, synth02 complete R,
+    synth03 maxillary L at 640x360; all tracks before any geometric check; median error one frame after a track's
+    first observation, mean of the three): border 4 px 2.02 px, 8 px 1.91, 12 px 1.82, 16 px 1.75 with 5% fewer
+    observations than 12 px; the default, 4 px and the outside black: 2.21 px (90th percentile 35.7 px; 18.3 px
+    filled with 12 px)."""
+    fill_outside: bool = False
     """Give the pixels outside the mask (the field stop, specular highlights) the tissue's neutral level before the
     flow sees them. Left black, the stop's rim is the strongest edge in every frame and it does not move: windows
     near it, and every window at the pyramid's coarse levels, are pulled towards zero motion. On synth01
     ethmoid L the tracks 160-200 px from the centre (the stop's radius is 216) were 11.5 px off the truth one
     frame on, moving 9 px less outward than the tissue, and tracks moving 20-100 px a frame stayed almost put
-    (26.6 px short); filled, 1.5 and 4.2 px."""
+    (26.6 px short); filled (with ``border_px`` 12), 1.5 and 4.2 px. Off by default because the cleaner tracks did
+    not make a better viCT: over the 24 study videos the SfM with it (and 12 px) registered 1776 frames against
+    1759, with a mean rotation error of 2.28 against 2.19 degrees and the sparse points' depth 12.95% against
+    12.71% off; on the real sequence the centres came 0.63% of the path off against 0.71% but the NeRF's depth
+    13.3% against 11.8%; and synth01's six cases, rerun end to end, had a better depth (5 of 6) but a worse
+    registration (true TRE 1.17 against 0.82 mm) and viCT (removal precision 0.75 against 0.82)."""
     flatten_sigma_px: float = 15.0
     """Divide each frame by its own Gaussian blur of this sigma (over the mask) before CLAHE, so that the tip
     light's shading, which moves with the camera, does not move the flow; 0 = off. The same default as
