@@ -76,8 +76,11 @@ _EXPOSURE_RATE = 0.35  # fraction of the gap to its target the exposure closes e
 _EXPOSURE_DRIFT = 0.08  # standard deviation of the slow exposure drift, in log gain
 _SHUTTER = 0.35  # exposure time / frame interval: the length of the motion blur
 _OPTICS_BLUR = 0.0025  # Gaussian sigma of the optics / field stop radius
-_SHOT_NOISE = 1.0 / 400.0  # 1 / full-well electrons at the gain used
-_READ_NOISE = 0.004  # of full scale
+# Sensor noise, calibrated on the real sequence's noise (Immerkaer's estimate over the mask at 640x360, median
+# over frames; bench/bench_sim_realism.py): real 1.12 gray levels. At 1/400 and 0.004 the video had 2.65, more than
+# twice as much, and fresh corners survived one frame of tracking 57% of the time against the real video's 93%.
+_SHOT_NOISE = 1.0 / 2500.0  # 1 / full-well electrons at the gain used
+_READ_NOISE = 0.0016  # of full scale
 _GAMMA = 2.2
 _BLACK = 0.01  # sensor level shown as black: the toe of the camera's tone curve
 
