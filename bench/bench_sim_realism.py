@@ -12,9 +12,18 @@ evenly spaced kept frames of each, over the valid pixels:
 - gray level mean and standard deviation, Sobel gradient magnitude (mean, median, 90th
   percentile) and the fraction of saturated pixels (gray >= 235: the real video clips at 240),
   over the field of view (the union of the frames' masks, which includes the specular
-  highlights, eroded by 3 pixels so the stop's edge is no gradient).
+  highlights, eroded by 3 pixels so the stop's edge is no gradient);
+- sensor noise: Immerkaer's estimate (the mean absolute response to a Laplacian-difference kernel that cancels
+  smooth image content; "Fast noise variance estimation", CVIU 1996) over each frame's mask eroded by 3 pixels,
+  median over the frames;
+- what the SfM's optical-flow tracker (:func:`vict.recon.tracks.track_features` with
+  :class:`vict.recon.sfm.SfmConfig`'s settings) meets on the first ``TRACK_FRAMES`` consecutive kept frames: the
+  fraction of a frame's tracks that continue into the next, the median motion of those in pixels a frame, and the
+  mean track length in frames.
 
-Target: SIFT density of the realistic look within 0.5-2x of the real frames' at both widths.
+Target: SIFT density of the realistic look within 0.5-2x of the real frames' at both widths. The noise and
+the tracking statistics have no target of the issue's; they say where the synthetic video is harder or easier
+than the real one for the tracker that the SfM uses.
 Writes ``bench/results/sim_realism.json`` (rows for the README table, all numbers under
 ``table``) and ``bench/results/sim_realism.md``.
 
@@ -39,9 +48,48 @@ from common import RESULTS, row, write  # noqa: E402
 REAL = Path(__file__).resolve().parents[2] / "shared" / "reference" / "endoscopy" / "jhu_sinus_seq01" / "frames"
 WIDTHS = (320, 640)
 N_SAMPLE = 40
+TRACK_FRAMES = 60
 METRICS = (("sift_per_kpx", "SIFT keypoints per valid kpx"), ("gray_mean", "gray mean"), ("gray_std", "gray std"),
            ("grad_mean", "Sobel magnitude mean"), ("grad_median", "Sobel magnitude median"),
-           ("grad_p90", "Sobel magnitude p90"), ("saturated", "saturated fraction (gray >= 235)"))
+           ("grad_p90", "Sobel magnitude p90"), ("saturated", "saturated fraction (gray >= 235)"),
+           ("noise_sigma", "noise sigma (Immerkaer), gray levels"),
+           ("track_survival", "tracks continuing one frame"), ("flow_median", "tracks' median motion, px a frame"),
+           ("track_length", "mean track length, frames"))
+
+
+def noise_sigma(gray, mask) -> float:
+    """Immerkaer's estimate of the noise's standard deviation (gray levels) over ``mask`` (eroded by 3 px)."""
+    import cv2
+
+    kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+    response = cv2.filter2D(gray.astype(np.float32), -1, kernel)
+    inner = cv2.erode((mask > 0).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    return float(np.sqrt(np.pi / 2.0) / 6.0 * np.abs(response[inner]).mean()) if inner.any() else float("nan")
+
+
+def tracking_statistics(frames_dir: Path, report: dict, n_frames: int = TRACK_FRAMES) -> dict:
+    """The SfM tracker's survival, motion and track length on the first ``n_frames`` consecutive kept frames."""
+    import cv2
+
+    from vict.recon.sfm import SfmConfig
+    from vict.recon.tracks import TrackerConfig, track_features
+
+    names = [r["name"] for r in report["frames"] if r["kept"]][:n_frames]
+    grays = [cv2.imread(str(frames_dir / "images" / f"{n}.png"), cv2.IMREAD_GRAYSCALE) for n in names]
+    masks = [cv2.imread(str(frames_dir / "masks" / f"{n}.png"), cv2.IMREAD_GRAYSCALE) > 0 for n in names]
+    sfm = SfmConfig()
+    tracks = track_features(grays, masks, config=TrackerConfig(
+        max_features=sfm.max_features, clahe_clip=sfm.clahe_clip, fb_max_px=sfm.fb_max_px,
+        flatten_sigma_px=sfm.flatten_sigma_px))
+    survived, moved = [], []
+    for k in range(len(names) - 1):
+        _, a, b = np.intersect1d(tracks.track_ids[k], tracks.track_ids[k + 1], return_indices=True)
+        survived.append(len(a) / max(len(tracks.track_ids[k]), 1))
+        moved.append(np.linalg.norm(tracks.keypoints[k + 1][b] - tracks.keypoints[k][a], axis=1))
+    moved = np.concatenate(moved) if moved else np.zeros(0)
+    return {"track_frames": len(names), "track_survival": float(np.mean(survived)) if survived else float("nan"),
+            "flow_median": float(np.median(moved)) if moved.size else float("nan"),
+            "track_length": tracks.mean_track_length()}
 
 
 def frame_statistics(frames_dir: Path, report: dict, n_sample: int = N_SAMPLE) -> dict:
@@ -64,7 +112,9 @@ def frame_statistics(frames_dir: Path, report: dict, n_sample: int = N_SAMPLE) -
             "fov_fraction": round(float(fov.mean()), 4),
             "sift_per_kpx": n_kp / (valid_px / 1000.0), "gray_mean": float(gray.mean()), "gray_std": float(gray.std()),
             "grad_mean": float(grad.mean()), "grad_median": float(np.median(grad)),
-            "grad_p90": float(np.percentile(grad, 90)), "saturated": float((gray >= 235).mean())}
+            "grad_p90": float(np.percentile(grad, 90)), "saturated": float((gray >= 235).mean()),
+            "noise_sigma": float(np.median([noise_sigma(g, m) for g, m in zip(grays, masks, strict=True)])),
+            **tracking_statistics(frames_dir, report)}
 
 
 def measure(source: Path, work: Path, width: int) -> dict:
@@ -142,6 +192,14 @@ def main() -> None:
                                  f"gray mean {synth['gray_mean']:.0f} vs {real['gray_mean']:.0f}, "
                                  f"Sobel median {synth['grad_median']:.1f} vs {real['grad_median']:.1f}; "
                                  f"border {synth['border']}"))
+            rows.append(row(f"{look} @ {width} px: noise sigma synthetic / real",
+                            round(synth["noise_sigma"] / real["noise_sigma"], 2), "",
+                            note=f"{synth['noise_sigma']:.2f} vs {real['noise_sigma']:.2f} gray levels (Immerkaer)"))
+            rows.append(row(f"{look} @ {width} px: tracks continuing one frame, synthetic vs real",
+                            round(synth["track_survival"], 3), "", baseline=round(real["track_survival"], 3),
+                            note=f"median motion {synth['flow_median']:.2f} vs {real['flow_median']:.2f} px a frame; "
+                                 f"mean track length {synth['track_length']:.1f} vs {real['track_length']:.1f} "
+                                 f"frames (the first {synth['track_frames']} kept frames)"))
     md = markdown(table, looks)
     note = (f"Real: {REAL.parent.name} ({table['real']['320']['total']} frames, 960x540). Synthetic: default preset, "
             f"phantom seed {args.seed}, complete L, {args.frames} frames. Frames stage at each width, "

@@ -211,6 +211,19 @@ def test_realistic_look_is_as_hard_for_sift_as_real_video(real_video, tube_video
     assert textured > 3.0 * realistic
 
 
+def test_realistic_noise_is_the_real_videos(real_video):
+    """The sensor noise is calibrated on the real sequence (bench/bench_sim_realism.py: Immerkaer's estimate 1.12
+    gray levels there at 640 px, about 1.1 in the synthetic video through the frames stage). Rendered straight at
+    320x180 the same sensor gives about 2.3; the earlier, twice as noisy sensor gave 5.1, and none 0.7."""
+    import cv2
+
+    kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+    inner = cv2.erode((~outside_stop(320, 180)).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    sigmas = [np.sqrt(np.pi / 2) / 6 * np.abs(cv2.filter2D(cv2.cvtColor(f, cv2.COLOR_RGB2GRAY).astype(np.float32),
+                                                          -1, kernel)[inner]).mean() for f in real_video.frames]
+    assert 1.2 < np.median(sigmas) < 3.5, np.median(sigmas)
+
+
 def test_frames_stage_finds_the_circular_stop(real_video, tmp_path):
     from vict.recon.frames import extract_frames
 
