@@ -13,9 +13,8 @@ evenly spaced kept frames of each, over the valid pixels:
   percentile) and the fraction of saturated pixels (gray >= 235: the real video clips at 240),
   over the field of view (the union of the frames' masks, which includes the specular
   highlights, eroded by 3 pixels so the stop's edge is no gradient);
-- sensor noise: Immerkaer's estimate (the mean absolute response to a Laplacian-difference kernel that cancels
-  smooth image content; "Fast noise variance estimation", CVIU 1996) over each frame's mask eroded by 3 pixels,
-  median over the frames;
+- sensor noise: Immerkaer's estimate (:func:`vict.recon.frames.noise_sigma`) over each frame's mask, median
+  over the frames;
 - what the SfM's optical-flow tracker (:func:`vict.recon.tracks.track_features` with
   :class:`vict.recon.sfm.SfmConfig`'s settings) meets on the first ``TRACK_FRAMES`` consecutive kept frames: the
   fraction of a frame's tracks that continue into the next, the median motion of those in pixels a frame, and the
@@ -57,30 +56,17 @@ METRICS = (("sift_per_kpx", "SIFT keypoints per valid kpx"), ("gray_mean", "gray
            ("track_length", "mean track length, frames"))
 
 
-def noise_sigma(gray, mask) -> float:
-    """Immerkaer's estimate of the noise's standard deviation (gray levels) over ``mask`` (eroded by 3 px)."""
-    import cv2
-
-    kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
-    response = cv2.filter2D(gray.astype(np.float32), -1, kernel)
-    inner = cv2.erode((mask > 0).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
-    return float(np.sqrt(np.pi / 2.0) / 6.0 * np.abs(response[inner]).mean()) if inner.any() else float("nan")
-
-
 def tracking_statistics(frames_dir: Path, report: dict, n_frames: int = TRACK_FRAMES) -> dict:
     """The SfM tracker's survival, motion and track length on the first ``n_frames`` consecutive kept frames."""
     import cv2
 
     from vict.recon.sfm import SfmConfig
-    from vict.recon.tracks import TrackerConfig, track_features
+    from vict.recon.tracks import track_features
 
     names = [r["name"] for r in report["frames"] if r["kept"]][:n_frames]
     grays = [cv2.imread(str(frames_dir / "images" / f"{n}.png"), cv2.IMREAD_GRAYSCALE) for n in names]
     masks = [cv2.imread(str(frames_dir / "masks" / f"{n}.png"), cv2.IMREAD_GRAYSCALE) > 0 for n in names]
-    sfm = SfmConfig()
-    tracks = track_features(grays, masks, config=TrackerConfig(
-        max_features=sfm.max_features, clahe_clip=sfm.clahe_clip, fb_max_px=sfm.fb_max_px,
-        flatten_sigma_px=sfm.flatten_sigma_px))
+    tracks = track_features(grays, masks, config=SfmConfig().tracker_config())
     survived, moved = [], []
     for k in range(len(names) - 1):
         _, a, b = np.intersect1d(tracks.track_ids[k], tracks.track_ids[k + 1], return_indices=True)
@@ -95,6 +81,8 @@ def tracking_statistics(frames_dir: Path, report: dict, n_frames: int = TRACK_FR
 def frame_statistics(frames_dir: Path, report: dict, n_sample: int = N_SAMPLE) -> dict:
     """The realism statistics of a frames-stage folder (see the module doc), from ``n_sample`` kept frames."""
     import cv2
+
+    from vict.recon.frames import noise_sigma
 
     kept = [r["name"] for r in report["frames"] if r["kept"]]
     names = [kept[k] for k in np.unique(np.round(np.linspace(0, len(kept) - 1, min(n_sample, len(kept)))).astype(int))]
@@ -113,7 +101,7 @@ def frame_statistics(frames_dir: Path, report: dict, n_sample: int = N_SAMPLE) -
             "sift_per_kpx": n_kp / (valid_px / 1000.0), "gray_mean": float(gray.mean()), "gray_std": float(gray.std()),
             "grad_mean": float(grad.mean()), "grad_median": float(np.median(grad)),
             "grad_p90": float(np.percentile(grad, 90)), "saturated": float((gray >= 235).mean()),
-            "noise_sigma": float(np.median([noise_sigma(g, m) for g, m in zip(grays, masks, strict=True)])),
+            "noise_sigma": float(np.median([noise_sigma(g, m > 0) for g, m in zip(grays, masks, strict=True)])),
             **tracking_statistics(frames_dir, report)}
 
 

@@ -217,10 +217,10 @@ def test_realistic_noise_is_the_real_videos(real_video):
     320x180 the same sensor gives about 2.3; the earlier, twice as noisy sensor gave 5.1, and none 0.7."""
     import cv2
 
-    kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
-    inner = cv2.erode((~outside_stop(320, 180)).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
-    sigmas = [np.sqrt(np.pi / 2) / 6 * np.abs(cv2.filter2D(cv2.cvtColor(f, cv2.COLOR_RGB2GRAY).astype(np.float32),
-                                                          -1, kernel)[inner]).mean() for f in real_video.frames]
+    from vict.recon.frames import noise_sigma
+
+    inside = ~outside_stop(320, 180)
+    sigmas = [noise_sigma(cv2.cvtColor(f, cv2.COLOR_RGB2GRAY), inside) for f in real_video.frames]
     assert 1.2 < np.median(sigmas) < 3.5, np.median(sigmas)
 
 

@@ -171,3 +171,17 @@ def test_errors_leave_nothing(tmp_path, case):
         assert "6 frames read" in msg and "1 blurred" in msg
     if case == "mixed":
         assert "2.png" in msg
+
+
+def test_noise_sigma_measures_white_noise_and_ignores_smooth_content():
+    from vict.recon.frames import noise_sigma
+
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:180, 0:320]
+    smooth = 60 + 0.3 * xx + 40 * np.sin(yy / 25.0)  # shading and a slow ramp: no noise
+    valid = np.ones((180, 320), bool)
+    valid[:, :40] = False
+    assert noise_sigma(smooth, valid) < 0.1
+    for sigma in (1.0, 3.0):
+        assert abs(noise_sigma(smooth + rng.normal(0, sigma, smooth.shape), valid) - sigma) < 0.1 * sigma
+    assert np.isnan(noise_sigma(smooth, np.zeros((180, 320), bool)))

@@ -176,3 +176,11 @@ def test_global_mapper_is_a_candidate_when_asked(video, tmp_path):
     glob = report["mappers"][1]
     assert glob["registered"] >= 23 and glob["rotation_residual_deg"] < 5
     assert sum(m["kept"] for m in report["mappers"]) == 1
+
+
+def test_the_flow_front_end_tracks_with_the_sfm_settings():
+    from vict.recon.sfm import SfmConfig
+
+    cfg = SfmConfig(max_features=321, clahe_clip=1.5, fb_max_px=0.3, flatten_sigma_px=9.0)
+    t = cfg.tracker_config()
+    assert (t.max_features, t.clahe_clip, t.fb_max_px, t.flatten_sigma_px) == (321, 1.5, 0.3, 9.0)

@@ -47,7 +47,7 @@ import numpy as np
 from vict.errors import VictError
 from vict.fsutil import atomic_dir
 
-__all__ = ["extract_frames", "scale_intrinsics", "IMAGE_SUFFIXES", "AUTO_MAX_WIDTH"]
+__all__ = ["extract_frames", "scale_intrinsics", "noise_sigma", "IMAGE_SUFFIXES", "AUTO_MAX_WIDTH"]
 
 log = logging.getLogger(__name__)
 
@@ -229,6 +229,18 @@ def _border_mask(gray_max: np.ndarray, *, threshold: float, margin_px: int) -> t
             kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_px + 1, 2 * margin_px + 1))
             border = cv2.dilate(border.astype(np.uint8), kernel) > 0
     return border, method
+
+
+def noise_sigma(gray: np.ndarray, valid: np.ndarray) -> float:
+    """The standard deviation of a frame's noise in gray levels, by Immerkaer's estimate ("Fast noise variance
+    estimation", CVIU 1996: the mean absolute response to a Laplacian-difference kernel that cancels smooth image
+    content) over ``valid`` eroded by 3 pixels; NaN when nothing is left."""
+    import cv2
+
+    kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+    response = cv2.filter2D(np.asarray(gray, np.float32), -1, kernel)
+    inner = cv2.erode((np.asarray(valid) > 0).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    return float(np.sqrt(np.pi / 2.0) / 6.0 * np.abs(response[inner]).mean()) if inner.any() else float("nan")
 
 
 def _sharpness(gray: np.ndarray, valid: np.ndarray) -> float:

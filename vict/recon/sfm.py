@@ -147,6 +147,13 @@ class SfmConfig:
             values["pair_gaps"] = tuple(int(g) for g in values["pair_gaps"])
         return replace(cls(), **values)
 
+    def tracker_config(self):
+        """The :class:`vict.recon.tracks.TrackerConfig` that the flow front end tracks with."""
+        from vict.recon.tracks import TrackerConfig
+
+        return TrackerConfig(max_features=self.max_features, clahe_clip=self.clahe_clip, fb_max_px=self.fb_max_px,
+                             flatten_sigma_px=self.flatten_sigma_px)
+
 
 def run_sfm(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *, intrinsics: dict | None = None,
             mask_dir: str | os.PathLike | None = None, config: SfmConfig | None = None, workers: int | None = None,
@@ -262,7 +269,7 @@ def _flow_database(pycolmap, database: Path, image_dir: Path, names: list[str], 
     """Optical-flow tracks of the frames written into a new COLMAP database as keypoints and matches."""
     import cv2
 
-    from vict.recon.tracks import TrackerConfig, pair_matches, track_features
+    from vict.recon.tracks import pair_matches, track_features
 
     images, masks = [], []
     for name in names:
@@ -275,9 +282,7 @@ def _flow_database(pycolmap, database: Path, image_dir: Path, names: list[str], 
             path = mask_dir / f"{Path(name).stem}.png"
             mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
         masks.append(np.ones(img.shape, bool) if mask is None else mask > 127)
-    tracks = track_features(images, masks, config=TrackerConfig(max_features=cfg.max_features,
-                                                                clahe_clip=cfg.clahe_clip, fb_max_px=cfg.fb_max_px,
-                                                                flatten_sigma_px=cfg.flatten_sigma_px))
+    tracks = track_features(images, masks, config=cfg.tracker_config())
     pycolmap.Database.open(database).close()  # import_images wants the file to exist
     pycolmap.import_images(database, image_dir, camera_mode=pycolmap.CameraMode.SINGLE, image_names=names,
                            options=_reader_options(pycolmap, camera_model, camera_params))

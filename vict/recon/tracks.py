@@ -77,11 +77,11 @@ class TrackerConfig:
     (26.6 px short); filled (with ``border_px`` 12), 1.5 and 4.2 px. Off by default because the cleaner tracks did
     not make a better viCT: over run 5's 24 study videos (before the sensor noise was calibrated) the SfM with
     it (and 12 px) registered 1776 frames against 1759, with a mean rotation error of 2.28 against 2.19 degrees
-    and the sparse points' depth 12.95% against 12.71% off; on the real sequence the centres came 0.63% of the path off against 0.71% but the NeRF's depth
-    13.3% against 11.8%; and synth01's six cases, rerun end to end, had a better depth (5 of 6) but a worse
-    registration (true TRE 1.17 against 0.82 mm) and viCT (removal precision 0.75 against 0.82). On run 6's
-    calibrated video the SfM alone was a little better with it (rotation 1.48 against 1.58 degrees, sparse depth
-    10.3% against 10.9%); not yet rerun end to end."""
+    and the sparse points' depth 12.95% against 12.71% off; on the real sequence the centres came 0.63% of the
+    path off against 0.71% but the NeRF's depth 13.3% against 11.8%; and synth01's six cases, rerun end to end,
+    had a better depth (5 of 6) but a worse registration (true TRE 1.17 against 0.82 mm) and viCT (removal
+    precision 0.75 against 0.82). On run 6's calibrated video the SfM alone was a little better with it (rotation
+    1.48 against 1.58 degrees, sparse depth 10.3% against 10.9%); not yet rerun end to end."""
     flatten_sigma_px: float = 15.0
     """Divide each frame by its own Gaussian blur of this sigma (over the mask) before CLAHE, so that the tip
     light's shading, which moves with the camera, does not move the flow; 0 = off. The same default as
