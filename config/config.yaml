@@ -56,7 +56,7 @@ sfm:
   # degrees. With one seed (COLMAP's plain pipeline) 12 of the 24 realistic videos gave models over 5
   # degrees off (`python bench/bench_sfm_study.py`); with the global mapper beside the three seeds the
   # mean rotation error of the 24 fell from 5.44 to 2.16 degrees (2026-12-21). null: SfmConfig's value
-  # (3 seeds, global on).
+  # (2 seeds, global on).
   mapper_seeds: null
   global_mapper: null
   # flow only: each frame divided by its local mean (Gaussian sigma in pixels of the frames) before
@@ -64,6 +64,10 @@ sfm:
   # off. null: SfmConfig's value (15). Off, the drag bent 8 of the 24 realistic videos' trajectories by
   # 9-34 degrees (2026-12-20 run).
   flatten_sigma_px: null
+  # flow only: re-align every tracked point against its track's first patch each frame and end the
+  # track where that fails, so that the flow's frame-to-frame errors do not add up. null: SfmConfig's
+  # value (on).
+  anchor: null
 
 # NeRF stage: hash-grid NeRF with virtual-stereo depth supervision (vict.recon.nerf_stage.NerfConfig).
 # Keys left null take the preset's value.

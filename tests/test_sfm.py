@@ -181,6 +181,7 @@ def test_global_mapper_is_a_candidate_when_asked(video, tmp_path):
 def test_the_flow_front_end_tracks_with_the_sfm_settings():
     from vict.recon.sfm import SfmConfig
 
-    cfg = SfmConfig(max_features=321, clahe_clip=1.5, fb_max_px=0.3, flatten_sigma_px=9.0)
+    cfg = SfmConfig(max_features=321, clahe_clip=1.5, fb_max_px=0.3, flatten_sigma_px=9.0, anchor=False)
     t = cfg.tracker_config()
-    assert (t.max_features, t.clahe_clip, t.fb_max_px, t.flatten_sigma_px) == (321, 1.5, 0.3, 9.0)
+    assert (t.max_features, t.clahe_clip, t.fb_max_px, t.flatten_sigma_px, t.anchor) == (321, 1.5, 0.3, 9.0, False)
+    assert SfmConfig().tracker_config().anchor and SfmConfig.from_options(anchor=None).anchor

@@ -117,8 +117,9 @@ def test_flatten_removes_a_smooth_shading_and_keeps_the_texture():
 
 
 def test_a_static_field_stop_does_not_hold_the_tracks_back():
-    """Tissue sliding behind a fixed round stop (black outside, as an endoscope's): tracks near the rim follow the
-    tissue when the outside is filled; left black, the rim's edge holds back a tail of them."""
+    """Tissue sliding behind a fixed round stop (black outside, as an endoscope's): the flow's tracks near the rim
+    follow the tissue when the outside is filled; left black, the rim's edge holds back a tail of them, unless each
+    point is anchored on its first patch."""
     import cv2
 
     h, w = 240, 320
@@ -142,10 +143,14 @@ def test_a_static_field_stop_does_not_hold_the_tracks_back():
         return float(np.percentile(err[rim], 90))
 
     for flat in (0.0, 15.0):  # the fill's level: the median inside, or the flattened frame's 128
-        filled = rim_error(TrackerConfig(max_features=400, flatten_sigma_px=flat, border_px=6, fill_outside=True))
-        black = rim_error(TrackerConfig(max_features=400, flatten_sigma_px=flat, border_px=6, fill_outside=False))
+        flow = dict(max_features=400, flatten_sigma_px=flat, border_px=6, anchor=False)
+        filled = rim_error(TrackerConfig(fill_outside=True, **flow))
+        black = rim_error(TrackerConfig(fill_outside=False, **flow))
         assert filled < 0.4, filled
         assert black > 1.0, black
+        anchored = rim_error(TrackerConfig(max_features=400, flatten_sigma_px=flat, border_px=6, fill_outside=False,
+                                           anchor=True))
+        assert anchored < 0.4, anchored
 
 
 def test_fill_outside():
@@ -158,3 +163,75 @@ def test_fill_outside():
     assert (out[valid] == gray[valid]).all() and (out[~valid] == 7).all()
     assert (fill_outside(gray, valid, 128)[~valid] == 128).all()
     assert fill_outside(gray, np.ones((4, 4), bool)) is gray
+
+
+def _zoomed(img, scale, dx, dy):
+    """``img`` magnified by ``scale`` about its centre and moved by (dx, dy): the scope advancing."""
+    import cv2
+
+    h, w = img.shape
+    c = np.array([(w - 1) / 2, (h - 1) / 2])
+    M = np.hstack([scale * np.eye(2), (c - scale * c + [dx, dy])[:, None]]).astype(np.float32)
+    return cv2.warpAffine(img, M, (w, h), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT), M
+
+
+@pytest.fixture(scope="module")
+def advancing():
+    """16 noisy frames of a texture growing 2% and moving (1.1, -0.6) px a frame, with each frame's map."""
+    base = _texture(seed=3)
+    rng = np.random.default_rng(1)
+    frames, maps = [], []
+    for k in range(16):
+        img, M = _zoomed(base, 1.02 ** k, 1.1 * k, -0.6 * k)
+        noisy = np.clip(img + rng.normal(0, 2.0, img.shape), 0, 255).astype(np.uint8)
+        frames.append(noisy)
+        maps.append(M)
+    return frames, maps
+
+
+def _errors_from_first_frame(tracks, maps, k):
+    """Pixel errors in frame k of the tracks that started in frame 0, well inside the frame."""
+    m = pair_matches(tracks, 0, k)
+    p0 = tracks.keypoints[0][m[:, 0]] - 0.5  # OpenCV coordinates
+    pk = tracks.keypoints[k][m[:, 1]] - 0.5
+    M0, Mk = (np.vstack([M, [0, 0, 1]]) for M in (maps[0], maps[k]))
+    src = (np.linalg.inv(M0) @ np.c_[p0, np.ones(len(p0))].T).T  # where in the base texture
+    want = (Mk @ src.T).T[:, :2]
+    inner = np.all((want > 40) & (want < [280, 200]), axis=1)
+    return np.linalg.norm(pk - want, axis=1)[inner]
+
+
+def test_anchored_tracks_do_not_drift(advancing):
+    frames, maps = advancing
+    cfg = dict(max_features=300, clahe_clip=0.0, flatten_sigma_px=0.0)
+    chained = track_features(frames, config=TrackerConfig(anchor=False, **cfg))
+    anchored = track_features(frames, config=TrackerConfig(anchor=True, **cfg))
+    e_chained, e_anchored = (_errors_from_first_frame(t, maps, 15) for t in (chained, anchored))
+    assert len(e_chained) > 30 and len(e_anchored) > 30
+    # Frame-to-frame flow adds up its errors over 15 frames of zoom; the anchored point stays on its patch.
+    assert np.median(e_anchored) < 0.5 * np.median(e_chained)
+    assert np.median(e_anchored) < 0.15
+
+
+def test_anchor_points_recovers_a_similarity_and_rejects_a_stranger():
+    from vict.recon.tracks import _patch_offsets, _sample, anchor_points
+
+    base = _texture(seed=5).astype(np.float32)
+    img, M = _zoomed(base.astype(np.uint8), 1.08, 2.3, -1.7)
+    offsets, weights = _patch_offsets(21)
+    pts0 = np.array([[100.0, 90.0], [200.0, 150.0], [160.0, 120.0]], np.float32)
+    templ = _sample(base, pts0[:, :1] + offsets[None, :, 0], pts0[:, 1:] + offsets[None, :, 1])
+    ok = np.ones_like(templ)
+    truth = (M[:, :2] @ pts0.T).T + M[:, 2]
+    start = truth + np.float32([[0.8, -0.6], [-0.7, 0.5], [0.6, 0.9]])  # where a drifting flow might put them
+    warps = np.tile(np.eye(2, dtype=np.float32), (3, 1, 1))
+    c, A, ncc = anchor_points(img.astype(np.float32), np.ones(img.shape, bool), start, warps, templ, ok,
+                              offsets, weights)
+    assert np.abs(c - truth).max() < 0.1
+    assert np.allclose(A, 1.08 * np.eye(2), atol=0.02)
+    assert (ncc > 0.95).all()
+    # A patch from elsewhere does not correlate: the track ends there.
+    stranger = _sample(base, pts0[:1, :1] + 60 + offsets[None, :, 0], pts0[:1, 1:] + offsets[None, :, 1])
+    _, _, ncc2 = anchor_points(img.astype(np.float32), np.ones(img.shape, bool), start[:1], warps[:1], stranger,
+                               ok[:1], offsets, weights)
+    assert ncc2[0] < 0.75

@@ -57,7 +57,7 @@ def _cmd_sfm(args: argparse.Namespace) -> int:
                                   matching=args.matching, max_features=args.max_features,
                                   min_registered_fraction=args.min_registered_fraction,
                                   mapper_seeds=args.mapper_seeds, global_mapper=args.global_mapper,
-                                  flatten_sigma_px=args.flatten_sigma_px, workers=args.workers))
+                                  flatten_sigma_px=args.flatten_sigma_px, anchor=args.anchor, workers=args.workers))
     return 0
 
 
@@ -202,6 +202,9 @@ def _parser_sfm(sub) -> None:
     p.add_argument("--flatten-sigma", dest="flatten_sigma_px", type=float, default=sfm_defaults.flatten_sigma_px,
                    metavar="PX", help="flow only: divide each frame by its local mean (Gaussian of this sigma) before "
                                       f"tracking, against the tip light's moving shading; 0 = off (default {sfm_defaults.flatten_sigma_px:g})")
+    p.add_argument("--anchor", action=argparse.BooleanOptionalAction, default=sfm_defaults.anchor,
+                   help="flow only: re-align each tracked point against its track's first patch every frame, so "
+                        f"that the flow's errors do not add up (default {sfm_defaults.anchor})")
     p.add_argument("--mapper-seeds", type=int, default=sfm_defaults.mapper_seeds,
                    help="incremental mapper runs; the model the verified pairs agree with best is kept "
                         f"(default {sfm_defaults.mapper_seeds}; 1 = COLMAP's plain pipeline)")

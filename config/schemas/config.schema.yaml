@@ -60,6 +60,7 @@ properties:
       mapper_seeds: {type: [integer, "null"], minimum: 1, default: null}
       global_mapper: {type: [boolean, "null"], default: null}
       flatten_sigma_px: {type: [number, "null"], minimum: 0, default: null}
+      anchor: {type: [boolean, "null"], default: null}
   nerf:
     type: object
     additionalProperties: false

@@ -96,6 +96,17 @@ class SfmConfig:
     were bent 9-34 degrees (2026-12-20, run 2), with it 5 (run 3): e.g. 34.3 -> 1.9 degrees on synth01
     ethmoid R and 23.5 -> 4.8 on synth03 maxillary L, but 1.55 -> 30.5 on synth02 maxillary L. Real
     sequence: 381 of 381 frames, centres 0.71% of the path off the published ones (0.56% without)."""
+    anchor: bool = True
+    """Flow only: after each frame's flow, re-align every point against its track's first patch (a similarity
+    warp with gain and offset, :func:`vict.recon.tracks.anchor_points`) and end the track where that fails, so
+    that a track's errors do not add up from frame to frame; where that fails, a track whose patch of the previous
+    frame still aligns goes on, anchored anew there (``TrackerConfig.anchor_reanchor``). Measured with the SfM
+    alone on 6 of run 6's study videos against the truth (2026-12-21): mean rotation error 0.67 against 1.80
+    degrees, the sparse points' median depth error 6.6% against 11.9%, the tracks 8-15 frames on about half as far
+    off, 404 frames registered against 419 (the frames lost are close-ups at the videos' ends); on the real
+    sequence 381 of 381 frames, centres 0.67% of the path off (0.71% without). Ending every track whose anchoring
+    fails was better still on the study's videos (0.50 degrees, 6.1%) but cut the real sequence's tracks from 32
+    to 21 frames, and its centres came 2.48% off."""
     min_registered_fraction: float = 0.5
     """Fail unless at least this fraction of the frames is registered."""
     max_image_size: int | None = None
@@ -152,7 +163,7 @@ class SfmConfig:
         from vict.recon.tracks import TrackerConfig
 
         return TrackerConfig(max_features=self.max_features, clahe_clip=self.clahe_clip, fb_max_px=self.fb_max_px,
-                             flatten_sigma_px=self.flatten_sigma_px)
+                             flatten_sigma_px=self.flatten_sigma_px, anchor=self.anchor)
 
 
 def run_sfm(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *, intrinsics: dict | None = None,

@@ -22,7 +22,14 @@ set to the flattened tissue's neutral level: left black, the stop's rim is a str
 the tissue slides past it, and it holds back the tracks near it and, at the pyramid's coarse levels, those that
 move far.
 Then both images are contrast-limited histogram equalised (CLAHE; Zuiderveld, Graphics Gems IV, 1994),
-which lifts the faint vessels and folds of dim mucosa out of the noise. Everything runs on
+which lifts the faint vessels and folds of dim mucosa out of the noise.
+
+Flow from frame to frame adds up its errors: a track that is 0.1 px off per frame is a pixel off ten
+frames on, and a point that slides over the tissue is triangulated at the wrong depth. With ``anchor``
+each point, after the flow has moved it, is aligned again against its track's first patch (a
+similarity warp, for the scope's advance and roll, with a gain and offset, for the tip light;
+:func:`anchor_points`, after Shi and Tomasi's affine monitoring), and the track ends where that
+alignment no longer correlates or moves the point too far. Everything runs on
 one thread with fixed parameters, so the same frames give the same tracks.
 
 Coordinates: keypoints are returned in COLMAP's convention (the image's top-left corner is (0, 0),
@@ -81,11 +88,29 @@ class TrackerConfig:
     path off against 0.71% but the NeRF's depth 13.3% against 11.8%; and synth01's six cases, rerun end to end,
     had a better depth (5 of 6) but a worse registration (true TRE 1.17 against 0.82 mm) and viCT (removal
     precision 0.75 against 0.82). On run 6's calibrated video the SfM alone was a little better with it (rotation
-    1.48 against 1.58 degrees, sparse depth 10.3% against 10.9%); not yet rerun end to end."""
+    1.48 against 1.58 degrees, sparse depth 10.3% against 10.9%). With ``anchor`` (on) the rim no longer holds the
+    tracks back: each point is pulled back onto its own patch (tests/test_tracks.py)."""
     flatten_sigma_px: float = 15.0
     """Divide each frame by its own Gaussian blur of this sigma (over the mask) before CLAHE, so that the tip
     light's shading, which moves with the camera, does not move the flow; 0 = off. The same default as
     :class:`vict.recon.sfm.SfmConfig`'s, which passes its own value."""
+    anchor: bool = True
+    """Re-align every tracked point, after each frame's flow, against its track's first patch with a similarity
+    warp and a gain and offset (:func:`anchor_points`), and end the track where that fails (but see
+    ``anchor_reanchor``): frame-to-frame flow adds up its errors, the anchored point does not drift. On synth01
+    ethmoid L (all tracks, before any geometric check, 1200 corners) the median error 8-15 frames after a track's
+    first observation fell from 5.1 to 1.7-2.1 px, its 90th percentile over all gaps from 28.9 to 6-9 px.
+    :class:`vict.recon.sfm.SfmConfig` has what it did to the SfM."""
+    anchor_min_ncc: float = 0.75
+    """Least normalised cross-correlation of an anchored patch with its first one."""
+    anchor_max_shift_px: float = 2.0
+    """Largest move of the anchoring away from where the flow put the point."""
+    anchor_reanchor: bool = True
+    """Where the anchoring fails, align the point's patch of the previous frame instead, and where that correlates
+    by at least ``anchor_recent_ncc``, go on from there with it as the track's new anchor instead of ending the
+    track."""
+    anchor_recent_ncc: float = 0.9
+    """Least normalised cross-correlation with the previous frame's patch for a track to be anchored anew."""
 
 
 @dataclass
@@ -142,6 +167,124 @@ def fill_outside(gray: np.ndarray, valid: np.ndarray, level: int | None = None) 
     return np.where(valid, gray, np.uint8(level)).astype(np.uint8)
 
 
+_LM_DAMPING = 0.1  # Levenberg-Marquardt damping of the anchoring's steps, relative to the Hessian's diagonal
+
+
+def _patch_offsets(window_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets [P, 2] (x, y) of a window's pixels from its centre, and Gaussian weights [P] (sigma half the window)."""
+    half = window_px // 2
+    o = np.arange(-half, half + 1, dtype=np.float32)
+    ox, oy = np.meshgrid(o, o)
+    off = np.stack([ox.ravel(), oy.ravel()], axis=1)
+    w = np.exp(-0.5 * (off ** 2).sum(axis=1) / (0.5 * half) ** 2).astype(np.float32)
+    return off, w
+
+
+def _sample(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear samples of a float32 image at OpenCV coordinates ``x``, ``y`` (any equal 2-D shapes)."""
+    import cv2
+
+    if x.size == 0:
+        return np.zeros(x.shape, np.float32)
+    return cv2.remap(img, x.astype(np.float32), y.astype(np.float32), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+
+
+def anchor_points(image: np.ndarray, valid: np.ndarray, centres: np.ndarray, warps: np.ndarray,
+                  templates: np.ndarray, template_ok: np.ndarray, offsets: np.ndarray, weights: np.ndarray, *,
+                  iterations: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gauss-Newton alignment of each point's first patch to ``image`` (Shi and Tomasi's affine monitoring).
+
+    Each template pixel ``o`` maps to ``c + A o`` in the image; the fit minimises the weighted
+    squared difference of the image there and ``gain * template + offset`` over ``c`` (2), ``A``
+    (4) and the photometric pair (2), starting from the given centres (the flow's) and warps.
+
+    Parameters
+    ----------
+    image
+        float32 [H, W], the frame as the flow sees it.
+    valid
+        bool [H, W]; image pixels outside it do not count.
+    centres, warps
+        [N, 2] and [N, 2, 2]: the starting point and affine of each point (OpenCV coordinates).
+    templates, template_ok
+        [N, P] the first patch of each track and whether each of its pixels was on tissue.
+    offsets, weights
+        :func:`_patch_offsets`.
+
+    Returns
+    -------
+    centres, warps, ncc
+        The aligned points, their warps, and the weighted normalised cross-correlation of each aligned patch
+        with its template (-1 where the fit broke down).
+    """
+    import cv2
+
+    n = len(centres)
+    if n == 0:
+        return centres, warps, np.zeros(0, np.float32)
+    img = np.ascontiguousarray(image, np.float32)
+    gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
+    gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)
+    vimg = valid.astype(np.float32)
+    c = centres.astype(np.float32).copy()
+    A = warps.astype(np.float32).copy()
+    T = templates.astype(np.float32)
+    ox, oy = offsets[None, :, 0], offsets[None, :, 1]
+    base_w = weights[None, :] * template_ok
+
+    def warped():
+        x = c[:, :1] + A[:, 0, :1] * ox + A[:, 0, 1:] * oy
+        y = c[:, 1:] + A[:, 1, :1] * ox + A[:, 1, 1:] * oy
+        w = base_w * (_sample(vimg, x, y) > 0.99)
+        return x, y, w, w.sum(1, keepdims=True) + 1e-6
+
+    active = np.ones(n, bool)
+    for _ in range(iterations):
+        x, y, w, sw = warped()
+        smp = _sample(img, x, y)
+        # Photometric pair first, in closed form, mapping the image onto the template (the other way round a
+        # patch shrunk onto flat tissue with a gain of zero would fit perfectly).
+        dt = T - (w * T).sum(1, keepdims=True) / sw
+        di = smp - (w * smp).sum(1, keepdims=True) / sw
+        gain = (w * dt * di).sum(1, keepdims=True) / np.maximum((w * di * di).sum(1, keepdims=True), 1e-6)
+        r = gain * di - dt
+        gw = gain * w
+        Ix, Iy = _sample(gx, x, y), _sample(gy, x, y)
+        # Similarity warp A = [[a, -b], [b, a]]: scale and roll, which is what the scope's motion does to a
+        # small patch; a full affine is too free for faint mucosa (its warps fold).
+        J = (Ix, Iy, Ix * ox + Iy * oy, Iy * ox - Ix * oy)
+        H = np.empty((n, 4, 4), np.float32)
+        g = np.empty((n, 4), np.float32)
+        for i in range(4):
+            Jwi = J[i] * gw
+            g[:, i] = (Jwi * r).sum(1)
+            for j in range(i, 4):
+                H[:, i, j] = H[:, j, i] = (Jwi * J[j]).sum(1) * gain[:, 0]
+        diag = np.einsum("nii->ni", H)
+        H += (1e-3 + _LM_DAMPING * diag)[:, :, None] * np.eye(4, dtype=np.float32)
+        step = -np.linalg.solve(H.astype(np.float64), g[..., None].astype(np.float64))[..., 0].astype(np.float32)
+        step[~active] = 0.0
+        c += step[:, :2]
+        A[:, 0, 0] += step[:, 2]
+        A[:, 1, 1] += step[:, 2]
+        A[:, 1, 0] += step[:, 3]
+        A[:, 0, 1] -= step[:, 3]
+        active &= np.abs(step[:, :2]).max(1) >= 0.01
+        if not active.any():
+            break
+    x, y, w, sw = warped()
+    smp = _sample(img, x, y)
+    dt = T - (w * T).sum(1, keepdims=True) / sw
+    di = smp - (w * smp).sum(1, keepdims=True) / sw
+    ncc = (w * dt * di).sum(1) / np.sqrt((w * dt * dt).sum(1) * (w * di * di).sum(1) + 1e-12)
+    det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]
+    # A patch that mostly left the tissue, or a warp that shrank or grew out of all reason, is no alignment.
+    broken = ~np.isfinite(ncc) | (w.sum(1) < 0.5 * weights.sum()) | (det < 0.25) | (det > 4.0)
+    ncc = np.where(broken, -1.0, ncc)
+    return c.astype(np.float32), A.astype(np.float32), ncc.astype(np.float32)
+
+
 def _inside(pts: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Which points (OpenCV coordinates, [P, 2]) fall on True pixels of ``valid``."""
     h, w = valid.shape
@@ -188,6 +331,12 @@ def track_features(images: Sequence[np.ndarray], masks: Sequence[np.ndarray] | N
     pts = np.zeros((0, 2), np.float32)
     ids = np.zeros(0, np.int64)
     next_id = 0
+    if config.anchor:
+        offsets, weights = _patch_offsets(config.window_px)
+        templ = np.zeros((0, len(offsets)), np.float32)
+        templ_ok = np.zeros((0, len(offsets)), np.float32)
+        warps = np.zeros((0, 2, 2), np.float32)
+        recent, recent_ok = templ, templ_ok  # each track's patch in the frame before, for re-anchoring
     for k, img in enumerate(images):
         gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
         if prev is not None and gray.shape != prev.shape:
@@ -206,6 +355,30 @@ def track_features(images: Sequence[np.ndarray], masks: Sequence[np.ndarray] | N
             fb = np.linalg.norm(back - pts, axis=1)
             keep = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < config.fb_max_px) & _inside(fwd, valid)
             pts, ids = fwd[keep], ids[keep]
+            if config.anchor:
+                templ, templ_ok, warps = templ[keep], templ_ok[keep], warps[keep]
+                c, a, ncc = anchor_points(eq, valid, pts, warps, templ, templ_ok, offsets, weights)
+                ok = (ncc >= config.anchor_min_ncc) & (np.linalg.norm(c - pts, axis=1) <= config.anchor_max_shift_px) \
+                    & _inside(c, valid)
+                if config.anchor_reanchor:
+                    # Where the anchoring fails but the point's patch of the previous frame still aligns well (the
+                    # tissue's look changed slowly, not the flow that jumped), the track goes on from there,
+                    # anchored anew.
+                    bad = np.flatnonzero(~ok)
+                    if bad.size:
+                        eye = np.tile(np.eye(2, dtype=np.float32), (bad.size, 1, 1))
+                        c2, _, ncc2 = anchor_points(eq, valid, pts[bad], eye, recent[keep][bad],
+                                                    recent_ok[keep][bad], offsets, weights)
+                        good = (ncc2 >= config.anchor_recent_ncc) \
+                            & (np.linalg.norm(c2 - pts[bad], axis=1) <= config.anchor_max_shift_px) & _inside(c2, valid)
+                        again = bad[good]
+                        c[again], a[again] = c2[good], np.eye(2, dtype=np.float32)
+                        x = c[again, :1] + offsets[None, :, 0]
+                        y = c[again, 1:] + offsets[None, :, 1]
+                        templ[again] = _sample(eq.astype(np.float32), x, y)
+                        templ_ok[again] = _sample(valid.astype(np.float32), x, y) > 0.99
+                        ok[again] = True
+                pts, ids, warps, templ, templ_ok = c[ok], ids[ok], a[ok], templ[ok], templ_ok[ok]
         else:
             pts, ids = np.zeros((0, 2), np.float32), np.zeros(0, np.int64)
         # Top up with new corners away from the surviving tracks.
@@ -224,6 +397,17 @@ def track_features(images: Sequence[np.ndarray], masks: Sequence[np.ndarray] | N
                 pts = np.concatenate([pts, new])
                 ids = np.concatenate([ids, np.arange(next_id, next_id + len(new))])
                 next_id += len(new)
+                if config.anchor:
+                    x = new[:, :1] + offsets[None, :, 0]
+                    y = new[:, 1:] + offsets[None, :, 1]
+                    templ = np.concatenate([templ, _sample(eq.astype(np.float32), x, y)])
+                    templ_ok = np.concatenate([templ_ok, _sample(valid.astype(np.float32), x, y) > 0.99]).astype(np.float32)
+                    warps = np.concatenate([warps, np.tile(np.eye(2, dtype=np.float32), (len(new), 1, 1))])
+        if config.anchor and config.anchor_reanchor:
+            x = pts[:, :1] + offsets[None, :, 0]
+            y = pts[:, 1:] + offsets[None, :, 1]
+            recent = _sample(eq.astype(np.float32), x, y)
+            recent_ok = (_sample(valid.astype(np.float32), x, y) > 0.99).astype(np.float32)
         keypoints.append((pts + 0.5).astype(np.float32))
         track_ids.append(ids.copy())
         prev = eq
