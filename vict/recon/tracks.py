@@ -167,6 +167,7 @@ def fill_outside(gray: np.ndarray, valid: np.ndarray, level: int | None = None) 
     return np.where(valid, gray, np.uint8(level)).astype(np.uint8)
 
 
+_REMAP_MAX_ROWS = 32767
 _LM_DAMPING = 0.1  # Levenberg-Marquardt damping of the anchoring's steps, relative to the Hessian's diagonal
 
 
@@ -186,6 +187,9 @@ def _sample(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
     if x.size == 0:
         return np.zeros(x.shape, np.float32)
+    if len(x) >= _REMAP_MAX_ROWS:  # OpenCV's remap takes maps of fewer than 32767 rows
+        return np.concatenate([_sample(img, x[i:i + _REMAP_MAX_ROWS - 1], y[i:i + _REMAP_MAX_ROWS - 1])
+                               for i in range(0, len(x), _REMAP_MAX_ROWS - 1)])
     return cv2.remap(img, x.astype(np.float32), y.astype(np.float32), cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
 
@@ -195,9 +199,11 @@ def anchor_points(image: np.ndarray, valid: np.ndarray, centres: np.ndarray, war
                   iterations: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Gauss-Newton alignment of each point's first patch to ``image`` (Shi and Tomasi's affine monitoring).
 
-    Each template pixel ``o`` maps to ``c + A o`` in the image; the fit minimises the weighted
-    squared difference of the image there and ``gain * template + offset`` over ``c`` (2), ``A``
-    (4) and the photometric pair (2), starting from the given centres (the flow's) and warps.
+    Each template pixel ``o`` maps to ``c + A o`` in the image, with ``A`` a similarity (scale and
+    roll); the fit minimises the weighted squared difference of ``gain * image + offset`` there and
+    the template over ``c`` (2) and ``A`` (2), with the photometric pair solved in closed form at
+    every step, starting from the given centres (the flow's) and warps. Pixels of the template off
+    the tissue, or warped off it, do not count.
 
     Parameters
     ----------
