@@ -29,7 +29,8 @@ frames on, and a point that slides over the tissue is triangulated at the wrong 
 each point, after the flow has moved it, is aligned again against its track's first patch (a
 similarity warp, for the scope's advance and roll, with a gain and offset, for the tip light;
 :func:`anchor_points`, after Shi and Tomasi's affine monitoring), and the track ends where that
-alignment no longer correlates or moves the point too far. Everything runs on
+alignment no longer correlates or moves the point too far, unless the point's patch of the previous
+frame still aligns (``anchor_reanchor``): then the track goes on, anchored anew there. Everything runs on
 one thread with fixed parameters, so the same frames give the same tracks.
 
 Coordinates: keypoints are returned in COLMAP's convention (the image's top-left corner is (0, 0),
@@ -194,6 +195,14 @@ def _sample(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
                      borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
 
 
+def _patches(img: np.ndarray, valid: np.ndarray, pts: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The unwarped window around each point of ``pts`` [N, 2]: gray values [N, P] of the float32 ``img`` and
+    whether each pixel lies on ``valid`` (float32 0 / 1)."""
+    x = pts[:, :1] + offsets[None, :, 0]
+    y = pts[:, 1:] + offsets[None, :, 1]
+    return _sample(img, x, y), (_sample(valid.astype(np.float32), x, y) > 0.99).astype(np.float32)
+
+
 def anchor_points(image: np.ndarray, valid: np.ndarray, centres: np.ndarray, warps: np.ndarray,
                   templates: np.ndarray, template_ok: np.ndarray, offsets: np.ndarray, weights: np.ndarray, *,
                   iterations: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -342,7 +351,7 @@ def track_features(images: Sequence[np.ndarray], masks: Sequence[np.ndarray] | N
         templ = np.zeros((0, len(offsets)), np.float32)
         templ_ok = np.zeros((0, len(offsets)), np.float32)
         warps = np.zeros((0, 2, 2), np.float32)
-        recent, recent_ok = templ, templ_ok  # each track's patch in the frame before, for re-anchoring
+    prev_valid = None
     for k, img in enumerate(images):
         gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
         if prev is not None and gray.shape != prev.shape:
@@ -354,12 +363,14 @@ def track_features(images: Sequence[np.ndarray], masks: Sequence[np.ndarray] | N
             gray = fill_outside(gray, valid > 0, 128 if config.flatten_sigma_px > 0 else None)
         eq = equalize(gray, config.clahe_clip)
         valid = cv2.erode(valid, kernel) > 0
+        eq_f = eq.astype(np.float32) if config.anchor else None
         if prev is not None and len(pts):
             fwd, st1, _ = cv2.calcOpticalFlowPyrLK(prev, eq, pts.reshape(-1, 1, 2), None, **lk)
             back, st2, _ = cv2.calcOpticalFlowPyrLK(eq, prev, fwd, None, **lk)
             fwd, back = fwd.reshape(-1, 2), back.reshape(-1, 2)
             fb = np.linalg.norm(back - pts, axis=1)
             keep = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < config.fb_max_px) & _inside(fwd, valid)
+            before = pts[keep]
             pts, ids = fwd[keep], ids[keep]
             if config.anchor:
                 templ, templ_ok, warps = templ[keep], templ_ok[keep], warps[keep]
@@ -373,16 +384,13 @@ def track_features(images: Sequence[np.ndarray], masks: Sequence[np.ndarray] | N
                     bad = np.flatnonzero(~ok)
                     if bad.size:
                         eye = np.tile(np.eye(2, dtype=np.float32), (bad.size, 1, 1))
-                        c2, _, ncc2 = anchor_points(eq, valid, pts[bad], eye, recent[keep][bad],
-                                                    recent_ok[keep][bad], offsets, weights)
+                        recent, recent_ok = _patches(prev.astype(np.float32), prev_valid, before[bad], offsets)
+                        c2, _, ncc2 = anchor_points(eq, valid, pts[bad], eye, recent, recent_ok, offsets, weights)
                         good = (ncc2 >= config.anchor_recent_ncc) \
                             & (np.linalg.norm(c2 - pts[bad], axis=1) <= config.anchor_max_shift_px) & _inside(c2, valid)
                         again = bad[good]
                         c[again], a[again] = c2[good], np.eye(2, dtype=np.float32)
-                        x = c[again, :1] + offsets[None, :, 0]
-                        y = c[again, 1:] + offsets[None, :, 1]
-                        templ[again] = _sample(eq.astype(np.float32), x, y)
-                        templ_ok[again] = _sample(valid.astype(np.float32), x, y) > 0.99
+                        templ[again], templ_ok[again] = _patches(eq_f, valid, c[again], offsets)
                         ok[again] = True
                 pts, ids, warps, templ, templ_ok = c[ok], ids[ok], a[ok], templ[ok], templ_ok[ok]
         else:
@@ -404,19 +412,12 @@ def track_features(images: Sequence[np.ndarray], masks: Sequence[np.ndarray] | N
                 ids = np.concatenate([ids, np.arange(next_id, next_id + len(new))])
                 next_id += len(new)
                 if config.anchor:
-                    x = new[:, :1] + offsets[None, :, 0]
-                    y = new[:, 1:] + offsets[None, :, 1]
-                    templ = np.concatenate([templ, _sample(eq.astype(np.float32), x, y)])
-                    templ_ok = np.concatenate([templ_ok, _sample(valid.astype(np.float32), x, y) > 0.99]).astype(np.float32)
+                    t, t_ok = _patches(eq_f, valid, new, offsets)
+                    templ, templ_ok = np.concatenate([templ, t]), np.concatenate([templ_ok, t_ok])
                     warps = np.concatenate([warps, np.tile(np.eye(2, dtype=np.float32), (len(new), 1, 1))])
-        if config.anchor and config.anchor_reanchor:
-            x = pts[:, :1] + offsets[None, :, 0]
-            y = pts[:, 1:] + offsets[None, :, 1]
-            recent = _sample(eq.astype(np.float32), x, y)
-            recent_ok = (_sample(valid.astype(np.float32), x, y) > 0.99).astype(np.float32)
         keypoints.append((pts + 0.5).astype(np.float32))
         track_ids.append(ids.copy())
-        prev = eq
+        prev, prev_valid = eq, valid
     tracks = Tracks(keypoints, track_ids)
     log.info("tracks: %d frames, %.0f keypoints a frame, %d tracks, mean length %.1f frames", len(images),
              np.mean([len(p) for p in keypoints]), tracks.num_tracks, tracks.mean_track_length())
