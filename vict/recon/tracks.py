@@ -247,20 +247,19 @@ def anchor_points(image: np.ndarray, valid: np.ndarray, centres: np.ndarray, war
     T = templates.astype(np.float32)
     ox, oy = offsets[None, :, 0], offsets[None, :, 1]
     base_w = weights[None, :] * template_ok
-
-    def warped():
-        x = c[:, :1] + A[:, 0, :1] * ox + A[:, 0, 1:] * oy
-        y = c[:, 1:] + A[:, 1, :1] * ox + A[:, 1, 1:] * oy
-        w = base_w * (_sample(vimg, x, y) > 0.99)
+    def warped(idx):
+        x = c[idx, :1] + A[idx, 0, :1] * ox + A[idx, 0, 1:] * oy
+        y = c[idx, 1:] + A[idx, 1, :1] * ox + A[idx, 1, 1:] * oy
+        w = base_w[idx] * (_sample(vimg, x, y) > 0.99)
         return x, y, w, w.sum(1, keepdims=True) + 1e-6
 
-    active = np.ones(n, bool)
+    idx = np.arange(n)  # the points still moving: a converged point's rows are left alone
     for _ in range(iterations):
-        x, y, w, sw = warped()
-        smp = _sample(img, x, y)
+        x, y, w, sw = warped(idx)
+        smp, Ti = _sample(img, x, y), T[idx]
         # Photometric pair first, in closed form, mapping the image onto the template (the other way round a
         # patch shrunk onto flat tissue with a gain of zero would fit perfectly).
-        dt = T - (w * T).sum(1, keepdims=True) / sw
+        dt = Ti - (w * Ti).sum(1, keepdims=True) / sw
         di = smp - (w * smp).sum(1, keepdims=True) / sw
         gain = (w * dt * di).sum(1, keepdims=True) / np.maximum((w * di * di).sum(1, keepdims=True), 1e-6)
         r = gain * di - dt
@@ -269,8 +268,9 @@ def anchor_points(image: np.ndarray, valid: np.ndarray, centres: np.ndarray, war
         # Similarity warp A = [[a, -b], [b, a]]: scale and roll, which is what the scope's motion does to a
         # small patch; a full affine is too free for faint mucosa (its warps fold).
         J = (Ix, Iy, Ix * ox + Iy * oy, Iy * ox - Ix * oy)
-        H = np.empty((n, 4, 4), np.float32)
-        g = np.empty((n, 4), np.float32)
+        m = len(idx)
+        H = np.empty((m, 4, 4), np.float32)
+        g = np.empty((m, 4), np.float32)
         for i in range(4):
             Jwi = J[i] * gw
             g[:, i] = (Jwi * r).sum(1)
@@ -279,16 +279,15 @@ def anchor_points(image: np.ndarray, valid: np.ndarray, centres: np.ndarray, war
         diag = np.einsum("nii->ni", H)
         H += (1e-3 + _LM_DAMPING * diag)[:, :, None] * np.eye(4, dtype=np.float32)
         step = -np.linalg.solve(H.astype(np.float64), g[..., None].astype(np.float64))[..., 0].astype(np.float32)
-        step[~active] = 0.0
-        c += step[:, :2]
-        A[:, 0, 0] += step[:, 2]
-        A[:, 1, 1] += step[:, 2]
-        A[:, 1, 0] += step[:, 3]
-        A[:, 0, 1] -= step[:, 3]
-        active &= np.abs(step[:, :2]).max(1) >= 0.01
-        if not active.any():
+        c[idx] += step[:, :2]
+        A[idx, 0, 0] += step[:, 2]
+        A[idx, 1, 1] += step[:, 2]
+        A[idx, 1, 0] += step[:, 3]
+        A[idx, 0, 1] -= step[:, 3]
+        idx = idx[np.abs(step[:, :2]).max(1) >= 0.01]
+        if not idx.size:
             break
-    x, y, w, sw = warped()
+    x, y, w, sw = warped(np.arange(n))
     smp = _sample(img, x, y)
     dt = T - (w * T).sum(1, keepdims=True) / sw
     di = smp - (w * smp).sum(1, keepdims=True) / sw
