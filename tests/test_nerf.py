@@ -282,6 +282,37 @@ def test_sparse_depth_maps_bins_points_by_working_pixel():
     assert np.isfinite(out[0]).sum() == 2  # the point at u = 9 lies outside the frame
 
 
+def test_exact_sparse_rays_pass_through_their_observations():
+    """Each sparse observation gets a colourless ray of its own through its sub-pixel position: the point at
+    the observation's depth along it projects back onto the observation, whatever working pixel it is in."""
+    from vict.recon.nerf_stage import NerfConfig, _ray_batch
+
+    K_full = np.array([[40.0, 0, 16.0], [0, 40.0, 12.0], [0, 0, 1]])
+    w, h, full = 8, 6, (32, 24)
+    K = np.diag([w / full[0], h / full[1], 1.0]) @ K_full
+    pose = np.eye(4)
+    pose[:3, 3] = [0.2, -0.1, 0.5]
+    box = N.SceneBox(lo=np.array([-2.0, -2.0, -1.0]), scale=0.2)
+    obs = [np.array([[3.3, 5.7, 2.0], [20.9, 13.2, 3.5], [31.5, 23.5, 1.5], [40.0, 3.0, 2.0]])]
+    images, masks = np.zeros((1, h, w, 3), np.float32), np.ones((1, h, w), bool)
+    batch, info = _ray_batch(obs, images, masks, K, pose[None], box, 0.01, np.array([0]),
+                             NerfConfig(sparse_rays="exact"), full, torch.device("cpu"))
+    n_pix = w * h
+    assert batch.origins.shape[0] == n_pix + 3 and info["rays"] == 3  # the point at u = 40 is outside
+    assert torch.isnan(batch.sparse_depth[:n_pix]).all() and not batch.mask[n_pix:].any()
+    o, d, zpt = (x[n_pix:].double().numpy() for x in (batch.origins, batch.dirs, batch.z_per_t))
+    z = batch.sparse_depth[n_pix:].double().numpy()
+    X_cube = o + d * (z / zpt)[:, None]  # t = z / z_per_t
+    X = X_cube / box.scale + box.lo
+    x_cam = X @ pose[:3, :3].T + pose[:3, 3]
+    uv = (x_cam @ K_full.T)[:, :2] / x_cam[:, 2:3]
+    assert np.allclose(uv, obs[0][:3, :2], atol=1e-3) and np.allclose(x_cam[:, 2], z, atol=1e-4)
+    # "pixel": the observations bin into their working pixels' own rays instead.
+    batch_px, info_px = _ray_batch(obs, images, masks, K, pose[None], box, 0.01, np.array([0]),
+                                   NerfConfig(sparse_rays="pixel"), full, torch.device("cpu"))
+    assert batch_px.origins.shape[0] == n_pix and info_px["pixels"] == 3
+
+
 def test_sparse_depth_term_pulls_the_surface_to_the_points():
     """Colour alone cannot place a uniformly grey wall; its sparse points' depth can."""
     n = 3000

@@ -135,6 +135,51 @@ def test_exposure_without_trained_frames_keeps_gain_one():
     assert N.TipLight(power=0.0, t_ref=0.3, t_min=0.01).factor(torch.tensor([0.1, 5.0])).tolist() == [1.0, 1.0]
 
 
+def test_vignetting_is_one_on_axis_and_its_polynomial_in_sin2_off_axis():
+    scale = 0.05  # cube units per world unit: z_per_t = cos(theta) / scale
+    vig = N.Vignetting(scale, sin2_max=0.5)
+    cos = np.array([1.0, math.sqrt(0.75), math.sqrt(0.5)])  # sin^2 = 0, 0.25, 0.5
+    assert np.allclose(vig.gain(cos / scale), 1.0)  # untrained: no dimming
+    with torch.no_grad():
+        vig.coef.copy_(torch.tensor([-0.2, -0.1, 0.3]))
+    s = np.array([0.0, 0.5, 1.0])  # sin^2 over sin2_max
+    want = np.exp(-0.2 * s - 0.1 * s ** 2 + 0.3 * s ** 3)
+    assert np.allclose(vig.gain(cos / scale), want, atol=1e-6)
+    assert np.allclose(vig.profile(np.array([0.0, 0.25, 0.5])), want, atol=1e-6)
+    with pytest.raises(ValueError, match="sin2_max"):
+        N.Vignetting(scale, sin2_max=0.0)
+
+
+def test_vignetting_is_learned_from_a_wall_dimmed_off_axis():
+    """A grey wall (its depth given by sparse points) seen by five cameras side by side, each image
+    darkening as cos^2 of the off-axis angle: one point of the wall is seen at different angles, so
+    neither its albedo nor (with the colour independent of the direction, ``sh_degree`` 1) a
+    view-dependent colour can take the dimming. The learned radial gain does."""
+    n = 3000
+    g = np.random.default_rng(1)
+    theta = np.arccos(1 - g.uniform(0, 1 - math.cos(math.radians(35)), n))
+    phi = g.uniform(0, 2 * math.pi, n)
+    d = np.column_stack([np.cos(theta), np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi)])
+    o = np.column_stack([np.full(n, 0.1), 0.5 + 0.1 * (np.arange(n) % 5 - 2), np.full(n, 0.5)])
+    rays = N.RayBatch(origins=_t(o), dirs=_t(d), near=_t(np.full(n, 0.01)), far=_t(np.full(n, 0.85)),
+                      z_per_t=_t(np.cos(theta)), rgb=_t(np.repeat((0.5 * np.cos(theta) ** 2)[:, None], 3, 1)),
+                      mask=torch.ones(n, dtype=torch.bool),
+                      sparse_depth=_t(np.where(np.arange(n) % 10 == 0, 0.5, np.nan)))  # the wall at x = 0.6
+
+    def fit(vignetting):
+        torch.manual_seed(0)
+        field = N.NerfField(levels=4, log2_table_size=10, max_resolution=32, hidden=8, sh_degree=1)
+        return N.train_field(field, rays, iterations=200, batch_rays=256, n_samples=32, lr=1e-2, lambda_d=0.0,
+                             lambda_sparse=0.1, occupancy=None, generator=torch.Generator().manual_seed(0),
+                             vignetting=vignetting)
+
+    vig = N.Vignetting(1.0, sin2_max=float(np.sin(theta).max() ** 2))
+    res = fit(vig)
+    cos30 = math.cos(math.radians(30))
+    assert abs(vig.gain(np.array([cos30]))[0] - cos30 ** 2) < 0.05  # 0.75 at 30 degrees
+    assert res.train_psnr > fit(None).train_psnr + 5.0
+
+
 # --- poses -------------------------------------------------------------------------------------
 
 

@@ -93,9 +93,14 @@ class NerfConfig:
     lambda_sparse: float = 0.1
     """Weight of the sparse depth term (rays through the SfM's points: weights at the point's depth and
     an opaque ray there); 0 trains on colour (and stereo depth) alone."""
-    sparse_min_track: int = 3
-    """SfM points seen in fewer frames than this do not supervise depth (two-view points are the
-    least accurate)."""
+    sparse_rays: Literal["exact", "pixel"] = "exact"
+    """Where the sparse depth supervises: ``exact``, a ray of its own through each observation's position
+    (colourless: it carries the depth and opacity terms only); ``pixel``, the ray of the working pixel the
+    observation falls in (several points in one pixel give their median)."""
+    sparse_min_track: int = 5
+    """SfM points seen in fewer frames than this do not supervise depth. On run 7's synth01 maxillary L the
+    observations of points seen in 3-4 frames were 47% off the true depth (median, 7% of the observations),
+    5-8 frames 13%, 9 or more 6%."""
     baseline_fraction: float = 0.08
     """Stereo baseline of the first stereo round as a fraction of the median scene depth."""
     baseline_growth: float = 1.5
@@ -157,6 +162,10 @@ class NerfConfig:
     exposure: bool = True
     """Learn an exposure gain per training frame (auto-exposure); a held-out frame takes the gain
     interpolated between its neighbours."""
+    vignetting: bool = True
+    """Learn the image's radial gain (the light's angular spread and the optics' vignetting,
+    :class:`~vict.recon.nerf.Vignetting`), shared by every frame: without it a wall at the image's rim,
+    dimmed by the optics, can only be explained as farther away."""
     lambda_opaque: float = 0.1
     """Weight of the opacity term, mean (1 - opacity) over the masked training rays: in a closed cavity
     every pixel sees tissue. With the tip light a thin fog near the camera, lit more brightly, could
@@ -326,7 +335,7 @@ def _scene_box(poses: np.ndarray, points: np.ndarray | None):
     return SceneBox.from_points(np.concatenate([centres - ext, centres + ext]))
 
 
-def _renderer(model, occ, light, box, near: float, cfg: NerfConfig):
+def _renderer(model, occ, light, box, near: float, cfg: NerfConfig, vignetting=None):
     """``render_many(K, cams, w, h, gains)``: several cameras rendered in one batch, each at its exposure gain
     (1 without the exposure model) -> rgb [C, h, w, 3], z-depth [C, h, w], opacity, weight spread."""
     from vict.recon import nerf as N
@@ -335,6 +344,8 @@ def _renderer(model, occ, light, box, near: float, cfg: NerfConfig):
         rays = [N.pixel_rays(K_, c, box, ww, hh, near=near) for c in cams]
         for r, g in zip(rays, gains):
             r["gain"] = np.full(len(r["dirs"]), g, np.float32)
+            if vignetting is not None:
+                r["gain"] *= vignetting.gain(r["z_per_t"])
         out = N.render_image(model, {k: np.concatenate([r[k] for r in rays]) for k in rays[0]},
                              n_samples=cfg.samples, occupancy=occ, light=light)
         if not np.all(np.isfinite(out["rgb"])):
@@ -443,6 +454,10 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     model, occ = _field_and_grid(batch, cfg, device)
     light = _tip_light(views["observations"], views["points"], poses, box, cfg)
     exposure = N.Exposure(n, device=device) if cfg.exposure else None
+    vignetting = None
+    if cfg.vignetting:
+        cos_max = float((batch.z_per_t.min() * box.scale).clamp(max=1.0))
+        vignetting = N.Vignetting(box.scale, max(1.0 - cos_max ** 2, 1e-6), device=device)
     pose_corr = N.PoseCorrection(n, anchor=int(train[0]), device=device) if cfg.refine_poses else None
     poses_sfm = poses
     # Low-resolution camera of the angle search.
@@ -450,7 +465,7 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     sw, sh = cfg.search_width, max(int(round(h * s_small)), 8)
     K_small = np.diag([sw / w, sh / h, 1.0]) @ K
 
-    render_many = _renderer(model, occ, light, box, near, cfg)
+    render_many = _renderer(model, occ, light, box, near, cfg, vignetting)
 
     def full_size(a):
         return a if (w, h) == (w_full, h_full) else np.stack(
@@ -466,7 +481,9 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     for rnd in range(cfg.max_rounds):
         t_round = time.perf_counter()
         if stereo is not None:
-            batch.depth = torch.as_tensor(stereo[train].reshape(-1)).to(device)
+            d = torch.as_tensor(stereo[train].reshape(-1)).to(device)
+            extra = batch.origins.shape[0] - d.shape[0]  # the sparse observations' own rays have none
+            batch.depth = torch.cat([d, torch.full((extra,), float("nan"), device=device)]) if extra else d
         iters = cfg.iterations if rnd == 0 else cfg.iterations_refine
         res = N.train_field(model, batch, iterations=iters, batch_rays=cfg.batch_rays, n_samples=cfg.samples,
                             lr=cfg.lr, lambda_d=cfg.lambda_d if stereo is not None else 0.0, occupancy=occ,
@@ -474,7 +491,8 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
                             generator=gen, optimizer=optimizer, start_iteration=it0,
                             occ_warmup=min(256, cfg.iterations // 4), light=light, exposure=exposure,
                             lambda_opaque=cfg.lambda_opaque, poses=pose_corr, pose_lr=cfg.pose_lr,
-                            pose_start=cfg.pose_start, lr_final_fraction=cfg.lr_final_fraction)
+                            pose_start=cfg.pose_start, lr_final_fraction=cfg.lr_final_fraction,
+                            vignetting=vignetting)
         optimizer, it0 = res.optimizer, it0 + res.iterations
         if pose_corr is not None:
             poses = N.corrected_cam_from_world(poses_sfm, *pose_corr.corrections(~held), box.scale)
@@ -517,6 +535,7 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
               "scene_cube_side": float(1.0 / box.scale), "settings": asdict(cfg),
               "light_reference_distance": None if light is None else float(light.t_ref / box.scale),
               "exposure_gains": None if exposure is None else [round(float(g), 4) for g in gains],
+              "vignetting": None if vignetting is None else _vignetting_summary(vignetting),
               "pose_refinement": _pose_summary(poses_sfm, poses, depth, masks) if pose_corr is not None else None}
     cameras = views["cameras"]
     by_name = {name: P for name, P in zip(names, poses)}
@@ -527,6 +546,15 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
                                   "depth_stereo": stereo, "spread": full_size(spread),
                                   "opacity": full_size(opacity)}, report, cameras)
     return report
+
+
+def _vignetting_summary(vignetting) -> dict:
+    """The learned radial gain: its coefficients and the gain at a quarter, half and all of the widest angle."""
+    s_max = vignetting.sin2_max
+    return {"coefficients": [round(float(c), 5) for c in vignetting.coef.detach().cpu().numpy()],
+            "widest_angle_deg": round(math.degrees(math.asin(math.sqrt(min(s_max, 1.0)))), 2),
+            "gain_at_fraction_of_widest_sin2": {str(f): round(float(vignetting.profile(np.array([f * s_max]))[0]), 4)
+                                               for f in (0.25, 0.5, 1.0)}}
 
 
 def _kept(depth: np.ndarray, opacity: np.ndarray, spread: np.ndarray, masks: np.ndarray, cfg: NerfConfig
@@ -585,6 +613,10 @@ def _ray_batch(observations, images: np.ndarray, masks: np.ndarray, K: np.ndarra
                        mask=torch.as_tensor(masks[train].reshape(-1)).to(device),
                        frame=torch.as_tensor(np.repeat(train, h * w)).to(device))
     sparse_info = {"frames_with_points": 0, "pixels": 0}
+    if observations is not None and cfg.lambda_sparse > 0 and cfg.sparse_rays == "exact":
+        return _with_exact_sparse_rays(batch, observations, masks, K, poses, box, near, train, full_size), \
+            {"frames_with_points": int(sum(len(observations[i]) > 0 for i in train)),
+             "rays": int(torch.isfinite(batch.sparse_depth).sum()) if batch.sparse_depth is not None else 0}
     if observations is not None and cfg.lambda_sparse > 0:
         sparse = sparse_depth_maps(observations, w, h, *full_size)
         sparse[~masks] = np.nan
@@ -593,6 +625,69 @@ def _ray_batch(observations, images: np.ndarray, masks: np.ndarray, K: np.ndarra
                        "pixels": int(np.isfinite(sparse[train]).sum()),
                        "pixel_fraction": round(float(np.isfinite(sparse[train]).mean()), 4)}
     return batch, sparse_info
+
+
+def _with_exact_sparse_rays(batch, observations, masks: np.ndarray, K: np.ndarray, poses: np.ndarray, box,
+                            near: float, train: np.ndarray, full_size: tuple[int, int]):
+    """``batch`` with one more ray per sparse observation of a training view, cast through the observation's own
+    (sub-pixel) position, carrying its depth and no colour (a working pixel's centre ray can miss the
+    surface the point lies on by up to half a working pixel, several frame pixels, which at an occluding
+    contour is the far side)."""
+    import torch
+
+    h, w = masks.shape[1:3]
+    sx, sy = w / full_size[0], h / full_size[1]
+    K_inv = np.linalg.inv(K)
+    cols = {k: [] for k in ("origins", "dirs", "near", "far", "z_per_t", "sparse", "frame")}
+    for i in train:
+        ob = observations[i]
+        if ob is None or not len(ob):
+            continue
+        u, v = ob[:, 0] * sx, ob[:, 1] * sy
+        col, row = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+        ok = (col >= 0) & (col < w) & (row >= 0) & (row < h) & np.isfinite(ob[:, 2]) & (ob[:, 2] > 0)
+        ok[ok] &= masks[i][row[ok], col[ok]]
+        if not ok.any():
+            continue
+        rays_cam = (K_inv @ np.stack([u[ok], v[ok], np.ones(int(ok.sum()))])).T
+        r = _rays_from_cam(rays_cam, poses[i], box, near)
+        for k in ("origins", "dirs", "near", "far", "z_per_t"):
+            cols[k].append(r[k])
+        cols["sparse"].append(ob[ok, 2].astype(np.float32))
+        cols["frame"].append(np.full(int(ok.sum()), i, np.int64))
+    n_pix = batch.origins.shape[0]
+    if not cols["dirs"]:
+        return batch
+    dev = batch.origins.device
+    extra = {k: torch.as_tensor(np.concatenate(v)).to(dev) for k, v in cols.items()}
+    m = extra["dirs"].shape[0]
+    batch.origins = torch.cat([batch.origins, extra["origins"]])
+    batch.dirs = torch.cat([batch.dirs, extra["dirs"]])
+    batch.near = torch.cat([batch.near, extra["near"]])
+    batch.far = torch.cat([batch.far, extra["far"]])
+    batch.z_per_t = torch.cat([batch.z_per_t, extra["z_per_t"]])
+    batch.rgb = torch.cat([batch.rgb, torch.zeros(m, 3, dtype=batch.rgb.dtype, device=dev)])
+    batch.mask = torch.cat([batch.mask, torch.zeros(m, dtype=batch.mask.dtype, device=dev)])
+    batch.frame = torch.cat([batch.frame, extra["frame"]])
+    batch.sparse_depth = torch.cat([torch.full((n_pix,), float("nan"), device=dev), extra["sparse"]])
+    return batch
+
+
+def _rays_from_cam(rays_cam: np.ndarray, cam_from_world: np.ndarray, box, near: float) -> dict[str, np.ndarray]:
+    """Rays (cube units) of camera-frame directions ``rays_cam`` [M, 3] (z = 1), as :func:`pixel_rays` builds them."""
+    norm = np.linalg.norm(rays_cam, axis=1)
+    rot = cam_from_world[:3, :3]
+    centre_w = -rot.T @ cam_from_world[:3, 3]
+    dirs = (rays_cam / norm[:, None]) @ rot
+    origin = (centre_w - box.lo) * box.scale
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / np.where(np.abs(dirs) < 1e-12, 1e-12, dirs)
+        t0, t1 = (0.0 - origin) * inv, (1.0 - origin) * inv
+    near_c = near * box.scale
+    far = np.maximum(np.maximum(t0, t1).min(1), near_c + 1e-3)
+    return {"origins": np.broadcast_to(origin, dirs.shape).astype(np.float32), "dirs": dirs.astype(np.float32),
+            "near": np.full(len(dirs), near_c, np.float32), "far": far.astype(np.float32),
+            "z_per_t": (1.0 / norm / box.scale).astype(np.float32)}
 
 
 def _virtual_stereo(render_many, images: np.ndarray, masks: np.ndarray, K: np.ndarray, K_small: np.ndarray,

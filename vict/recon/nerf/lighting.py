@@ -12,6 +12,17 @@ with p = 2 / gamma for the inverse-square falloff seen through the video's displ
 (power laws pass through it: (a b)^(1/gamma) = a^(1/gamma) b^(1/gamma)), as LightNeuS
 (Batlle et al., MICCAI 2023) and endoscopic NeRFs model the tip light. Both are optional: the
 renderer (:func:`vict.recon.nerf.renderer.composite`) applies them where given.
+
+The light and the optics also dim the image away from its centre: the light's angular spread and the
+lens's vignetting are the same function of a pixel's angle theta to the optical axis in every frame
+(the light sits on the camera's axis). :class:`Vignetting` learns it as a smooth radial gain,
+
+    v(theta) = exp(a_1 s + a_2 s^2 + a_3 s^3),   s = sin^2(theta) / sin^2(theta_max),
+
+that multiplies the ray's colour with the frame's gain. Without it a wall at the image's rim, dimmed
+by the optics, could only be explained as farther away: with the simulator's cos^2 vignetting (in
+linear light, cos^(2 / 2.2) in the frames' values) a wall at 40 degrees off-axis is 21% darker, which the
+falloff of the tip light reads as 30% farther.
 """
 
 from __future__ import annotations
@@ -26,7 +37,7 @@ from vict.recon.nerf.base import fill_untrained_frames, module_base
 if TYPE_CHECKING:
     import torch
 
-__all__ = ["TipLight", "Exposure"]
+__all__ = ["TipLight", "Exposure", "Vignetting"]
 
 
 @dataclass(frozen=True)
@@ -72,3 +83,45 @@ class Exposure(module_base()):
     def gains(self, trained: np.ndarray) -> np.ndarray:
         """Gain [N] of every frame: learned for ``trained`` (bool [N]), interpolated for the others."""
         return np.exp(fill_untrained_frames(self.log_gain.detach().cpu().numpy(), trained))
+
+
+class Vignetting(module_base()):
+    """A learned radial gain of the image, v = exp(a_1 s + a_2 s^2 + a_3 s^3) (module docstring), 1 at the start.
+
+    Rays give their off-axis angle through their ``z_per_t`` (:class:`~vict.recon.nerf.rays.RayBatch`):
+    cos(theta) = z_per_t * ``scale``; ``sin2_max`` is sin^2 of the widest ray's angle, so that s is in [0, 1].
+    """
+
+    def __init__(self, scale: float, sin2_max: float, *, device=None) -> None:
+        import torch
+
+        super().__init__()
+        if not sin2_max > 0:
+            raise ValueError(f"sin2_max must be > 0, got {sin2_max}")
+        self.scale, self.sin2_max = float(scale), float(sin2_max)
+        self.coef = torch.nn.Parameter(torch.zeros(3, device=device))
+
+    def _s(self, z_per_t):
+        cos = (z_per_t * self.scale).clamp(max=1.0)
+        return (1.0 - cos * cos) / self.sin2_max
+
+    def forward(self, z_per_t: "torch.Tensor") -> "torch.Tensor":
+        """Gain [R] of rays with ``z_per_t`` [R]."""
+        import torch
+
+        s = self._s(z_per_t)
+        return torch.exp(s * (self.coef[0] + s * (self.coef[1] + s * self.coef[2])))
+
+    def gain(self, z_per_t: np.ndarray) -> np.ndarray:
+        """:meth:`forward` on a numpy array (no gradient), float32."""
+        import torch
+
+        with torch.no_grad():
+            t = torch.as_tensor(np.asarray(z_per_t, np.float32), device=self.coef.device)
+            return self.forward(t).cpu().numpy().astype(np.float32)
+
+    def profile(self, sin2: np.ndarray) -> np.ndarray:
+        """The gain at sin^2(theta) values ``sin2`` (for the report)."""
+        c = self.coef.detach().cpu().numpy().astype(np.float64)
+        s = np.asarray(sin2, float) / self.sin2_max
+        return np.exp(s * (c[0] + s * (c[1] + s * c[2])))

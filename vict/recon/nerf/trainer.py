@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     import torch
 
     from vict.recon.nerf.field import NerfField
-    from vict.recon.nerf.lighting import Exposure, TipLight
+    from vict.recon.nerf.lighting import Exposure, TipLight, Vignetting
     from vict.recon.nerf.occupancy import OccupancyGrid
     from vict.recon.nerf.poses import PoseCorrection
     from vict.recon.nerf.rays import RayBatch
@@ -62,7 +62,8 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
                 occ_warmup: int = 256,
                 log_every: int = 100, light: TipLight | None = None, exposure: "Exposure | None" = None,
                 lambda_opaque: float = 0.0, poses: "PoseCorrection | None" = None, pose_lr: float = 1e-3,
-                pose_start: int = 0, lr_final_fraction: float = 1.0) -> TrainResult:
+                pose_start: int = 0, lr_final_fraction: float = 1.0,
+                vignetting: "Vignetting | None" = None) -> TrainResult:
     """Optimise ``field_`` on ``rays`` with L = MSE(rgb) + lambda_d L_depth + lambda_sparse L_sparse.
 
     The depth term is the mean of |z - z*| / z* over rays with a finite target z* (stereo depth),
@@ -73,7 +74,8 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
     right with a floater in front of the surface and mass behind it. Adam with
     instant-NGP's betas (0.9, 0.99) and eps 1e-15; ``optimizer`` continues a previous one (rounds).
     ``light`` and ``exposure`` (with ``rays.frame``) model the tip light and each frame's gain;
-    the exposure's gains are optimised with the field. ``lambda_opaque`` weighs + mean(1 - sum_k w_k)
+    the exposure's gains are optimised with the field, and so is ``vignetting``, the image's radial gain
+    (from ``rays.z_per_t``). ``lambda_opaque`` weighs + mean(1 - sum_k w_k)
     over the masked rays: in a closed cavity every pixel sees tissue, so a dark pixel is a far or
     dim wall, not empty space in front of a black background. ``poses`` (with ``rays.frame``) corrects
     every ray's camera from iteration ``pose_start`` on (counted as ``start_iteration`` is), at its own
@@ -89,7 +91,7 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
     import torch
 
     dev = rays.origins.device
-    params = list(field_.parameters()) + (list(exposure.parameters()) if exposure is not None else [])
+    params = list(field_.parameters()) + [p for m in (exposure, vignetting) if m is not None for p in m.parameters()]
     if (exposure is not None or poses is not None) and rays.frame is None:
         raise ValueError("an Exposure or PoseCorrection needs rays.frame (the frame index of every ray)")
     if optimizer is None:
@@ -122,6 +124,9 @@ def train_field(field_: "NerfField", rays: RayBatch, *, iterations: int, batch_r
         target_d = rays.depth[idx] if has_depth else None
         target_s = rays.sparse_depth[idx] if has_sparse else None
         gain = exposure(rays.frame[idx]) if exposure is not None else None
+        if vignetting is not None:
+            v = vignetting(rays.z_per_t[idx])
+            gain = v if gain is None else gain * v
         origins, dirs = rays.origins[idx], rays.dirs[idx]
         if poses is not None and it >= pose_start:
             origins, dirs = poses(rays.frame[idx], origins, dirs)
