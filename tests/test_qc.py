@@ -82,6 +82,28 @@ def test_known_depth_bias_and_registration_shift_are_measured(tmp_path):
     assert q["registration"]["surface_displacement_mm"]["max"] == pytest.approx(1.5)
 
 
+def test_tre_is_split_into_the_landmarks_clicked_on_the_reconstruction_and_the_others(tmp_path):
+    """A registration turned by 2 degrees about L_a, the one landmark clicked: L_a is exact, L_b (7.1 mm away,
+    beyond what was clicked) is off by 7.1 mm x 2 sin(1 degree); without the registration's report no split."""
+    kw = _scene(tmp_path)
+    assert "tre_clicked_max_mm" not in recon_qc(**kw)["registration"]
+    reg = kw["register_dir"]
+    T = np.asarray(json.loads((reg / "rec_to_ct.json").read_text())["matrix"])
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_euler("z", 2.0, degrees=True).as_matrix()
+    a = np.array([0.0, 0.0, Z])
+    turn[:3, 3] = a - turn[:3, :3] @ a
+    (reg / "rec_to_ct.json").write_text(json.dumps({"matrix": (turn @ T).tolist(), "scale": 5.0, "fre_mm": 0.3,
+                                                    "method": "landmarks"}))
+    (reg / "register_report.json").write_text(json.dumps({"landmarks": {"labels": ["L_a"]}}))
+    r = recon_qc(**kw)["registration"]
+    off = np.hypot(5.0, 5.0) * 2 * np.sin(np.radians(1.0))
+    assert r["tre_clicked_landmarks"] == 1 and r["tre_not_clicked_landmarks"] == 1
+    assert r["tre_clicked_max_mm"] == pytest.approx(0.0, abs=1e-6)
+    assert r["tre_not_clicked_max_mm"] == pytest.approx(off, rel=1e-6) == r["tre_not_clicked_mean_mm"]
+    assert r["tre_max_mm"] == pytest.approx(off, rel=1e-6)
+
+
 def test_cameras_of_the_depth_maps_are_scored_when_the_nerf_wrote_them(tmp_path):
     """With NERF/cameras.json (the cameras of the depth maps, refined or not), those are scored, not the SfM's;
     the NeRF's rounds, convergence and time come from its qc.json."""

@@ -332,11 +332,29 @@ def _registration_qc(register_dir: Path, landmarks_ct: str | os.PathLike | None,
             out["tre_mm"] = {lab: float(e) for lab, e in zip(labels, err)}
             out["tre_mean_mm"] = float(err.mean())
             out["tre_max_mm"] = float(err.max())
+            # The landmarks clicked on the reconstruction lie where the scope saw (what the update can
+            # change); the others the registration extrapolates to, beyond the reconstruction.
+            clicked = _clicked_labels(register_dir)
+            if clicked is not None:
+                inside = np.array([lab in clicked for lab in labels])
+                for key, sel in (("clicked", inside), ("not_clicked", ~inside)):
+                    out[f"tre_{key}_landmarks"] = int(sel.sum())
+                    out[f"tre_{key}_mean_mm"] = float(err[sel].mean()) if sel.any() else None
+                    out[f"tre_{key}_max_mm"] = float(err[sel].max()) if sel.any() else None
     if mesh_vertices is not None and len(mesh_vertices):
         v = np.asarray(mesh_vertices, float)
         disp = np.linalg.norm((v @ T[:3, :3].T + T[:3, 3]) - (s * v @ R.T + t), axis=1)
         out["surface_displacement_mm"] = _stats(disp)
     return out
+
+
+def _clicked_labels(register_dir: Path) -> set[str] | None:
+    """Labels of the reconstruction's landmarks the registration used (register_report.json), None if unknown."""
+    path = register_dir / "register_report.json"
+    if not path.is_file():
+        return None
+    labels = _load_json(path, "registration report").get("landmarks", {}).get("labels")
+    return set(labels) if labels is not None else None
 
 
 def recon_qc_files(out_json: str | os.PathLike, *args: Any, **kwargs: Any) -> dict[str, Any]:

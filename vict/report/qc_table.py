@@ -44,6 +44,10 @@ QC_COLUMNS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("fre_mm", "registration FRE (mm)", ("registration", "fre_mm")),
     ("tre_mean_mm", "true TRE, mean over the side's landmarks (mm)", ("registration", "tre_mean_mm")),
     ("tre_max_mm", "true TRE, worst landmark (mm)", ("registration", "tre_max_mm")),
+    ("tre_clicked_max_mm", "true TRE, worst of the landmarks clicked on the reconstruction (mm)",
+     ("registration", "tre_clicked_max_mm")),
+    ("tre_not_clicked_max_mm", "true TRE, worst of the landmarks beyond the reconstruction (mm)",
+     ("registration", "tre_not_clicked_max_mm")),
 )
 
 
