@@ -225,6 +225,9 @@ def test_stage_on_small_tube_writes_finite_depth_and_qc(tmp_path):
     assert 0.0 < last["change_pixels_fraction"] <= 1.0
     assert qc["converged"] == (last["median_rel_depth_change"] < qc["tol"])
     assert (tmp_path / "out" / "qc.png").stat().st_size > 1000
+    vig = qc["vignetting"]  # the learned radial gain (on by default), reported
+    assert len(vig["coefficients"]) == 3 and 0.0 < vig["widest_angle_deg"] < 90.0
+    assert all(0.0 < g < 2.0 for g in vig["gain_at_fraction_of_widest_sin2"].values())
     # the cameras of the depth maps, for fusion: the SfM's, unrefined
     cams = json.loads((tmp_path / "out" / "cameras.json").read_text())
     assert cams["pose_refinement"] is None and qc["pose_refinement"] is None

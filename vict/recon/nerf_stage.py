@@ -442,8 +442,7 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     gen = torch.Generator().manual_seed(cfg.seed)
     box = _scene_box(poses, views["points"])
     near = cfg.near_fraction / box.scale
-    held = np.array([(i % cfg.holdout_every) == cfg.holdout_every - 1 for i in range(n)]) \
-        if cfg.holdout_every > 1 else np.zeros(n, bool)
+    held = _held_out(n, cfg.holdout_every)
     train = np.flatnonzero(~held)
     log.info("NeRF stage: %d frames (%d held out), %dx%d trained at %dx%d, device %s, scene cube side %.4g units",
              n, int(held.sum()), w_full, h_full, w, h, device, 1.0 / box.scale)
@@ -454,10 +453,7 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     model, occ = _field_and_grid(batch, cfg, device)
     light = _tip_light(views["observations"], views["points"], poses, box, cfg)
     exposure = N.Exposure(n, device=device) if cfg.exposure else None
-    vignetting = None
-    if cfg.vignetting:
-        cos_max = float((batch.z_per_t.min() * box.scale).clamp(max=1.0))
-        vignetting = N.Vignetting(box.scale, max(1.0 - cos_max ** 2, 1e-6), device=device)
+    vignetting = _vignetting(batch, box, device) if cfg.vignetting else None
     pose_corr = N.PoseCorrection(n, anchor=int(train[0]), device=device) if cfg.refine_poses else None
     poses_sfm = poses
     # Low-resolution camera of the angle search.
@@ -537,15 +533,33 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
               "exposure_gains": None if exposure is None else [round(float(g), 4) for g in gains],
               "vignetting": None if vignetting is None else _vignetting_summary(vignetting),
               "pose_refinement": _pose_summary(poses_sfm, poses, depth, masks) if pose_corr is not None else None}
-    cameras = views["cameras"]
-    by_name = {name: P for name, P in zip(names, poses)}
-    for fr in cameras["frames"]:
-        fr["cam_from_world"] = np.asarray(by_name[str(fr["name"])]).tolist()
-    cameras["pose_refinement"] = "nerf" if pose_corr is not None else None
+    cameras = _cameras_of_depth_maps(views["cameras"], names, poses, refined=pose_corr is not None)
     _write_stage(out_dir, names, {"depth": full_size(depth), "depth_nerf": full_size(depth_nerf), "valid": valid,
                                   "depth_stereo": stereo, "spread": full_size(spread),
                                   "opacity": full_size(opacity)}, report, cameras)
     return report
+
+
+def _held_out(n: int, every: int) -> np.ndarray:
+    """bool [n]: every ``every``-th frame (the last of each group) is held out of training; none when ``every`` <= 1."""
+    return np.array([(i % every) == every - 1 for i in range(n)]) if every > 1 else np.zeros(n, bool)
+
+
+def _vignetting(batch, box, device):
+    """The :class:`~vict.recon.nerf.Vignetting` of the training rays (its s = 1 at the widest of them)."""
+    from vict.recon import nerf as N
+
+    cos_max = float((batch.z_per_t.min() * box.scale).clamp(max=1.0))
+    return N.Vignetting(box.scale, max(1.0 - cos_max ** 2, 1e-6), device=device)
+
+
+def _cameras_of_depth_maps(cameras: dict, names: list[str], poses: np.ndarray, *, refined: bool) -> dict:
+    """cameras.json (as read) with every frame's pose replaced by the one its depth map was rendered from."""
+    by_name = {name: P for name, P in zip(names, poses)}
+    for fr in cameras["frames"]:
+        fr["cam_from_world"] = np.asarray(by_name[str(fr["name"])]).tolist()
+    cameras["pose_refinement"] = "nerf" if refined else None
+    return cameras
 
 
 def _vignetting_summary(vignetting) -> dict:
@@ -635,6 +649,8 @@ def _with_exact_sparse_rays(batch, observations, masks: np.ndarray, K: np.ndarra
     contour is the far side)."""
     import torch
 
+    from vict.recon import nerf as N
+
     h, w = masks.shape[1:3]
     sx, sy = w / full_size[0], h / full_size[1]
     K_inv = np.linalg.inv(K)
@@ -650,7 +666,7 @@ def _with_exact_sparse_rays(batch, observations, masks: np.ndarray, K: np.ndarra
         if not ok.any():
             continue
         rays_cam = (K_inv @ np.stack([u[ok], v[ok], np.ones(int(ok.sum()))])).T
-        r = _rays_from_cam(rays_cam, poses[i], box, near)
+        r = N.camera_rays(rays_cam, poses[i], box, near=near)
         for k in ("origins", "dirs", "near", "far", "z_per_t"):
             cols[k].append(r[k])
         cols["sparse"].append(ob[ok, 2].astype(np.float32))
@@ -671,23 +687,6 @@ def _with_exact_sparse_rays(batch, observations, masks: np.ndarray, K: np.ndarra
     batch.frame = torch.cat([batch.frame, extra["frame"]])
     batch.sparse_depth = torch.cat([torch.full((n_pix,), float("nan"), device=dev), extra["sparse"]])
     return batch
-
-
-def _rays_from_cam(rays_cam: np.ndarray, cam_from_world: np.ndarray, box, near: float) -> dict[str, np.ndarray]:
-    """Rays (cube units) of camera-frame directions ``rays_cam`` [M, 3] (z = 1), as :func:`pixel_rays` builds them."""
-    norm = np.linalg.norm(rays_cam, axis=1)
-    rot = cam_from_world[:3, :3]
-    centre_w = -rot.T @ cam_from_world[:3, 3]
-    dirs = (rays_cam / norm[:, None]) @ rot
-    origin = (centre_w - box.lo) * box.scale
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / np.where(np.abs(dirs) < 1e-12, 1e-12, dirs)
-        t0, t1 = (0.0 - origin) * inv, (1.0 - origin) * inv
-    near_c = near * box.scale
-    far = np.maximum(np.maximum(t0, t1).min(1), near_c + 1e-3)
-    return {"origins": np.broadcast_to(origin, dirs.shape).astype(np.float32), "dirs": dirs.astype(np.float32),
-            "near": np.full(len(dirs), near_c, np.float32), "far": far.astype(np.float32),
-            "z_per_t": (1.0 / norm / box.scale).astype(np.float32)}
 
 
 def _virtual_stereo(render_many, images: np.ndarray, masks: np.ndarray, K: np.ndarray, K_small: np.ndarray,

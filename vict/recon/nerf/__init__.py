@@ -24,11 +24,11 @@ from vict.recon.nerf.field import NerfField
 from vict.recon.nerf.lighting import Exposure, TipLight, Vignetting
 from vict.recon.nerf.occupancy import OccupancyGrid, visible_cells
 from vict.recon.nerf.poses import PoseCorrection, corrected_cam_from_world, so3_exp
-from vict.recon.nerf.rays import RayBatch, SceneBox, pixel_rays
+from vict.recon.nerf.rays import RayBatch, SceneBox, camera_rays, pixel_rays
 from vict.recon.nerf.renderer import RenderOutput, render_image, render_rays, volume_weights
 from vict.recon.nerf.trainer import TrainResult, psnr, train_field
 
 __all__ = ["HashEncoding", "FrequencyEncoding", "sh_encoding", "NerfField", "TipLight", "Exposure", "Vignetting",
            "PoseCorrection", "corrected_cam_from_world", "so3_exp", "OccupancyGrid", "SceneBox",
            "RenderOutput", "render_rays", "volume_weights", "RayBatch", "TrainResult", "train_field",
-           "render_image", "resolve_device", "psnr", "visible_cells", "pixel_rays"]
+           "render_image", "resolve_device", "psnr", "visible_cells", "pixel_rays", "camera_rays"]

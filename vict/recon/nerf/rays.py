@@ -18,7 +18,7 @@ from vict.errors import VictError
 if TYPE_CHECKING:
     import torch
 
-__all__ = ["SceneBox", "RayBatch", "pixel_rays"]
+__all__ = ["SceneBox", "RayBatch", "pixel_rays", "camera_rays"]
 
 
 @dataclass
@@ -75,6 +75,12 @@ def pixel_rays(K: np.ndarray, cam_from_world: np.ndarray, box: SceneBox, width: 
     """
     u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
     rays_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1).reshape(-1, 3)
+    return camera_rays(rays_cam, cam_from_world, box, near=near)
+
+
+def camera_rays(rays_cam: np.ndarray, cam_from_world: np.ndarray, box: SceneBox, *, near: float
+                ) -> dict[str, np.ndarray]:
+    """Rays in cube units of camera-frame directions ``rays_cam`` [M, 3] (z = 1), as :func:`pixel_rays` gives them."""
     norm = np.linalg.norm(rays_cam, axis=1)
     rot = cam_from_world[:3, :3]
     centre_w = -rot.T @ cam_from_world[:3, 3]
