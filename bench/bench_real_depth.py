@@ -54,8 +54,8 @@ def subset_sfm(sfm: Path, out: Path, step: int) -> int:
 
 
 def against_own_points(frames_dir: Path, sfm_dir: Path, depth: np.lib.npyio.NpzFile, key: str) -> float:
-    """Median relative error of depth maps ``key`` at the SfM's own points (those the NeRF's sparse
-    supervision uses: seen in 3 or more frames), in the reconstruction's units."""
+    """Median relative error of depth maps ``key`` at the SfM's own points seen in 3 or more frames (the NeRF's
+    sparse supervision takes those seen in ``sparse_min_track``, 5, or more), in the reconstruction's units."""
     from vict.recon.nerf_stage import load_views
 
     views = load_views(frames_dir, sfm_dir, min_track=3)
@@ -188,8 +188,8 @@ def main() -> None:
         row("median relative depth error, final, without the visibility test", round(100 * plain["median_rel_error"], 2),
             "%", note=f"{plain['compared_points']} points; scale {plain['scale']:.4g} vs {final['scale']:.4g}"),
         row("median relative depth error at vict's own SfM points, final", round(100 * own["depth"], 2), "%",
-            note=f"NeRF only {100 * own['depth_nerf']:.1f}%, stereo maps {100 * own['depth_stereo']:.1f}% (the points "
-                 "the sparse depth loss supervises)"),
+            note=f"NeRF only {100 * own['depth_nerf']:.1f}%, stereo maps {100 * own['depth_stereo']:.1f}% (points seen "
+                 "in 3+ frames; the sparse depth loss takes 5+)"),
         row("frames with a usable depth map", round(100 * final["usable_fraction"], 1), "%",
             note="median relative error <= 10% over >= 20 points"),
         row("NeRF rounds", len(rounds), "", note=f"last median rel. change {rounds[-1].get('median_rel_depth_change')}; "
