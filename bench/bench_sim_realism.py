@@ -51,6 +51,7 @@ TRACK_FRAMES = 60
 METRICS = (("sift_per_kpx", "SIFT keypoints per valid kpx"), ("gray_mean", "gray mean"), ("gray_std", "gray std"),
            ("grad_mean", "Sobel magnitude mean"), ("grad_median", "Sobel magnitude median"),
            ("grad_p90", "Sobel magnitude p90"), ("saturated", "saturated fraction (gray >= 235)"),
+           ("rim_to_centre", "gray at the rim (0.8-0.95 R) / centre (< 0.2 R)"),
            ("noise_sigma", "noise sigma (Immerkaer), gray levels"),
            ("track_survival", "tracks continuing one frame"), ("flow_median", "tracks' median motion, px a frame"),
            ("track_length", "mean track length, frames"))
@@ -78,6 +79,24 @@ def tracking_statistics(frames_dir: Path, report: dict, n_frames: int = TRACK_FR
             "track_length": tracks.mean_track_length()}
 
 
+def rim_to_centre(grays: list[np.ndarray], masks: list[np.ndarray]) -> float:
+    """Mean gray of the ring at 0.8-0.95 of the field's radius over that within 0.2 of it, over all frames.
+
+    The field is the union of the masks; its centre and radius R come from its horizontal extent (a 16:9
+    sensor may clip a round stop's top and bottom). A wall's brightness there depends on the scene too,
+    so this compares the look of the light's and optics' fall-off, not the fall-off itself.
+    """
+    fov = np.any(np.stack(masks) > 0, axis=0)
+    ys, xs = np.nonzero(fov)
+    cx, cy, radius = (xs.min() + xs.max() + 1) / 2.0, (ys.min() + ys.max() + 1) / 2.0, (xs.max() + 1 - xs.min()) / 2.0
+    yy, xx = np.mgrid[:fov.shape[0], :fov.shape[1]]
+    r = np.hypot(xx + 0.5 - cx, yy + 0.5 - cy) / radius
+    rim, centre = (r >= 0.8) & (r < 0.95), r < 0.2
+    sums = np.array([[g[(m > 0) & sel].sum(), ((m > 0) & sel).sum()] for g, m in zip(grays, masks, strict=True)
+                     for sel in (rim, centre)], dtype=np.float64).reshape(len(grays), 2, 2).sum(axis=0)
+    return float((sums[0, 0] / max(sums[0, 1], 1.0)) / max(sums[1, 0] / max(sums[1, 1], 1.0), 1e-9))
+
+
 def frame_statistics(frames_dir: Path, report: dict, n_sample: int = N_SAMPLE) -> dict:
     """The realism statistics of a frames-stage folder (see the module doc), from ``n_sample`` kept frames."""
     import cv2
@@ -101,6 +120,7 @@ def frame_statistics(frames_dir: Path, report: dict, n_sample: int = N_SAMPLE) -
             "sift_per_kpx": n_kp / (valid_px / 1000.0), "gray_mean": float(gray.mean()), "gray_std": float(gray.std()),
             "grad_mean": float(grad.mean()), "grad_median": float(np.median(grad)),
             "grad_p90": float(np.percentile(grad, 90)), "saturated": float((gray >= 235).mean()),
+            "rim_to_centre": rim_to_centre(grays, masks),
             "noise_sigma": float(np.median([noise_sigma(g, m > 0) for g, m in zip(grays, masks, strict=True)])),
             **tracking_statistics(frames_dir, report)}
 

@@ -13,6 +13,7 @@ from vict.geometry import camera_centres
 from vict.simulate.endoscopy import (
     field_stop_radius,
     intrinsics_matrix,
+    radial_gain,
     read_mp4,
     render_video,
     scope_intrinsics,
@@ -176,6 +177,34 @@ def test_frames_look_like_mucosa(tube_video):
     assert np.isfinite(tube_video.depth).all() and tube_video.depth.dtype == np.float32
     assert (f.max(axis=-1) > 0).mean() > 0.99  # the full rectangle is image: no field stop
     np.testing.assert_allclose(tube_video.K, intrinsics_matrix(160, 120, 90.0))
+
+
+def test_radial_gain_is_the_real_scopes():
+    """The realistic look dims off-axis rays as the NeRF learned the real sequence's frames dim (bench_real_depth.py:
+    0.82 at 25.5 degrees, 0.56 at 37.4, in the frames' values, gamma 2.2); textured keeps the lens's cos^2."""
+    cos = np.cos(np.radians([0.0, 25.5, 37.4]))
+    np.testing.assert_allclose(radial_gain(cos) ** (1 / 2.2), [1.0, 0.82, 0.56], atol=0.015)
+    np.testing.assert_allclose(radial_gain(cos, "textured"), cos ** 2, rtol=1e-6)
+    assert np.all(np.diff(radial_gain(np.cos(np.radians(np.linspace(0, 45, 46))))) < 0)
+
+
+def test_realistic_frames_dim_off_axis_by_the_radial_gain():
+    """A wall facing the scope: with the light's inverse-square falloff and Lambert's cosine divided out, the
+    frames' linear values fall from 20 to 35 degrees off-axis as the radial gain does (0.45; cos^2 would be 0.76)."""
+    air, origin = plane_scene()
+    video = render_video(air, origin, SPACING, np.array([[0.0, 8.0, 0.0], [0.0, 12.0, 0.0]]), np.zeros((0, 3)),
+                         width=320, height=180, n_frames=3, seed=4)
+    K = video.K
+    u, v = np.meshgrid(np.arange(320) + 0.5, np.arange(180) + 0.5)
+    cos = 1.0 / np.linalg.norm(np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1), axis=-1)
+    theta = np.degrees(np.arccos(cos))
+    inner, outer = (theta > 18) & (theta < 22), (theta > 33) & (theta < 37)
+    expected = radial_gain(np.cos(np.radians([35.0])))[0] / radial_gain(np.cos(np.radians([20.0])))[0]
+    for frame, depth in zip(video.frames, video.depth, strict=True):
+        linear = (frame.astype(float).mean(axis=-1) / 255.0) ** 2.2
+        lit = [(linear[sel] * ((depth[sel] / cos[sel]) ** 2 + 1.0) / cos[sel]).mean() for sel in (inner, outer)]
+        ratio = lit[1] / lit[0]
+        assert abs(ratio / expected - 1.0) < 0.12, (ratio, expected)
 
 
 def test_realistic_frames_have_a_field_stop(real_video):

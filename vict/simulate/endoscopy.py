@@ -11,9 +11,11 @@ specimen). Two looks:
 - ``realistic`` (default), calibrated against real in-vivo sinus endoscopy
   (``bench/bench_sim_realism.py``): a round field stop slightly clipped by the 16:9 sensor,
   smooth moist mucosa with sparse vessels, highlights broken up by the liquid film,
-  auto-exposure that lags and drifts, motion blur, soft optics, shot and read noise.
+  auto-exposure that lags and drifts, motion blur, soft optics, shot and read noise, and the
+  real scope's fall-off away from the axis (:func:`radial_gain`, from the radial gain the NeRF
+  learns on real sinus video: half as bright at the stop's rim in the frames' values).
 - ``textured``: the earlier look, a full rectangular field of dense vessel and cell-like
-  texture under one fixed exposure, vignetting and a little noise. SIFT finds about six times
+  texture under one fixed exposure, cos^2 vignetting and a little noise. SIFT finds about six times
   more keypoints in it than in real video.
 
 Conventions (docs/design.md §5): world = LPS mm; volumes indexed [z, y, x] with identity
@@ -39,7 +41,7 @@ from vict.errors import VictError
 from vict.fsutil import atomic_file
 
 __all__ = ["Video", "TubeScene", "render_video", "write_mp4", "read_mp4", "tube_cavity",
-           "intrinsics_matrix", "scope_intrinsics", "field_stop_radius", "Look", "LOOKS", "LOOK_FOV_DEG"]
+           "intrinsics_matrix", "scope_intrinsics", "field_stop_radius", "radial_gain", "Look", "LOOKS", "LOOK_FOV_DEG"]
 
 log = logging.getLogger(__name__)
 
@@ -83,6 +85,12 @@ _SHOT_NOISE = 1.0 / 2500.0  # 1 / full-well electrons at the gain used
 _READ_NOISE = 0.0016  # of full scale
 _GAMMA = 2.2
 _BLACK = 0.01  # sensor level shown as black: the toe of the camera's tone curve
+# The light's angular spread and the optics' vignetting together, in linear light: ln v = sum_k c_k x^k with
+# x = sin^2 of the off-axis angle. Calibrated on the real sequence: the NeRF's learned radial gain there
+# (``bench/bench_real_depth.py``, qc.json ``vignetting``: -0.548 s - 0.761 s^2 - 0.922 s^3 in the frames' values,
+# s = x / 0.739) times the display gamma 2.2. It gives 0.64 at 25 degrees, 0.29 at 37 and 0.21 at the stop's
+# 40 degrees, where the cos^2 of before gave 0.82, 0.64 and 0.59: the real scope's rim is 2.8x darker.
+_RADIAL_GAIN = (-1.63, -3.07, -5.03)
 
 
 @dataclass
@@ -124,6 +132,20 @@ def intrinsics_matrix(width: int, height: int, fov_deg: float) -> np.ndarray:
         raise ValueError(f"fov_deg must be in (0, 180), got {fov_deg}")
     f = 0.5 * width / np.tan(np.radians(fov_deg) / 2.0)
     return np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
+
+
+def radial_gain(cos_theta: np.ndarray, look: Look = "realistic") -> np.ndarray:
+    """Linear-light gain (float32, 1 on the axis) of rays at cos(theta) ``cos_theta`` off the optical axis.
+
+    ``realistic``: the real scope's profile (``_RADIAL_GAIN``, calibrated on real sinus endoscopy);
+    ``textured``: cos^2, the lens's vignetting alone, as before.
+    """
+    c = np.clip(np.asarray(cos_theta, dtype=np.float64), 0.0, 1.0)
+    if look == "textured":
+        return (c * c).astype(np.float32)
+    x = 1.0 - c * c
+    a1, a2, a3 = _RADIAL_GAIN
+    return np.exp(x * (a1 + x * (a2 + x * a3))).astype(np.float32)
 
 
 def field_stop_radius(height: int) -> float:
@@ -248,8 +270,7 @@ def render_video(air_fraction: np.ndarray, origin_lps, spacing_mm: float, waypoi
     rays_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
     rays_cam = rays_cam.reshape(-1, 3).astype(np.float32)
     ray_len = np.linalg.norm(rays_cam, axis=1)
-    # Vignetting of the scope optics: cos^2 of the off-axis angle.
-    vignette = (1.0 / ray_len) ** 2
+    vignette = radial_gain(1.0 / ray_len, look)
     footprint = ray_len / np.float32(K[0, 0])  # mm per pixel per mm of depth
 
     def cast(i, sel):

@@ -20,9 +20,10 @@ lens's vignetting are the same function of a pixel's angle theta to the optical 
     v(theta) = exp(a_1 s + a_2 s^2 + a_3 s^3),   s = sin^2(theta) / sin^2(theta_max),
 
 that multiplies the ray's colour with the frame's gain. Without it a wall at the image's rim, dimmed
-by the optics, could only be explained as farther away: with the simulator's cos^2 vignetting (in
-linear light, cos^(2 / 2.2) in the frames' values) a wall at 40 degrees off-axis is 21% darker, which the
-falloff of the tip light reads as 30% farther.
+by the light and the optics, could only be explained as farther away: the real sinus scope's frames are
+about half as bright at 40 degrees off-axis as on the axis (the gain this module learns on them, which the
+simulator now reproduces; cos^2 vignetting alone, as the simulator had before, made that 21% darker), which the
+falloff of the tip light would read as twice as far.
 """
 
 from __future__ import annotations
