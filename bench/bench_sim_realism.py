@@ -91,10 +91,13 @@ def rim_to_centre(grays: list[np.ndarray], masks: list[np.ndarray]) -> float:
     cx, cy, radius = (xs.min() + xs.max() + 1) / 2.0, (ys.min() + ys.max() + 1) / 2.0, (xs.max() + 1 - xs.min()) / 2.0
     yy, xx = np.mgrid[:fov.shape[0], :fov.shape[1]]
     r = np.hypot(xx + 0.5 - cx, yy + 0.5 - cy) / radius
-    rim, centre = (r >= 0.8) & (r < 0.95), r < 0.2
-    sums = np.array([[g[(m > 0) & sel].sum(), ((m > 0) & sel).sum()] for g, m in zip(grays, masks, strict=True)
-                     for sel in (rim, centre)], dtype=np.float64).reshape(len(grays), 2, 2).sum(axis=0)
-    return float((sums[0, 0] / max(sums[0, 1], 1.0)) / max(sums[1, 0] / max(sums[1, 1], 1.0), 1e-9))
+
+    def mean_gray(ring: np.ndarray) -> float:
+        total = sum(float(g[(m > 0) & ring].sum()) for g, m in zip(grays, masks, strict=True))
+        count = sum(int(((m > 0) & ring).sum()) for m in masks)
+        return total / max(count, 1)
+
+    return mean_gray((r >= 0.8) & (r < 0.95)) / max(mean_gray(r < 0.2), 1e-9)
 
 
 def frame_statistics(frames_dir: Path, report: dict, n_sample: int = N_SAMPLE) -> dict:
