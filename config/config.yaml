@@ -156,12 +156,12 @@ update:
   occlusion_pixels: [64, 48]
   # Confidence of the carving (occlusion mode). min_views: a voxel is carved only where the free space of
   # this many cameras crosses it; margin_rel: rays stop this fraction of their length short of the surface.
-  # Since the NeRF's depth reaches the far walls, rays carve most of the resection and, unchecked, through
-  # walls where the depth overshoots: on synth02's 6 cases 1 view / no margin gave removal precision 0.25,
-  # recall 0.60, removal DSC 0.35, false air deeper than 0.5 mm 1.57 mL a side; 4 views / 0.15 give 0.62,
-  # 0.39, 0.47 and 0.14 mL (vict.update.UpdateConfig).
-  min_views: 4
-  margin_rel: 0.15
+  # Unchecked, the rays carve through walls where the depth overshoots. On run 9's reconstructions
+  # (bench/bench_update_variants.py) 4 views / 0.15 gave removal precision 0.71, recall 0.41, removal DSC
+  # 0.51, false air deeper than 0.5 mm 0.10 mL a side; 8 views / 0.05 give 0.90, 0.41, 0.55 and 0.02 mL
+  # (vict.update.UpdateConfig).
+  min_views: 8
+  margin_rel: 0.05
   # Write the viCT without the pCT's patient identity (DICOM basic confidentiality profile: pseudonymous
   # patient, new study / frame-of-reference UIDs, no dates or institution), for sharing. Default: the pCT's
   # patient and study, so the viCT files in beside the pCT in a PACS or in Slicer.

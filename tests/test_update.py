@@ -4,6 +4,7 @@ occlusion, both sides, direction matrices, and the file-level update that never 
 from __future__ import annotations
 
 import hashlib
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -320,7 +321,7 @@ def test_margin_grows_with_depth():
     assert np.count_nonzero(short.removed & ~plain.removed) < 0.01 * np.count_nonzero(short.removed)
 
 
-def test_min_views_carves_only_where_cameras_agree():
+def test_min_views_carves_only_where_cameras_agree(caplog):
     hu, spacing, verts, faces, *_ = _open_box_case()
     K = np.array([[32.0, 0.0, 32.0], [0.0, 32.0, 32.0], [0.0, 0.0, 1.0]])
     # Two cameras look along +x (their views overlap beyond x = 20), one back along -x, alone in its view;
@@ -335,7 +336,9 @@ def test_min_views_carves_only_where_cameras_agree():
     assert not _axis_voxels(two.removed, spacing, 5.5, 12.0).any()
     assert _axis_voxels(two.removed, spacing, 22.0, 38.0).mean() > 0.9  # seen by both forward cameras
     assert np.count_nonzero(two.removed & ~one.removed) < 0.01 * np.count_nonzero(two.removed)
-    assert not update_volume(hu, **kw, min_views=4).removed.any()
+    with caplog.at_level(logging.WARNING, logger="vict.update"):
+        assert not update_volume(hu, **kw, min_views=4).removed.any()
+    assert "3 cameras but min_views 4: no voxel can be carved" in caplog.text
 
 
 def test_structuring_element_is_anisotropic():

@@ -94,15 +94,16 @@ class UpdateConfig:
     """Occlusion mode: ``(n_u, n_v)`` pixel rays cast from each camera."""
     occlusion_depth_filter: int = 3
     """Occlusion mode: ray depths become their minimum over this many neighbours per image axis."""
-    min_views: int = 4
+    min_views: int = 8
     """Occlusion mode: a voxel is carved only when the free space of at least this many cameras crosses it
-    (several views agree); 1 carves what any camera saw through. With the NeRF's depth reaching the far
-    walls (the sampler fix) the rays carve most of the resection but also through walls where the depth
-    overshoots: on synth02's 6 cases, 1 view and no margin gave removal precision 0.247, recall 0.599,
-    removal DSC 0.345, false air deeper than 0.5 mm 1.57 mL a side; 4 views and ``margin_rel`` 0.15 give
-    0.617, 0.393, 0.469 and 0.135 mL, ROI DSC 0.942 -> 0.973 (static pCT 0.970). Before that fix, when
-    the depth stopped short, 2 views only cost recall (synth01: 0.325 -> 0.306)."""
-    margin_rel: float = 0.15
+    (several views agree); 1 carves what any camera saw through. Agreement is the better lever than the
+    margin: on run 9's 24 registered reconstructions (``python bench/bench_update_variants.py``), 4 views and
+    ``margin_rel`` 0.15 gave removal precision 0.710, recall 0.406, removal DSC 0.510, false air deeper than
+    0.5 mm 0.104 mL a side and 0.007 mL on protected structures; 8 views and 0.05 give 0.899, 0.412, 0.554,
+    0.024 and 0.006 mL, in both halves of the specimens alike. 8 views and no margin carve more (recall
+    0.471, removal DSC 0.590) but double the protected false air (0.014 mL); 10 or more views lose recall.
+    A side whose video gave fewer cameras than this carves nothing (a warning says so)."""
+    margin_rel: float = 0.05
     """Rays stop ``surface_offset + margin_rel * l`` short of the surface they reach (``l`` their length): a
     margin that grows with the depth, whose error grows with it (0 = the fixed offset alone); see
     ``min_views`` for what the two do together."""
@@ -558,7 +559,7 @@ def update_volume(
     Defaults are :class:`UpdateConfig`'s, the study's (``update_volume(..., **config.volume_options())``),
     except the confidence of the carving: ``min_views`` 1 and ``margin_rel`` 0 here are the rule itself,
     every ray carving to its surface; the study, ``vict update`` and :func:`update_ct_files` pass
-    UpdateConfig's (4 views, 0.15).
+    UpdateConfig's (8 views, 0.05).
 
     Parameters
     ----------
@@ -649,6 +650,9 @@ def update_volume(
                                                 sources[k], max_cameras=occlusion_max_cameras, pixels=pixels,
                                                 depth_filter=int(occlusion_depth_filter))
         camera_of_ray = info.pop("camera_of_ray", None)
+        if mode == "occlusion" and int(min_views) > info.get("n_cameras_used", 0):
+            log.warning("side %d: %d cameras but min_views %d: no voxel can be carved; lower update min_views "
+                        "(--min-views) for a video this short", k, info.get("n_cameras_used", 0), int(min_views))
         for key, value in info.items():
             extra[key] = extra.get(key, 0) + value
         rays.append((np.asarray(starts_lps[:1] if mode == "paper" else starts_lps, np.float32).reshape(-1, 3),
