@@ -3,11 +3,15 @@
 Takes the registered reconstructions `make study` produced (results/register/) and redoes only the
 update and the evaluation, in a scratch folder, for each variant of the rule against the study's
 configuration: the paper's single-origin rays instead of the occlusion-aware camera rays, every
-interval from the pCT instead of the sequential chain, and 0.5 mm of M_rec dilation. Each variant is
-scored as the study is (each side's ROI is its own M_rec dilated by 3 mm, so ROIs differ between
-variants); the static pCT in the same ROIs is the baseline. Usage:
-``python bench/bench_update_variants.py [SPECIMEN ...]`` (default: every specimen with results; the
-results folder is $VICT_RESULTS, default results/).
+interval from the pCT instead of the sequential chain, 0.5 mm of M_rec dilation, and the confidence of the
+carving (issue 12 item 3): how many cameras must agree (``min_views``) against how far rays stop short of
+the surface (``margin_rel``). Each variant is scored as the study is (each side's ROI is its own M_rec
+dilated by 3 mm, so ROIs differ between variants; the interval CT registered to the pCT by the study's
+register_ct rule); the static pCT in the same ROIs is the baseline. The resection metrics are also given
+for each half of the specimens, so that a setting chosen on all of them can be seen to hold on either half.
+Usage: ``python bench/bench_update_variants.py [SPECIMEN ...]`` (default: every specimen with results; the
+results folder is $VICT_RESULTS, default results/; ``VICT_VARIANTS=a,b`` runs only the variants whose name
+holds one of those words). Writes bench/results/update_variants.json and update_variants.md.
 """
 
 from __future__ import annotations
@@ -49,12 +53,13 @@ def _run(spec: str, options: dict, chain: str, scratch: Path) -> list[dict]:
                         removed_path=case / "removed.nrrd",
                         side_mrec_paths=[case / "mrec_sides" / f"mrec_{s}.nrrd" for s in "LR"], **options)
         prev = case / "vict"
+        ct_reg = RESULTS / "register_ct" / spec / f"{interval}.json"
         for side in "LR":
             m = evaluate_files(case / "vict", root / f"ct_{interval}", root / "pct",
                                case / "mrec_sides" / f"mrec_{side}.nrrd", case / f"metrics_{side}.json",
                                specimen=spec, interval=interval, side=side,
                                rescan_truth_json=root / "truth" / f"rescan_{interval}.json", threads=2,
-                               truth_dir=root / "truth")
+                               truth_dir=root / "truth", ct_registration_json=ct_reg if ct_reg.is_file() else None)
             out.append(m)
     return out
 
@@ -78,23 +83,21 @@ def main(specimens: list[str]) -> int:
         "every interval from the pCT": (base, "from_pct" if cfg["update"]["chain"] == "sequential" else "sequential"),
         "dilation 0.5 mm": ({**base, "dilation_mm": 0.5}, cfg["update"]["chain"]),
     }
-    # Confidence (issue 12 item 3): a margin short of the surface, fixed or growing with the depth, and
-    # agreement of several cameras.
+    # Confidence (issue 12 item 3): cameras that must agree against a margin that grows with the depth.
     chain = cfg["update"]["chain"]
-    for offset in (1.0, 2.0):
-        variants[f"surface offset {offset:g} mm"] = ({**base, "surface_offset_mm": offset}, chain)
-    for rel in (0.05, 0.1):
-        variants[f"margin {rel:g} x depth"] = ({**base, "margin_rel": rel}, chain)
-    for views in (2, 4):
-        variants[f"min views {views}"] = ({**base, "min_views": views}, chain)
+    for views in (4, 6, 8, 10):
+        for rel in (0.0, 0.05, 0.15):
+            if (views, rel) != (base["min_views"], base["margin_rel"]):
+                variants[f"min views {views}, margin {rel:g}"] = ({**base, "min_views": views, "margin_rel": rel}, chain)
     only = os.environ.get("VICT_VARIANTS")
     if only:
         variants = {k: v for k, v in variants.items() if any(w in k for w in only.split(","))}
-    rows = []
+    rows, table = [], []
+    halves = (specimens[: (len(specimens) + 1) // 2], specimens[(len(specimens) + 1) // 2:])
     with tempfile.TemporaryDirectory() as tmp:
-        for name, (options, chain) in variants.items():
+        for k, (name, (options, chain)) in enumerate(variants.items()):
             with timer() as t:
-                ms = [m for spec in specimens for m in _run(spec, options, chain, Path(tmp) / name[:12])]
+                ms = [m for spec in specimens for m in _run(spec, options, chain, Path(tmp) / f"variant{k:02d}")]
             if not ms:
                 print("no registered reconstructions under results/register: run the study first", file=sys.stderr)
                 return 2
@@ -112,7 +115,22 @@ def main(specimens: list[str]) -> int:
                                  f"{res['removed_dsc']:.3f}, precision {res['removed_precision']:.3f}, recall "
                                  f"{res['removed_recall']:.3f}, false air > 0.5 mm {res['false_air_deep_ml']:.3f} mL, "
                                  f"protected {res['false_air_protected_ml']:.3f} mL"))
+            half = [[m for m in ms if m["specimen"] in h] for h in halves]
+            table.append(f"| {name} | {len(ms)} | {d:.3f} | {h:.2f} | {res['removed_dsc']:.3f} | "
+                         f"{res['removed_precision']:.3f} | {res['removed_recall']:.3f} | "
+                         f"{res['false_air_deep_ml']:.3f} | {res['false_air_protected_ml']:.3f} | "
+                         + " | ".join("/".join(f"{_summary(hm, k, 'viCT')[0]:.3f}" for k in
+                                              ("removed_dsc", "removed_precision", "removed_recall")) if hm else ""
+                                      for hm in half) + " |")
     write("update_variants", rows)
+    head = ("| variant | cases | ROI DSC | HD95 (mm) | removal DSC | removal precision | removal recall | "
+            "false air > 0.5 mm (mL a side) | protected false air (mL) | "
+            + " | ".join(f"{', '.join(h)}: removal DSC / precision / recall" for h in halves) + " |")
+    (Path(__file__).parent / "results" / "update_variants.md").write_text(
+        f"Update variants on the registered reconstructions of {RESULTS} (`python bench/bench_update_variants.py`); "
+        f"means over cases (specimen x interval x side); the study config: min_views {base['min_views']}, "
+        f"margin_rel {base['margin_rel']:g}.\n\n{head}\n|" + "---|" * (9 + len(halves)) + "\n"
+        + "\n".join(table) + "\n")
     print(json.dumps(rows, indent=1))
     return 0
 
