@@ -290,7 +290,8 @@ def test_update_rays_figure_draws_the_rays_the_update_wrote(case, tmp_path):
     """The study's figure reads the update's rays.npz instead of casting the rays again: same rays drawn."""
     from vict.update import read_rays, update_ct_files
 
-    opts = {"mode": "occlusion", "occlusion_max_cameras": 6, "occlusion_pixels": (32, 24)}
+    # 6 cameras: the study's 8 agreeing views would carve nothing, and the slice would be a fallback's.
+    opts = {"mode": "occlusion", "occlusion_max_cameras": 6, "occlusion_pixels": (32, 24), "min_views": 2}
     folders = [case["register_L"], case["register_R"]]
     update_ct_files(case["pct"], tmp_path / "vict", meshes=[f / "registered.stl" for f in folders],
                     cameras=[f / "registered_cameras.json" for f in folders], rays_path=tmp_path / "rays.npz",
