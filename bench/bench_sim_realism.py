@@ -26,7 +26,11 @@ than the real one for the tracker that the SfM uses.
 Writes ``bench/results/sim_realism.json`` (rows for the README table, all numbers under
 ``table``) and ``bench/results/sim_realism.md``.
 
-Usage: ``python bench/bench_sim_realism.py [--seed N] [--frames N] [--looks realistic,textured]``.
+``--videos results/specimens/*/video_*.mp4`` also measures the SIFT density of those videos (the study's own,
+say) at both widths and gives the mean, median and range of their ratios to the real frames: one rendered
+video is one draw of the anatomy and the path.
+
+Usage: ``python bench/bench_sim_realism.py [--seed N] [--frames N] [--looks realistic,textured] [--videos MP4 ...]``.
 """
 
 from __future__ import annotations
@@ -179,6 +183,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--frames", type=int, default=get_preset("default").n_frames)
     parser.add_argument("--looks", default="realistic,textured")
+    parser.add_argument("--videos", nargs="*", default=[], type=Path,
+                        help="also the SIFT density of these videos (e.g. the study's results/specimens/*/video_*.mp4)")
     args = parser.parse_args()
     looks = args.looks.split(",")
     table: dict = {"real": {}}
@@ -193,6 +199,15 @@ def main() -> None:
             table[look]["render_s_per_frame"] = per_frame
             rows.append(row(f"{look}: render time per frame", round(per_frame, 3), "s",
                             note=f"{w}x{h}, one process; x{args.frames} frames = {per_frame * args.frames:.0f} s a video"))
+        if args.videos:
+            table["videos"] = {str(v): {str(width): measure(v, work / f"video{k}", width)["sift_per_kpx"]
+                                        for width in WIDTHS} for k, v in enumerate(args.videos)}
+    for width in WIDTHS if args.videos else ():
+        real = table["real"][str(width)]["sift_per_kpx"]
+        ratios = np.array([d[str(width)] / real for d in table["videos"].values()])
+        rows.append(row(f"{len(ratios)} given videos @ {width} px: SIFT density synthetic / real, mean", round(float(ratios.mean()), 2),
+                        "", target="0.5-2", note=f"median {np.median(ratios):.2f}, range {ratios.min():.2f}-{ratios.max():.2f}; "
+                                                 f"real {real:.3g} keypoints per valid kpx"))
     for look in looks:
         for width in WIDTHS:
             synth, real = table[look][str(width)], table["real"][str(width)]
