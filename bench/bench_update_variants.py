@@ -119,7 +119,7 @@ def main(specimens: list[str]) -> int:
             table.append(f"| {name} | {len(ms)} | {d:.3f} | {h:.2f} | {res['removed_dsc']:.3f} | "
                          f"{res['removed_precision']:.3f} | {res['removed_recall']:.3f} | "
                          f"{res['false_air_deep_ml']:.3f} | {res['false_air_protected_ml']:.3f} | "
-                         + " | ".join("/".join(f"{_summary(hm, k, 'viCT')[0]:.3f}" for k in
+                         + " | ".join("/".join(f"{_summary(hm, key, 'viCT')[0]:.3f}" for key in
                                               ("removed_dsc", "removed_precision", "removed_recall")) if hm else ""
                                       for hm in half) + " |")
     write("update_variants", rows)
