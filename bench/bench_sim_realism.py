@@ -104,27 +104,41 @@ def rim_to_centre(grays: list[np.ndarray], masks: list[np.ndarray]) -> float:
     return mean_gray((r >= 0.8) & (r < 0.95)) / max(mean_gray(r < 0.2), 1e-9)
 
 
+def _sample(frames_dir: Path, report: dict, n_sample: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Gray images and masks of ``n_sample`` evenly spaced kept frames of a frames-stage folder."""
+    import cv2
+
+    kept = [r["name"] for r in report["frames"] if r["kept"]]
+    names = [kept[k] for k in np.unique(np.round(np.linspace(0, len(kept) - 1, min(n_sample, len(kept)))).astype(int))]
+    grays = [cv2.imread(str(frames_dir / "images" / f"{n}.png"), cv2.IMREAD_GRAYSCALE) for n in names]
+    masks = [cv2.imread(str(frames_dir / "masks" / f"{n}.png"), cv2.IMREAD_GRAYSCALE) for n in names]
+    return grays, masks
+
+
+def sift_density(grays: list[np.ndarray], masks: list[np.ndarray]) -> float:
+    """OpenCV SIFT keypoints (defaults, inside each frame's mask) per kilopixel of the masks."""
+    import cv2
+
+    sift = cv2.SIFT_create()
+    n_kp = sum(len(sift.detect(g, m)) for g, m in zip(grays, masks, strict=True))
+    return n_kp / (sum(int((m > 0).sum()) for m in masks) / 1000.0)
+
+
 def frame_statistics(frames_dir: Path, report: dict, n_sample: int = N_SAMPLE) -> dict:
     """The realism statistics of a frames-stage folder (see the module doc), from ``n_sample`` kept frames."""
     import cv2
 
     from vict.recon.frames import noise_sigma
 
-    kept = [r["name"] for r in report["frames"] if r["kept"]]
-    names = [kept[k] for k in np.unique(np.round(np.linspace(0, len(kept) - 1, min(n_sample, len(kept)))).astype(int))]
-    grays = [cv2.imread(str(frames_dir / "images" / f"{n}.png"), cv2.IMREAD_GRAYSCALE) for n in names]
-    masks = [cv2.imread(str(frames_dir / "masks" / f"{n}.png"), cv2.IMREAD_GRAYSCALE) for n in names]
-    sift = cv2.SIFT_create()
-    n_kp = sum(len(sift.detect(g, m)) for g, m in zip(grays, masks, strict=True))
-    valid_px = sum(int((m > 0).sum()) for m in masks)
+    grays, masks = _sample(frames_dir, report, n_sample)
     fov = np.any(np.stack(masks) > 0, axis=0).astype(np.uint8)
     fov = cv2.erode(fov, np.ones((7, 7), np.uint8)) > 0
     gray = np.stack([g[fov] for g in grays]).astype(np.float64)
     grad = np.concatenate([
         np.hypot(cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3))[fov] for g in grays])
-    return {"frames": len(names), "kept": report["kept"], "total": report["total"], "border": report["border"],
+    return {"frames": len(grays), "kept": report["kept"], "total": report["total"], "border": report["border"],
             "fov_fraction": round(float(fov.mean()), 4),
-            "sift_per_kpx": n_kp / (valid_px / 1000.0), "gray_mean": float(gray.mean()), "gray_std": float(gray.std()),
+            "sift_per_kpx": sift_density(grays, masks), "gray_mean": float(gray.mean()), "gray_std": float(gray.std()),
             "grad_mean": float(grad.mean()), "grad_median": float(np.median(grad)),
             "grad_p90": float(np.percentile(grad, 90)), "saturated": float((gray >= 235).mean()),
             "rim_to_centre": rim_to_centre(grays, masks),
@@ -139,6 +153,14 @@ def measure(source: Path, work: Path, width: int) -> dict:
     out = work / f"frames_{source.stem}_{width}"
     report = extract_frames(source, out, working_width=width)
     return frame_statistics(out, report)
+
+
+def video_density(source: Path, work: Path, width: int) -> float:
+    """Frames stage on ``source`` at ``width``, then the SIFT density alone (of the frames ``measure`` samples)."""
+    from vict.recon.frames import extract_frames
+
+    out = work / f"frames_{source.stem}_{width}"
+    return sift_density(*_sample(out, extract_frames(source, out, working_width=width), N_SAMPLE))
 
 
 def render(look: str, seed: int, n_frames: int, work: Path) -> tuple[Path, float, tuple[int, int]]:
@@ -199,15 +221,15 @@ def main() -> None:
             table[look]["render_s_per_frame"] = per_frame
             rows.append(row(f"{look}: render time per frame", round(per_frame, 3), "s",
                             note=f"{w}x{h}, one process; x{args.frames} frames = {per_frame * args.frames:.0f} s a video"))
-        if args.videos:
-            table["videos"] = {str(v): {str(width): measure(v, work / f"video{k}", width)["sift_per_kpx"]
-                                        for width in WIDTHS} for k, v in enumerate(args.videos)}
+        table["videos"] = {str(v): {str(width): video_density(v, work / f"video{k}", width) for width in WIDTHS}
+                           for k, v in enumerate(args.videos)}
     for width in WIDTHS if args.videos else ():
         real = table["real"][str(width)]["sift_per_kpx"]
         ratios = np.array([d[str(width)] / real for d in table["videos"].values()])
-        rows.append(row(f"{len(ratios)} given videos @ {width} px: SIFT density synthetic / real, mean", round(float(ratios.mean()), 2),
-                        "", target="0.5-2", note=f"median {np.median(ratios):.2f}, range {ratios.min():.2f}-{ratios.max():.2f}; "
-                                                 f"real {real:.3g} keypoints per valid kpx"))
+        rows.append(row(f"{len(ratios)} given videos @ {width} px: SIFT density synthetic / real, mean",
+                        round(float(ratios.mean()), 2), "", target="0.5-2",
+                        note=f"median {np.median(ratios):.2f}, range {ratios.min():.2f}-{ratios.max():.2f}; "
+                             f"real {real:.3g} keypoints per valid kpx"))
     for look in looks:
         for width in WIDTHS:
             synth, real = table[look][str(width)], table["real"][str(width)]
