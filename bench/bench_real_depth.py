@@ -15,6 +15,12 @@ bench/results/real_fused_surface.png (and docs/images/ with ``--docs``).
 
 Target (issue 11): median relative depth error under 3%.
 
+Which part of the error is the SfM's and which the NeRF's: the NeRF runs a second time on the
+published poses, its sparse depth from a random half of the published points (A; each frame's
+visible ones, projected with the published poses), and both NeRFs are scored on the other half (B),
+which neither saw. The published points' own consistency bounds what any depth map can reach on
+this metric: each B point's depth predicted by the median of its 3 nearest A points in the image.
+
 Visibility: the sparse cloud covers the whole sequence, so in any one frame most of it lies behind the
 walls. The points each published camera can see are found by hidden point removal (Katz et al.,
 SIGGRAPH 2007); the nearest point in each 8-pixel cell is compared. The table gives the plain
@@ -67,6 +73,54 @@ def against_own_points(frames_dir: Path, sfm_dir: Path, depth: np.lib.npyio.NpzF
         z = maps[i, row[ok], col[ok]]
         good = np.isfinite(z)
         rel.append(np.abs(z[good] - ob[ok, 2][good]) / ob[ok, 2][good])
+    return float(np.median(np.concatenate(rel))) if rel else float("nan")
+
+
+def published_pose_sfm(out: Path, cams: dict, published, ref: list[int], visible_a: list[np.ndarray]) -> None:
+    """An SfM folder (cameras.json) of the same frames on the published poses, whose sparse observations are
+    the published points of ``visible_a`` (per frame), projected with those poses into the frames' pixels."""
+    K = np.asarray(cams["K"], float)
+    w, h = int(cams["width"]), int(cams["height"])
+    frames = []
+    for fr, k, idx in zip(cams["frames"], ref, visible_a, strict=True):
+        P = published.cam_from_world[k]
+        cam = published.points[idx] @ P[:3, :3].T + P[:3, 3]
+        cam = cam[cam[:, 2] > 0]
+        uv = cam @ K.T
+        u, v = uv[:, 0] / uv[:, 2], uv[:, 1] / uv[:, 2]
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        frames.append({"name": fr["name"], "cam_from_world": P.tolist(),
+                       "observations": np.stack([u[ok], v[ok], cam[ok, 2]], 1).tolist()})
+    points = published.points[np.unique(np.concatenate(visible_a))]
+    out.mkdir(parents=True)
+    (out / "cameras.json").write_text(json.dumps({"width": w, "height": h, "K": K.tolist(), "frames": frames,
+                                                  "points": points.tolist()}))
+
+
+def points_consistency(published, poses: np.ndarray, K: np.ndarray, size: tuple[int, int],
+                       visible_a: list[np.ndarray], visible_b: list[np.ndarray], radius_px: float) -> float:
+    """Median relative error of each B point's depth predicted by the median of its 3 nearest A points
+    within ``radius_px`` in the frame (frames' pixels): the published points' own agreement."""
+    from scipy.spatial import cKDTree
+
+    w, h = size
+
+    def project(P, idx):
+        cam = published.points[idx] @ P[:3, :3].T + P[:3, 3]
+        cam = cam[cam[:, 2] > 0]
+        uv = cam @ K.T
+        uv = uv[:, :2] / uv[:, 2:]
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        return uv[ok], cam[ok, 2]
+
+    rel = []
+    for P, ia, ib in zip(poses, visible_a, visible_b, strict=True):
+        (ua, za), (ub, zb) = project(P, ia), project(P, ib)
+        if len(ua) < 3 or len(ub) == 0:
+            continue
+        dist, j = cKDTree(ua).query(ub, k=3, distance_upper_bound=radius_px)
+        ok = np.isfinite(dist).all(1)
+        rel.append(np.abs(np.median(za[j[ok]], axis=1) - zb[ok]) / zb[ok])
     return float(np.median(np.concatenate(rel))) if rel else float("nan")
 
 
@@ -165,6 +219,24 @@ def main() -> None:
         plain = depth_against_points(depth["depth"], K, ref_poses, published.points)
         own = {k: against_own_points(tmp / "frames_default", tmp / "sfm_sub", depth, k)
                for k in ("depth_nerf", "depth", "depth_stereo")}
+        # The split: the NeRF on the published poses and half (A) of the published points, both NeRFs
+        # scored on the other half (B).
+        half_a = np.random.default_rng(0).random(len(published.points)) < 0.5
+        vis_a, vis_b = [v[half_a[v]] for v in visible], [v[~half_a[v]] for v in visible]
+        if not (tmp / "nerf_published" / "qc.json").is_file():
+            if not (tmp / "sfm_published").is_dir():
+                published_pose_sfm(tmp / "sfm_published", cams, published, ref, vis_a)
+            with timer() as t_pub:
+                run_nerf_stage(tmp / "frames_default", tmp / "sfm_published", tmp / "nerf_published",
+                               config=nerf_config(cfg["nerf"]))
+            times["NeRF on the published poses"] = t_pub()
+        depth_pub = np.load(tmp / "nerf_published" / "depth.npz")
+        held = {"published poses": depth_against_points(depth_pub["depth"], K, ref_poses, published.points,
+                                                          visible=vis_b),
+                "vict": depth_against_points(depth["depth"], K, ref_poses, published.points, visible=vis_b)}
+        fitted_on_a = depth_against_points(depth_pub["depth"], K, ref_poses, published.points, visible=vis_a)
+        consistency = {r: points_consistency(published, ref_poses, K, (int(cams["width"]), int(cams["height"])),
+                                             vis_a, vis_b, r) for r in (4.0, 8.0)}
         png = RESULTS / "real_fused_surface.png"
         RESULTS.mkdir(parents=True, exist_ok=True)
         draw_surface(tmp / "fuse" / "recon.stl", png,
@@ -190,6 +262,18 @@ def main() -> None:
         row("median relative depth error at vict's own SfM points, final", round(100 * own["depth"], 2), "%",
             note=f"NeRF only {100 * own['depth_nerf']:.1f}%, stereo maps {100 * own['depth_stereo']:.1f}% (points seen "
                  "in 3+ frames; the sparse depth loss takes 5+)"),
+        row("held-out half of the published points: NeRF on the published poses and the other half",
+            round(100 * held["published poses"]["median_rel_error"], 2), "%",
+            note=f"p90 {100 * held['published poses']['p90_rel_error']:.1f}%, usable frames "
+                 f"{100 * held['published poses']['usable_fraction']:.1f}%; at the half it was given "
+                 f"{100 * fitted_on_a['median_rel_error']:.2f}%: the NeRF's own share of the error"),
+        row("held-out half of the published points: NeRF on vict's SfM", round(100 * held["vict"]["median_rel_error"], 2),
+            "%", note=f"p90 {100 * held['vict']['p90_rel_error']:.1f}%: this bench's NeRF (vict's SfM, its own points) on the "
+                      "same held-out points; the difference to the row above is the SfM's share"),
+        row("published points' own consistency: a held-out point's depth from its 3 nearest given points",
+            round(100 * consistency[4.0], 2), "%",
+            note=f"within 4 px; {100 * consistency[8.0]:.2f}% within 8 px (a NeRF pixel is 8 frame pixels wide): "
+                 "what a depth map that honours the given points could reach"),
         row("frames with a usable depth map", round(100 * final["usable_fraction"], 1), "%",
             note="median relative error <= 10% over >= 20 points"),
         row("NeRF rounds", len(rounds), "", note=f"last median rel. change {rounds[-1].get('median_rel_depth_change')}; "
