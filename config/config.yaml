@@ -88,6 +88,10 @@ nerf:
   lambda_d: null
   # Stereo baseline of the first stereo round, as a fraction of the median scene depth.
   baseline_fraction: null
+  # Width of the final depth maps' render; null: the training width (80). 160 renders the same field's depth
+  # at 160 x 90: 1.5-2.5% lower depth error and 1-2 points more surface within 1 mm on 3 study cases, for
+  # 48-61 s more a case on one CPU core (cheap on a GPU). Not the default: the study would pass 60 minutes.
+  depth_render_width: null
 
 # Fusion of the final depth maps (TSDF, Open3D VoxelBlockGrid).
 fuse:

@@ -255,6 +255,33 @@ def test_depth_change_counts_only_the_pixels_fusion_keeps():
     assert _depth_change(depth, prev, np.zeros_like(used))[0] == float("inf")
 
 
+def test_final_depth_rendered_finer_than_the_training_width(tmp_path):
+    """depth_render_width: the same trained field's final maps rendered at twice the training width, so the
+    depth is no longer constant over each training pixel's 2x2 frame pixels; same field, same depth scale."""
+    _, truth = _tube_stage_inputs(tmp_path)
+    cfg = dataclasses.replace(preset("tiny"), render_width=32, iterations=60, iterations_refine=20)
+    maps = {}
+    for width in (None, 64):
+        out_dir = tmp_path / f"out_{width}"
+        report = run_nerf_stage(tmp_path / "frames", tmp_path / "sfm", out_dir,
+                                config=dataclasses.replace(cfg, depth_render_width=width))
+        assert (report["depth_width"], report["depth_height"]) == ((64, 48) if width else (32, 24))
+        maps[width] = dict(np.load(out_dir / "depth.npz"))
+    fine, coarse = maps[64], maps[None]
+    assert fine["depth"].shape == fine["valid"].shape == (10, 48, 64)
+    assert np.isnan(fine["depth"][~fine["valid"]]).all() and np.isfinite(fine["depth"][fine["valid"]]).all()
+    np.testing.assert_array_equal(fine["depth_nerf"], coarse["depth_nerf"])  # the training is the same
+    blocks = fine["depth"].reshape(10, 24, 2, 32, 2)
+    ok = np.isfinite(blocks).all(axis=(2, 4))
+    varies = np.nanmax(blocks, axis=(2, 4)) > np.nanmin(blocks, axis=(2, 4))
+    assert varies[ok].mean() > 0.5  # finer than one value per training pixel
+    both = fine["valid"] & coarse["valid"]
+    assert np.median(np.abs(fine["depth"][both] / coarse["depth"][both] - 1.0)) < 0.05
+    good = both & np.isfinite(truth)
+    err = {k: np.median(np.abs(m["depth"][good] - truth[good]) / truth[good]) for k, m in maps.items()}
+    assert err[64] <= 1.1 * err[None]
+
+
 def test_stage_with_pose_refinement_writes_the_corrected_cameras(tmp_path):
     """refine_poses: the cameras the depth maps were rendered from go to OUT/cameras.json (the first
     training frame, the gauge anchor, unmoved) and the report says how far they moved."""

@@ -84,7 +84,8 @@ def _cmd_nerf(args: argparse.Namespace) -> int:
     from vict.recon.nerf_stage import run_nerf_stage
     from vict.workflow import nerf_config
 
-    config = nerf_config({"preset": args.preset, "device": args.device, "seed": args.seed})
+    config = nerf_config({"preset": args.preset, "device": args.device, "seed": args.seed,
+                          "depth_render_width": args.depth_width})
     _print_json(run_nerf_stage(args.frames, args.sfm, args.out, config=config))
     return 0
 
@@ -238,6 +239,8 @@ def _parser_nerf(sub) -> None:
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto",
                    help="auto: CUDA when torch sees a GPU, else the CPU")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--depth-width", type=int, default=None, metavar="W",
+                   help="render the final depth maps W pixels wide (default: the training width, 80)")
 
 
 def _parser_evaluate(sub) -> None:

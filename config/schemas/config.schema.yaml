@@ -75,6 +75,7 @@ properties:
       tol: {type: [number, "null"], exclusiveMinimum: 0, default: null}
       lambda_d: {type: [number, "null"], minimum: 0, default: null}
       baseline_fraction: {type: [number, "null"], exclusiveMinimum: 0, default: null}
+      depth_render_width: {type: [integer, "null"], minimum: 8, default: null}
   fuse:
     type: object
     additionalProperties: false

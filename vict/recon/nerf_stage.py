@@ -138,6 +138,16 @@ class NerfConfig:
     """Train and render at this width (aspect kept, never above the frames'), whatever the frames'
     size: the stage's time goes with the render size, and the frames stage now works 16:9 video
     at 640 x 360 for the SfM's sake (80 x 45 here, as the 80 x 60 of the earlier 320 x 240 frames)."""
+    depth_render_width: int | None = None
+    """Render the final depth maps (and their opacity, spread and validity) at this width instead of the
+    training width (aspect kept, never above the frames'): the trained field has detail finer than its
+    training pixels, and a map at 80 x 45 puts one depth on 8 x 8 frame pixels, wrong wherever the wall
+    runs steeply away from the camera. None: the training width. Measured at 160 on three study cases
+    (run 10's SfM; synth01 ethmoid L, synth03 complete L, synth02 maxillary R): median depth error
+    0.987 / 0.961 / 0.973 -> 0.970 / 0.937 / 0.958 mm, p90 4.51 / 5.59 / 11.99 -> 4.39 / 5.47 / 11.93 mm,
+    surface within 1 mm 0.612 / 0.482 / 0.490 -> 0.623 / 0.496 / 0.512; on the real sequence 8.10 -> 7.97%
+    against the published points. The final render took 48-61 s on one core, against 11-14 s for a
+    round's at 80: not the default on the CPU (the study would pass its hour); cheap on a GPU."""
     stereo_every: int = 2
     """Virtual-stereo depth for every k-th training view only (the others train on colour alone)."""
     stereo_max_rel_diff: float = 0.05
@@ -523,9 +533,16 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
             break
 
     valid = full_size(_kept(depth, opacity, spread, masks, cfg).astype(np.uint8)) > 0
+    final = {"depth": full_size(depth), "spread": full_size(spread), "opacity": full_size(opacity), "valid": valid}
+    final_size = (w, h)
+    if cfg.depth_render_width is not None and cfg.depth_render_width > w:
+        t_fr = time.perf_counter()
+        final_size, final = _final_maps(render_many, masks_full, K_full, poses, gains, cfg.depth_render_width, cfg)
+        rounds[-1]["final_render_seconds"] = round(time.perf_counter() - t_fr, 2)
     stereo = full_size(stereo) if stereo is not None else np.full((n, h_full, w_full), np.nan, np.float32)
     report = {"frames": n, "held_out": int(held.sum()), "width": w_full, "height": h_full,
-              "render_width": w, "render_height": h, "device": str(device),
+              "render_width": w, "render_height": h, "depth_width": final_size[0], "depth_height": final_size[1],
+              "device": str(device),
               "rounds": rounds, "converged": bool(converged), "tol": cfg.tol,
               "seconds": round(time.perf_counter() - t_start, 2), "sparse_depth": sparse_info,
               "scene_cube_side": float(1.0 / box.scale), "settings": asdict(cfg),
@@ -534,10 +551,38 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
               "vignetting": None if vignetting is None else _vignetting_summary(vignetting),
               "pose_refinement": _pose_summary(poses_sfm, poses, depth, masks) if pose_corr is not None else None}
     cameras = _cameras_of_depth_maps(views["cameras"], names, poses, refined=pose_corr is not None)
-    _write_stage(out_dir, names, {"depth": full_size(depth), "depth_nerf": full_size(depth_nerf), "valid": valid,
-                                  "depth_stereo": stereo, "spread": full_size(spread),
-                                  "opacity": full_size(opacity)}, report, cameras)
+    _write_stage(out_dir, names, {**final, "depth_nerf": full_size(depth_nerf), "depth_stereo": stereo}, report,
+                 cameras)
     return report
+
+
+def _final_maps(render_many, masks_full: np.ndarray, K_full: np.ndarray, poses: np.ndarray, gains: np.ndarray,
+                width: int, cfg: NerfConfig) -> tuple[tuple[int, int], dict[str, np.ndarray]]:
+    """The final depth, spread, opacity and validity rendered at ``width`` (``depth_render_width``) and brought
+    to the frames' size (nearest neighbour), with that size."""
+    import cv2
+
+    n, h_full, w_full = masks_full.shape
+    w2 = min(int(width), w_full)
+    h2 = max(int(round(h_full * w2 / w_full)), 8)
+    K2 = np.diag([w2 / w_full, h2 / h_full, 1.0]) @ K_full
+    masks2 = np.stack([cv2.resize(m.astype(np.uint8), (w2, h2), interpolation=cv2.INTER_NEAREST) > 0
+                       for m in masks_full])
+    depth2 = np.zeros((n, h2, w2), np.float32)
+    opacity2, spread2 = np.zeros_like(depth2), np.zeros_like(depth2)
+    step = max(1, 8 * (80 * 45) // (w2 * h2))  # about as many rays a batch as the rounds' renders
+    for i0 in range(0, n, step):
+        sl = slice(i0, min(i0 + step, n))
+        _, depth2[sl], opacity2[sl], spread2[sl] = render_many(K2, poses[sl], w2, h2, gains[sl])
+    if not np.all(np.isfinite(depth2)):
+        raise VictError("NeRF depth is NaN in the final render; training diverged: lower NerfConfig.lr")
+
+    def full(a):
+        return a if (w2, h2) == (w_full, h_full) else np.stack(
+            [cv2.resize(x, (w_full, h_full), interpolation=cv2.INTER_NEAREST) for x in a])
+
+    valid = full(_kept(depth2, opacity2, spread2, masks2, cfg).astype(np.uint8)) > 0
+    return (w2, h2), {"depth": full(depth2), "spread": full(spread2), "opacity": full(opacity2), "valid": valid}
 
 
 def _held_out(n: int, every: int) -> np.ndarray:
