@@ -532,18 +532,12 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
         if done:
             break
 
-    valid = full_size(_kept(depth, opacity, spread, masks, cfg).astype(np.uint8)) > 0
-    final = {"depth": full_size(depth), "spread": full_size(spread), "opacity": full_size(opacity), "valid": valid}
-    final_size = (w, h)
-    if cfg.depth_render_width is not None and cfg.depth_render_width > w:
-        t_fr = time.perf_counter()
-        final_size, final = _final_maps(render_many, masks_full, K_full, poses, gains, cfg.depth_render_width, cfg)
-        rounds[-1]["final_render_seconds"] = round(time.perf_counter() - t_fr, 2)
+    final_size, final = _final_maps(render_many, masks_full, K_full, poses, gains, cfg,
+                                    (depth, opacity, spread, masks), full_size, rounds[-1])
     stereo = full_size(stereo) if stereo is not None else np.full((n, h_full, w_full), np.nan, np.float32)
     report = {"frames": n, "held_out": int(held.sum()), "width": w_full, "height": h_full,
               "render_width": w, "render_height": h, "depth_width": final_size[0], "depth_height": final_size[1],
-              "device": str(device),
-              "rounds": rounds, "converged": bool(converged), "tol": cfg.tol,
+              "device": str(device), "rounds": rounds, "converged": bool(converged), "tol": cfg.tol,
               "seconds": round(time.perf_counter() - t_start, 2), "sparse_depth": sparse_info,
               "scene_cube_side": float(1.0 / box.scale), "settings": asdict(cfg),
               "light_reference_distance": None if light is None else float(light.t_ref / box.scale),
@@ -557,13 +551,23 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
 
 
 def _final_maps(render_many, masks_full: np.ndarray, K_full: np.ndarray, poses: np.ndarray, gains: np.ndarray,
-                width: int, cfg: NerfConfig) -> tuple[tuple[int, int], dict[str, np.ndarray]]:
-    """The final depth, spread, opacity and validity rendered at ``width`` (``depth_render_width``) and brought
-    to the frames' size (nearest neighbour), with that size."""
+                cfg: NerfConfig, last_round: tuple[np.ndarray, ...], full_size, entry: dict
+                ) -> tuple[tuple[int, int], dict]:
+    """The final depth, spread, opacity and validity at the frames' size (nearest neighbour), and the size they
+    were rendered at: the last round's maps (``last_round``: depth, opacity, spread and masks at the training
+    size; ``full_size`` brings them up), or a new render at ``depth_render_width`` when that is wider (its
+    seconds go to the last round's ``entry`` as ``final_render_seconds``)."""
     import cv2
 
+    t0 = time.perf_counter()
+
+    depth, opacity, spread, masks = last_round
+    h, w = depth.shape[1:]
+    if cfg.depth_render_width is None or cfg.depth_render_width <= w:
+        return (w, h), {"depth": full_size(depth), "spread": full_size(spread), "opacity": full_size(opacity),
+                        "valid": full_size(_kept(depth, opacity, spread, masks, cfg).astype(np.uint8)) > 0}
     n, h_full, w_full = masks_full.shape
-    w2 = min(int(width), w_full)
+    w2 = min(int(cfg.depth_render_width), w_full)
     h2 = max(int(round(h_full * w2 / w_full)), 8)
     K2 = np.diag([w2 / w_full, h2 / h_full, 1.0]) @ K_full
     masks2 = np.stack([cv2.resize(m.astype(np.uint8), (w2, h2), interpolation=cv2.INTER_NEAREST) > 0
@@ -582,6 +586,7 @@ def _final_maps(render_many, masks_full: np.ndarray, K_full: np.ndarray, poses: 
             [cv2.resize(x, (w_full, h_full), interpolation=cv2.INTER_NEAREST) for x in a])
 
     valid = full(_kept(depth2, opacity2, spread2, masks2, cfg).astype(np.uint8)) > 0
+    entry["final_render_seconds"] = round(time.perf_counter() - t0, 2)
     return (w2, h2), {"depth": full(depth2), "spread": full(spread2), "opacity": full(opacity2), "valid": valid}
 
 
