@@ -560,7 +560,6 @@ def _final_maps(render_many, masks_full: np.ndarray, K_full: np.ndarray, poses: 
     import cv2
 
     t0 = time.perf_counter()
-
     depth, opacity, spread, masks = last_round
     h, w = depth.shape[1:]
     if cfg.depth_render_width is None or cfg.depth_render_width <= w:
