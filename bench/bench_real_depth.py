@@ -76,6 +76,19 @@ def against_own_points(frames_dir: Path, sfm_dir: Path, depth: np.lib.npyio.NpzF
     return float(np.median(np.concatenate(rel))) if rel else float("nan")
 
 
+def project_points(points: np.ndarray, P: np.ndarray, K: np.ndarray, size: tuple[int, int]
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel positions (M, 2) and z-depths (M,) of the ``points`` in front of camera ``P`` (cam_from_world)
+    that fall inside its ``size`` (w, h) image."""
+    w, h = size
+    cam = points @ P[:3, :3].T + P[:3, 3]
+    cam = cam[cam[:, 2] > 0]
+    uv = cam @ K.T
+    uv = uv[:, :2] / uv[:, 2:]
+    ok = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    return uv[ok], cam[ok, 2]
+
+
 def published_pose_sfm(out: Path, cams: dict, published, ref: list[int], visible_a: list[np.ndarray]) -> None:
     """An SfM folder (cameras.json) of the same frames on the published poses, whose sparse observations are
     the published points of ``visible_a`` (per frame), projected with those poses into the frames' pixels."""
@@ -84,13 +97,9 @@ def published_pose_sfm(out: Path, cams: dict, published, ref: list[int], visible
     frames = []
     for fr, k, idx in zip(cams["frames"], ref, visible_a, strict=True):
         P = published.cam_from_world[k]
-        cam = published.points[idx] @ P[:3, :3].T + P[:3, 3]
-        cam = cam[cam[:, 2] > 0]
-        uv = cam @ K.T
-        u, v = uv[:, 0] / uv[:, 2], uv[:, 1] / uv[:, 2]
-        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        uv, z = project_points(published.points[idx], P, K, (w, h))
         frames.append({"name": fr["name"], "cam_from_world": P.tolist(),
-                       "observations": np.stack([u[ok], v[ok], cam[ok, 2]], 1).tolist()})
+                       "observations": np.column_stack([uv, z]).tolist()})
     points = published.points[np.unique(np.concatenate(visible_a))]
     out.mkdir(parents=True)
     (out / "cameras.json").write_text(json.dumps({"width": w, "height": h, "K": K.tolist(), "frames": frames,
@@ -103,19 +112,9 @@ def points_consistency(published, poses: np.ndarray, K: np.ndarray, size: tuple[
     within ``radius_px`` in the frame (frames' pixels): the published points' own agreement."""
     from scipy.spatial import cKDTree
 
-    w, h = size
-
-    def project(P, idx):
-        cam = published.points[idx] @ P[:3, :3].T + P[:3, 3]
-        cam = cam[cam[:, 2] > 0]
-        uv = cam @ K.T
-        uv = uv[:, :2] / uv[:, 2:]
-        ok = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-        return uv[ok], cam[ok, 2]
-
     rel = []
     for P, ia, ib in zip(poses, visible_a, visible_b, strict=True):
-        (ua, za), (ub, zb) = project(P, ia), project(P, ib)
+        (ua, za), (ub, zb) = (project_points(published.points[i], P, K, size) for i in (ia, ib))
         if len(ua) < 3 or len(ub) == 0:
             continue
         dist, j = cKDTree(ua).query(ub, k=3, distance_upper_bound=radius_px)

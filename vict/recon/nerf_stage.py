@@ -579,14 +579,11 @@ def _final_maps(render_many, masks_full: np.ndarray, K_full: np.ndarray, poses: 
         _, depth2[sl], opacity2[sl], spread2[sl] = render_many(K2, poses[sl], w2, h2, gains[sl])
     if not np.all(np.isfinite(depth2)):
         raise VictError("NeRF depth is NaN in the final render; training diverged: lower NerfConfig.lr")
-
-    def full(a):
-        return a if (w2, h2) == (w_full, h_full) else np.stack(
-            [cv2.resize(x, (w_full, h_full), interpolation=cv2.INTER_NEAREST) for x in a])
-
-    valid = full(_kept(depth2, opacity2, spread2, masks2, cfg).astype(np.uint8)) > 0
+    # full_size brings a map of any size to the frames' (nearest neighbour; one already at their size stays).
+    valid = full_size(_kept(depth2, opacity2, spread2, masks2, cfg).astype(np.uint8)) > 0
     entry["final_render_seconds"] = round(time.perf_counter() - t0, 2)
-    return (w2, h2), {"depth": full(depth2), "spread": full(spread2), "opacity": full(opacity2), "valid": valid}
+    return (w2, h2), {"depth": full_size(depth2), "spread": full_size(spread2), "opacity": full_size(opacity2),
+                      "valid": valid}
 
 
 def _held_out(n: int, every: int) -> np.ndarray:
