@@ -38,8 +38,10 @@ def test_sfm_recovers_the_rendered_camera_path(video, tmp_path, features):
     out = tmp_path / "sfm"
     report = run_sfm(tmp_path / "frames", out, intrinsics=intrinsics, seed=0, features=features)
     assert report["features"] == features and report["camera"] == "given"
-    assert set(report["stage_s"]) == ({"tracks", "verification", "mapping"} if features == "flow"
-                                      else {"features_and_matching", "mapping"})
+    assert set(report["stage_s"]) == ({"tracks", "verification", "mapping", "final_bundle_adjustment"}
+                                      if features == "flow" else
+                                      {"features_and_matching", "mapping", "final_bundle_adjustment"})
+    assert report["final_bundle_adjustment"]["loss"] == "cauchy"
 
     assert report["total"] == 25
     assert report["registered"] >= 23
@@ -185,3 +187,51 @@ def test_the_flow_front_end_tracks_with_the_sfm_settings():
     t = cfg.tracker_config()
     assert (t.max_features, t.clahe_clip, t.fb_max_px, t.flatten_sigma_px, t.anchor) == (321, 1.5, 0.3, 9.0, False)
     assert SfmConfig().tracker_config().anchor and SfmConfig.from_options(anchor=None).anchor
+
+
+def _noisy_synthetic_model(pycolmap, outlier_fraction: float):
+    """COLMAP's synthetic scene (12 frames of one pinhole camera, 300 points seen by all) with 0.3 px noise on
+    every observation and a 6 px jump on ``outlier_fraction`` of them (a track that slid), and its true
+    centres."""
+    options = pycolmap.SyntheticDatasetOptions()
+    options.num_rigs, options.num_cameras_per_rig, options.num_frames_per_rig = 1, 1, 12
+    options.num_points3D, options.num_points2D_without_point3D = 300, 0
+    options.camera_model_id = pycolmap.CameraModelId.PINHOLE
+    options.camera_params, options.camera_width, options.camera_height = [500.0, 500.0, 320.0, 240.0], 640, 480
+    pycolmap.set_random_seed(0)
+    rec = pycolmap.synthesize_dataset(options)
+    truth = np.array([rec.images[i].projection_center() for i in sorted(rec.reg_image_ids())])
+    rng = np.random.default_rng(0)
+    for i in sorted(rec.images):
+        for p in rec.images[i].points2D:
+            jump = rng.choice([-6.0, 6.0], 2) if rng.random() < outlier_fraction else 0.0
+            p.xy = p.xy + rng.normal(0.0, 0.3, 2) + jump
+    return rec, truth
+
+
+def test_final_bundle_adjustment_is_robust_to_slid_tracks():
+    import pycolmap
+
+    from vict.recon.sfm import SfmConfig, _final_bundle_adjustment
+
+    def centre_error(rec, truth):
+        est = np.array([rec.images[i].projection_center() for i in sorted(rec.reg_image_ids())])
+        _, _, _, residuals = similarity_align(est, truth)
+        return residuals.mean() / np.linalg.norm(truth - truth.mean(0), axis=1).mean()
+
+    robust, truth = _noisy_synthetic_model(pycolmap, 0.15)
+    summary = _final_bundle_adjustment(pycolmap, {0: robust}, fixed_camera=True, cfg=SfmConfig())
+    assert summary["loss"] == "cauchy" and summary["loss_scale_px"] == SfmConfig().final_ba_loss_px
+    squared, _ = _noisy_synthetic_model(pycolmap, 0.15)
+    options = pycolmap.BundleAdjustmentOptions()
+    options.refine_focal_length = options.refine_principal_point = False
+    pycolmap.bundle_adjustment(squared, options)  # COLMAP's default: a squared loss
+    # the squared loss spreads the outliers over the poses (0.31% of the scene's size here), Cauchy's does not (0.06%)
+    assert centre_error(robust, truth) < 0.4 * centre_error(squared, truth)
+    assert centre_error(robust, truth) < 1e-3
+    off, _ = _noisy_synthetic_model(pycolmap, 0.15)
+    assert _final_bundle_adjustment(pycolmap, {0: off}, fixed_camera=True,
+                                    cfg=SfmConfig(final_ba_loss_px=0)) is None
+    assert centre_error(off, truth) < 1e-9  # untouched
+    with pytest.raises(ValueError, match="final_ba"):
+        SfmConfig(final_ba_loss_px=-1)

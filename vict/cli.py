@@ -57,7 +57,8 @@ def _cmd_sfm(args: argparse.Namespace) -> int:
                                   matching=args.matching, max_features=args.max_features,
                                   min_registered_fraction=args.min_registered_fraction,
                                   mapper_seeds=args.mapper_seeds, global_mapper=args.global_mapper,
-                                  flatten_sigma_px=args.flatten_sigma_px, anchor=args.anchor, workers=args.workers))
+                                  flatten_sigma_px=args.flatten_sigma_px, anchor=args.anchor,
+                                  final_ba_loss_px=args.final_ba_loss_px, workers=args.workers))
     return 0
 
 
@@ -206,6 +207,9 @@ def _parser_sfm(sub) -> None:
     p.add_argument("--anchor", action=argparse.BooleanOptionalAction, default=sfm_defaults.anchor,
                    help="flow only: re-align each tracked point against its track's first patch every frame, so "
                         f"that the flow's errors do not add up (default {sfm_defaults.anchor})")
+    p.add_argument("--final-ba-loss", dest="final_ba_loss_px", type=float, default=sfm_defaults.final_ba_loss_px,
+                   metavar="PX", help="scale of the Cauchy loss of a last global bundle adjustment of the kept model, "
+                                      f"robust to tracks that slid; 0 = none (default {sfm_defaults.final_ba_loss_px:g})")
     p.add_argument("--mapper-seeds", type=int, default=sfm_defaults.mapper_seeds,
                    help="incremental mapper runs; the model the verified pairs agree with best is kept "
                         f"(default {sfm_defaults.mapper_seeds}; 1 = COLMAP's plain pipeline)")

@@ -61,6 +61,7 @@ properties:
       global_mapper: {type: [boolean, "null"], default: null}
       flatten_sigma_px: {type: [number, "null"], minimum: 0, default: null}
       anchor: {type: [boolean, "null"], default: null}
+      final_ba_loss_px: {type: [number, "null"], minimum: 0, default: null}
   nerf:
     type: object
     additionalProperties: false

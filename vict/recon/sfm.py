@@ -115,6 +115,18 @@ class SfmConfig:
     """Global bundle adjustment when the registered frames or points grew by this factor."""
     ba_global_max_iterations: int = 20
     """Iterations of each global bundle adjustment."""
+    final_ba_loss_px: float = 0.25
+    """Scale (pixels) of the Cauchy loss of one last global bundle adjustment of the kept model (0 = none). The
+    mappers' own bundle adjustments use a squared loss (COLMAP's default) and stop early (``ba_global_max_iterations``);
+    the flow's tracks have a heavy tail (a track that slid over the tissue), which the squared loss spreads over
+    poses and points. Measured on the study's models (run 10, 2026-12-22, the truth-scored pose and the sparse
+    points' median depth error; see README "The SfM's final bundle adjustment"): synth01 ethmoid L rotation 0.46 ->
+    0.20 degrees, centres 0.51% -> 0.20% of the path, points 6.4% -> 4.4% off; scale 1 px 0.28 degrees / 5.3%,
+    0.1 px 0.21 / 4.5%; the squared loss changed nothing."""
+    final_ba_iterations: int = 50
+    """Most iterations of that bundle adjustment. 50 did what 300 did (synth01 ethmoid L 0.203 against 0.202
+    degrees; the real sequence's centres 0.624% against 0.627% of the path) in a sixth of the time: 30 s against 167
+    s on the real sequence's 381 frames, on a loaded core; 20 iterations were as good on both."""
     seed: int = 0
     """Seeds RANSAC and the mapper."""
     mapper_seeds: int = 2
@@ -149,6 +161,9 @@ class SfmConfig:
             raise ValueError(f"ba_global_ratio must be > 1, got {self.ba_global_ratio}")
         if self.mapper_seeds < 1:
             raise ValueError(f"mapper_seeds must be >= 1, got {self.mapper_seeds}")
+        if self.final_ba_loss_px < 0 or self.final_ba_iterations < 1:
+            raise ValueError(f"final_ba_loss_px must be >= 0 and final_ba_iterations >= 1, got "
+                             f"{self.final_ba_loss_px} and {self.final_ba_iterations}")
 
     @classmethod
     def from_options(cls, **options) -> SfmConfig:
@@ -244,8 +259,13 @@ def run_sfm(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *, intrins
                                                fixed_camera=camera_params is not None, cfg=cfg,
                                                workers=_usable_cores() if workers is None else workers)
             stage_s["mapping"] = round(time.perf_counter() - t0, 3)
+            t0 = time.perf_counter()
+            final_ba = _final_bundle_adjustment(pycolmap, reconstructions, fixed_camera=camera_params is not None,
+                                                cfg=cfg)
+            stage_s["final_bundle_adjustment"] = round(time.perf_counter() - t0, 3)
             report = _write_model(reconstructions, names, tmp_out, image_dir=image_dir, cfg=cfg, stats=stats)
             report["mappers"] = candidates
+            report["final_bundle_adjustment"] = final_ba
             report.update(camera="given" if camera_params is not None else "estimated", stage_s=stage_s,
                           wall_s=round(time.perf_counter() - start, 3), settings=_settings(cfg))
             (tmp_out / "sfm_report.json").write_text(json.dumps(report, indent=1))
@@ -381,6 +401,24 @@ def _map(pycolmap, database: Path, image_dir: Path, mapper_dir: Path, *, fixed_c
     chosen = select_model(candidates, verified_pair_rotations(pycolmap, database))
     summaries = [dict(c.summary(), kept=c is chosen) for c in candidates]
     return ({} if chosen is None else chosen.reconstructions), summaries
+
+
+def _final_bundle_adjustment(pycolmap, reconstructions: dict, *, fixed_camera: bool, cfg: SfmConfig) -> dict | None:
+    """One robust (Cauchy) global bundle adjustment of the largest model, in place; its summary for the report
+    (None when off or there is no model). A known camera stays fixed, an estimated one is refined with the rest."""
+    rec = max(reconstructions.values(), key=lambda r: r.num_reg_images(), default=None)
+    if rec is None or cfg.final_ba_loss_px <= 0:
+        return None
+    options = pycolmap.BundleAdjustmentOptions()
+    options.refine_focal_length = options.refine_principal_point = options.refine_extra_params = not fixed_camera
+    options.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
+    options.ceres.loss_function_scale = cfg.final_ba_loss_px
+    options.ceres.solver_options.max_num_iterations = cfg.final_ba_iterations
+    options.ceres.solver_options.num_threads = 1
+    before = float(rec.compute_mean_reprojection_error())
+    pycolmap.bundle_adjustment(rec, options)
+    return {"loss": "cauchy", "loss_scale_px": cfg.final_ba_loss_px, "reprojection_error_before_px": round(before, 4),
+            "reprojection_error_after_px": round(float(rec.compute_mean_reprojection_error()), 4)}
 
 
 def _incremental_options(seed: int, *, fixed_camera: bool, cfg: SfmConfig):
