@@ -299,6 +299,39 @@ def test_stage_with_pose_refinement_writes_the_corrected_cameras(tmp_path):
     assert 0 < summary["centre_median_of_depth"] < 0.5
 
 
+def test_sparse_observations_leave_out_short_tracks_and_badly_fitted_points(tmp_path):
+    import pycolmap
+
+    from vict.recon.nerf_stage import _sparse_observations
+
+    options = pycolmap.SyntheticDatasetOptions()
+    options.num_rigs, options.num_cameras_per_rig, options.num_frames_per_rig = 1, 1, 4
+    options.num_points3D, options.num_points2D_without_point3D = 40, 0
+    pycolmap.set_random_seed(0)
+    rec = pycolmap.synthesize_dataset(options)
+    ids = sorted(rec.points3D)
+    for pid in ids[:10]:
+        rec.points3D[pid].error = 2.5  # a slid track's point, as the final bundle adjustment leaves it
+    for pid in ids[10:]:
+        rec.points3D[pid].error = 0.3
+    rec.write(str(tmp_path))
+    images = sorted(rec.images.values(), key=lambda im: im.name)
+    names = [im.name for im in images]
+    poses = np.array([np.vstack([im.cam_from_world().matrix(), [0, 0, 0, 1]]) for im in images])
+
+    every = _sparse_observations(tmp_path, names, poses, min_track=3)
+    kept = _sparse_observations(tmp_path, names, poses, min_track=3, max_error_px=1.0)
+    assert [len(o) for o in every] == [40] * 4  # every point is seen by all 4 frames
+    assert [len(o) for o in kept] == [30] * 4
+    assert [len(o) for o in _sparse_observations(tmp_path, names, poses, min_track=5)] == [0] * 4
+    # z is the point's depth in the frame, at its observation
+    good = {tuple(np.round(p2.xy, 4)): float((images[0].cam_from_world() * rec.points3D[p2.point3D_id].xyz)[2])
+            for p2 in images[0].points2D if p2.has_point3D() and p2.point3D_id in ids[10:]}
+    assert {tuple(np.round(o[:2], 4)) for o in kept[0]} == set(good)
+    for u, v, z in kept[0]:
+        assert z == pytest.approx(good[(round(u, 4), round(v, 4))], rel=1e-9)
+
+
 def test_sparse_depth_maps_bins_points_by_working_pixel():
     from vict.recon.nerf_stage import sparse_depth_maps
 

@@ -21,7 +21,8 @@ Inputs: FRAMES/images/<name>.png (RGB), optional FRAMES/masks/<name>.png (255 = 
 SFM/cameras.json ({"width","height","K","units","frames":[{"name","cam_from_world"}]}; an
 optional "points" list of (x, y, z) SfM points bounds the scene, else the camera path does). The
 sparse depth comes from the COLMAP model in SFM/sparse (each frame's 2D points with a 3D point of
-``sparse_min_track`` or more observations), or from an optional per-frame "observations" list of
+``sparse_min_track`` or more observations and a mean reprojection error of at most
+``sparse_max_error_px``), or from an optional per-frame "observations" list of
 (u, v, z): pixel coordinates at the frames' resolution (centres at u + 0.5) and z-depth.
 """
 
@@ -101,6 +102,12 @@ class NerfConfig:
     """SfM points seen in fewer frames than this do not supervise depth. On run 7's synth01 maxillary L the
     observations of points seen in 3-4 frames were 47% off the true depth (median, 7% of the observations),
     5-8 frames 13%, 9 or more 6%."""
+    sparse_max_error_px: float | None = 1.0
+    """SfM points whose mean reprojection error (COLMAP's, after the SfM's robust final bundle adjustment) is
+    larger than this do not supervise depth; None = all. The error tells a point that a slid track placed wrong:
+    on run 10's synth01 ethmoid L the observations of points under 0.4 px were 2.5% off the true depth (median),
+    0.7-1 px 6.1%, 1-2 px 8.8%, over 2 px 12.5% (synth04 maxillary R: 4.4%, 9.5%, 13.1%, 29.1%). With 1 px (a
+    third of the points cut) the NeRF's depth on 4 study cases: see README "The SfM's final bundle adjustment"."""
     baseline_fraction: float = 0.08
     """Stereo baseline of the first stereo round as a fraction of the median scene depth."""
     baseline_growth: float = 1.5
@@ -213,7 +220,8 @@ def preset(name: Literal["tiny", "default"]) -> NerfConfig:
     raise ValueError(f"unknown NeRF preset {name!r}; use 'tiny' or 'default'")
 
 
-def load_views(frames_dir: str | Path, sfm_dir: str | Path, *, min_track: int = 3) -> dict:
+def load_views(frames_dir: str | Path, sfm_dir: str | Path, *, min_track: int = 3,
+               max_error_px: float | None = None) -> dict:
     """Read cameras.json and the registered frames' images and masks.
 
     Returns a dict with ``names`` (list), ``images`` float32 [N, H, W, 3] in [0, 1], ``masks`` bool
@@ -257,7 +265,8 @@ def load_views(frames_dir: str | Path, sfm_dir: str | Path, *, min_track: int = 
     if all("observations" in fr for fr in frames):
         obs = [np.asarray(fr["observations"], float).reshape(-1, 3) for fr in frames]
     elif (sfm_dir / "sparse").is_dir():
-        obs = _sparse_observations(sfm_dir / "sparse", names, np.stack(poses), min_track=min_track)
+        obs = _sparse_observations(sfm_dir / "sparse", names, np.stack(poses), min_track=min_track,
+                                   max_error_px=max_error_px)
     else:
         obs = None
     return {"names": names, "images": np.stack(images), "masks": np.stack(masks), "K": K,
@@ -265,16 +274,18 @@ def load_views(frames_dir: str | Path, sfm_dir: str | Path, *, min_track: int = 
             "observations": obs, "cameras": cams}
 
 
-def _sparse_observations(model_dir: Path, names: list[str], poses: np.ndarray, *, min_track: int = 3
-                         ) -> list[np.ndarray] | None:
+def _sparse_observations(model_dir: Path, names: list[str], poses: np.ndarray, *, min_track: int = 3,
+                         max_error_px: float | None = None) -> list[np.ndarray] | None:
     """Per frame (u, v, z) [M, 3] of the COLMAP model's 2D points that have a 3D point seen in at
-    least ``min_track`` frames; z from the frame's pose in cameras.json. None if unreadable."""
+    least ``min_track`` frames (and with a mean reprojection error of at most ``max_error_px``); z from the
+    frame's pose in cameras.json. None if unreadable."""
     try:
         import pycolmap
 
         rec = pycolmap.Reconstruction(str(model_dir))
         by_name = {im.name: im for im in rec.images.values()}
-        xyz = {pid: (p.xyz, p.track.length()) for pid, p in rec.points3D.items()}
+        xyz = {pid: (p.xyz, p.track.length()) for pid, p in rec.points3D.items()
+               if max_error_px is None or p.error <= max_error_px}
     except Exception as exc:  # noqa: BLE001 - sparse depth is an aid; without it the stage trains on colour
         log.warning("%s: cannot read the sparse model's observations (%s); no sparse depth supervision",
                     model_dir, exc)
@@ -285,7 +296,7 @@ def _sparse_observations(model_dir: Path, names: list[str], poses: np.ndarray, *
         rows = []
         if im is not None:
             for p2 in im.points2D:
-                if p2.has_point3D():
+                if p2.has_point3D() and p2.point3D_id in xyz:
                     X, n_obs = xyz[p2.point3D_id]
                     if n_obs >= min_track:
                         z = float(P[2, :3] @ X + P[2, 3])
@@ -440,7 +451,7 @@ def run_nerf_stage(frames_dir: str | Path, sfm_dir: str | Path, out_dir: str | P
     t_start = time.perf_counter()
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
-    views = load_views(frames_dir, sfm_dir, min_track=cfg.sparse_min_track)
+    views = load_views(frames_dir, sfm_dir, min_track=cfg.sparse_min_track, max_error_px=cfg.sparse_max_error_px)
     names, images_full, masks_full, K_full, poses = (views[k] for k in ("names", "images", "masks", "K",
                                                                          "cam_from_world"))
     n, h_full, w_full = images_full.shape[:3]
