@@ -70,8 +70,8 @@ sfm:
   anchor: null
   # Scale in pixels of the Cauchy loss of a last global bundle adjustment of the kept model, which the
   # tracks that slid over the tissue cannot pull (the mappers' own adjustments use a squared loss); 0 =
-  # none. null: SfmConfig's value (0.25 px; over the study's 24 models the rotation error fell from 1.22
-  # to 0.xx degrees and the sparse points' depth error from 7.3% to x.x%, 2026-12-22).
+  # none. null: SfmConfig's value (0.25 px; over the study's 24 models the mean rotation error fell from
+  # 1.25 to 0.89 degrees and the sparse points' depth error from 7.1% to 6.0%, run 11, 2026-12-22).
   final_ba_loss_px: null
 
 # NeRF stage: hash-grid NeRF with virtual-stereo depth supervision (vict.recon.nerf_stage.NerfConfig).

@@ -105,9 +105,12 @@ class NerfConfig:
     sparse_max_error_px: float | None = 1.0
     """SfM points whose mean reprojection error (COLMAP's, after the SfM's robust final bundle adjustment) is
     larger than this do not supervise depth; None = all. The error tells a point that a slid track placed wrong:
-    on run 10's synth01 ethmoid L the observations of points under 0.4 px were 2.5% off the true depth (median),
-    0.7-1 px 6.1%, 1-2 px 8.8%, over 2 px 12.5% (synth04 maxillary R: 4.4%, 9.5%, 13.1%, 29.1%). With 1 px (a
-    third of the points cut) the NeRF's depth on 4 study cases: see README "The SfM's final bundle adjustment"."""
+    on run 10's synth01 ethmoid L the observations of points under 0.4 px were about 2.5% off the true depth
+    (median), 0.7-1 px 6.1%, 1-2 px 8.8%, over 2 px 12.5% (synth04 maxillary R: about 4.5%, 9.5%, 13.1%, 29.1%).
+    With 1 px (a third of the points left out) the NeRF's depth on 4 study cases went from 0.93 to 0.87 mm median
+    and from 7.5 to 7.0 mm p90 beside the final bundle adjustment alone (README "The SfM's final bundle
+    adjustment, and the points the NeRF trusts"). On the real sequence it leaves out 30% of the points (their
+    median error is 0.65 px) and the depth error rose from 9.09% to 9.2%, within the NeRF seed's 0.5 point."""
     baseline_fraction: float = 0.08
     """Stereo baseline of the first stereo round as a fraction of the median scene depth."""
     baseline_growth: float = 1.5

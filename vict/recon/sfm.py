@@ -120,9 +120,11 @@ class SfmConfig:
     mappers' own bundle adjustments use a squared loss (COLMAP's default) and stop early (``ba_global_max_iterations``);
     the flow's tracks have a heavy tail (a track that slid over the tissue), which the squared loss spreads over
     poses and points. Measured on the study's models (run 10, 2026-12-22, the truth-scored pose and the sparse
-    points' median depth error; see README "The SfM's final bundle adjustment"): synth01 ethmoid L rotation 0.46 ->
-    0.20 degrees, centres 0.51% -> 0.20% of the path, points 6.4% -> 4.4% off; scale 1 px 0.28 degrees / 5.3%,
-    0.1 px 0.21 / 4.5%; the squared loss changed nothing."""
+    points' median depth error; README "The SfM's final bundle adjustment, and the points the NeRF trusts"):
+    synth01 ethmoid L rotation 0.46 -> 0.20 degrees, centres 0.51% -> 0.20% of the path, points 6.4% -> 4.4% off;
+    scale 1 px 0.28 degrees / 5.3%, 0.1 px 0.21 / 4.5%; the squared loss changed nothing. Over the 24 study videos
+    (run 11) 1.25 -> 0.89 degrees, points 7.1% -> 6.0%. On the real sequence the centres came 0.62% of the path off
+    (0.67% without it) but the NeRF's depth 9.1% off the published points against 8.1% (README "Real endoscopy")."""
     final_ba_iterations: int = 50
     """Most iterations of that bundle adjustment. 50 did what 300 did (synth01 ethmoid L 0.203 against 0.202
     degrees; the real sequence's centres 0.624% against 0.627% of the path) in a sixth of the time: 30 s against 167
