@@ -287,8 +287,8 @@ def _sparse_observations(model_dir: Path, names: list[str], poses: np.ndarray, *
 
         rec = pycolmap.Reconstruction(str(model_dir))
         by_name = {im.name: im for im in rec.images.values()}
-        xyz = {pid: (p.xyz, p.track.length()) for pid, p in rec.points3D.items()
-               if max_error_px is None or p.error <= max_error_px}
+        xyz = {pid: p.xyz for pid, p in rec.points3D.items()
+               if p.track.length() >= min_track and (max_error_px is None or p.error <= max_error_px)}
     except Exception as exc:  # noqa: BLE001 - sparse depth is an aid; without it the stage trains on colour
         log.warning("%s: cannot read the sparse model's observations (%s); no sparse depth supervision",
                     model_dir, exc)
@@ -300,11 +300,9 @@ def _sparse_observations(model_dir: Path, names: list[str], poses: np.ndarray, *
         if im is not None:
             for p2 in im.points2D:
                 if p2.has_point3D() and p2.point3D_id in xyz:
-                    X, n_obs = xyz[p2.point3D_id]
-                    if n_obs >= min_track:
-                        z = float(P[2, :3] @ X + P[2, 3])
-                        if z > 0:
-                            rows.append((p2.xy[0], p2.xy[1], z))
+                    z = float(P[2, :3] @ xyz[p2.point3D_id] + P[2, 3])
+                    if z > 0:
+                        rows.append((p2.xy[0], p2.xy[1], z))
         out.append(np.asarray(rows, float).reshape(-1, 3))
     return out
 

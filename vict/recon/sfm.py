@@ -405,10 +405,15 @@ def _map(pycolmap, database: Path, image_dir: Path, mapper_dir: Path, *, fixed_c
     return ({} if chosen is None else chosen.reconstructions), summaries
 
 
+def _largest(reconstructions: dict):
+    """The model with the most registered frames (the one refined and written), or None."""
+    return max(reconstructions.values(), key=lambda r: r.num_reg_images(), default=None)
+
+
 def _final_bundle_adjustment(pycolmap, reconstructions: dict, *, fixed_camera: bool, cfg: SfmConfig) -> dict | None:
     """One robust (Cauchy) global bundle adjustment of the largest model, in place; its summary for the report
     (None when off or there is no model). A known camera stays fixed, an estimated one is refined with the rest."""
-    rec = max(reconstructions.values(), key=lambda r: r.num_reg_images(), default=None)
+    rec = _largest(reconstructions)
     if rec is None or cfg.final_ba_loss_px <= 0:
         return None
     options = pycolmap.BundleAdjustmentOptions()
@@ -452,7 +457,7 @@ def _write_model(reconstructions: dict, names: list[str], tmp_out: Path, *, imag
                  stats: dict) -> dict:
     """The largest model as sparse/ and cameras.json; the report's counts (fails when too few registered)."""
     keypoints = stats["keypoints"]
-    rec = max(reconstructions.values(), key=lambda r: r.num_reg_images(), default=None)
+    rec = _largest(reconstructions)
     registered = rec.num_reg_images() if rec is not None else 0
     need = max(2, math.ceil(cfg.min_registered_fraction * len(names)))
     if registered < need:
