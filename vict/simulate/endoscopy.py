@@ -84,6 +84,11 @@ _OPTICS_BLUR = 0.0025  # Gaussian sigma of the optics / field stop radius
 _SHOT_NOISE = 1.0 / 2500.0  # 1 / full-well electrons at the gain used
 _READ_NOISE = 0.0016  # of full scale
 _GAMMA = 2.2
+# Passes of vertex-normal averaging (realistic look; about 0.5 mm of surface each at the default voxel). 3 left
+# terraces whose shading edges held most of the synthetic video's SIFT keypoints (bench/bench_sim_realism.py,
+# seed 1: 2.26x the real frames' density at 320 px wide, 0.77x at 640); 10 gives 1.82x and 0.64x, 30 1.58x
+# and 0.53x.
+_NORMAL_SMOOTHING = 10
 _BLACK = 0.01  # sensor level shown as black: the toe of the camera's tone curve
 # The light's angular spread and the optics' vignetting together, in linear light: ln v = sum_k c_k x^k with
 # x = sin^2 of the off-axis angle. Calibrated on the real sequence: the NeRF's learned radial gain there
@@ -254,8 +259,9 @@ def render_video(air_fraction: np.ndarray, origin_lps, spacing_mm: float, waypoi
     vnormals = np.ascontiguousarray(normals_zyx[:, ::-1], dtype=np.float32)
     if look == "realistic":
         # Marching cubes leaves faint voxel terraces in the normals; smooth mucosa under a sharp
-        # highlight would show them as stripes.
-        vnormals = _smooth_normals(vnormals, faces, n_iter=3)
+        # highlight would show them as stripes, and their shading edges give SIFT corners that real
+        # mucosa does not have.
+        vnormals = _smooth_normals(vnormals, faces, n_iter=_NORMAL_SMOOTHING)
     texture = _texture(texture_seed, look)
     # Per-vertex attributes, interpolated barycentrically at every hit: the normal and the
     # texture's smooth octaves (wavelengths of 5 mm and more vary little over a 0.5 mm triangle,
