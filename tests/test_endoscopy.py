@@ -188,6 +188,31 @@ def test_radial_gain_is_the_real_scopes():
     assert np.all(np.diff(radial_gain(np.cos(np.radians(np.linspace(0, 45, 46))))) < 0)
 
 
+def test_realistic_normals_lose_the_voxel_terraces():
+    """Marching cubes on a binary voxel surface (a sphere, as the carved walls of the phantom, whose boundary
+    voxels are about half without partial volume) leaves terraces in the vertex normals: neighbouring normals
+    jump where the true ones turn by a few degrees. The realistic look smooths them to the sphere's own turn
+    (their shading edges were SIFT corners that real mucosa lacks, bench/bench_sim_realism.py)."""
+    from skimage.measure import marching_cubes
+
+    from vict.simulate.endoscopy import _NORMAL_SMOOTHING, _smooth_normals
+
+    r_vox, n = 14.3, 40
+    zyx = np.mgrid[:n, :n, :n] - (n - 1) / 2
+    verts, faces, normals, _ = marching_cubes((np.sqrt((zyx ** 2).sum(0)) < r_vox).astype(float), 0.5)
+    true = verts - (n - 1) / 2
+    true /= np.linalg.norm(true, axis=1, keepdims=True)
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+
+    def turn_deg(nrm):  # angle between the normals at the two ends of every mesh edge
+        return np.degrees(np.arccos(np.clip((nrm[edges[:, 0]] * nrm[edges[:, 1]]).sum(1), -1.0, 1.0)))
+
+    true_p90 = np.percentile(turn_deg(true), 90)
+    few, used = (np.percentile(turn_deg(_smooth_normals(normals, faces, n_iter=k)), 99) for k in (3, _NORMAL_SMOOTHING))
+    assert used < 1.3 * true_p90 < few
+    assert used < 0.6 * few
+
+
 def test_realistic_frames_dim_off_axis_by_the_radial_gain():
     """A wall facing the scope: with the light's inverse-square falloff and Lambert's cosine divided out, the
     frames' linear values fall from 20 to 35 degrees off-axis as the radial gain does (0.45; cos^2 would be 0.76)."""

@@ -84,10 +84,12 @@ _OPTICS_BLUR = 0.0025  # Gaussian sigma of the optics / field stop radius
 _SHOT_NOISE = 1.0 / 2500.0  # 1 / full-well electrons at the gain used
 _READ_NOISE = 0.0016  # of full scale
 _GAMMA = 2.2
-# Passes of vertex-normal averaging (realistic look; about 0.5 mm of surface each at the default voxel). 3 left
-# terraces whose shading edges held most of the synthetic video's SIFT keypoints (bench/bench_sim_realism.py,
-# seed 1: 2.26x the real frames' density at 320 px wide, 0.77x at 640); 10 gives 1.82x and 0.64x, 30 1.58x
-# and 0.53x.
+# Passes of vertex-normal averaging (realistic look; about 0.5 mm of surface each at the default voxel). About
+# half of the phantom's boundary voxels have no partial volume (seed 1, complete), and marching cubes turns them
+# into terraces; 3 passes left neighbouring normals turning by up to 12.9 degrees on a binary sphere of 14 voxels
+# whose true normals turn by 5.5 (99th against 90th percentile), 10 by 6.8 (tests/test_endoscopy.py). The
+# terraces' shading edges were SIFT corners that real mucosa lacks (bench/bench_sim_realism.py, seed 1: 2.26x the
+# real frames' density at 320 px wide with 3 passes, 0.77x at 640; 10 gives 1.82x and 0.64x, 30 1.58x and 0.53x).
 _NORMAL_SMOOTHING = 10
 _BLACK = 0.01  # sensor level shown as black: the toe of the camera's tone curve
 # The light's angular spread and the optics' vignetting together, in linear light: ln v = sum_k c_k x^k with
