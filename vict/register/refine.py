@@ -105,10 +105,16 @@ class RobustRefine:
     """Scale of the Cauchy weight ``1 / (1 + (d / sigma)^2)`` of a surface correspondence at distance d."""
     cut_mm: float = 3.0
     """Correspondences farther apart are dropped (resected walls, the depth's tail)."""
-    landmark_share: float = 0.5
+    landmark_share: float = 0.2
     """Share of the total weight carried by the clicked landmarks: they anchor the fit, so a surface that
     the surgery changed or the reconstruction distorted cannot drag it away (plain ICP drifted by several
-    mm on the default study's maxillary cases)."""
+    mm on the default study's maxillary cases). With four to six anterior clicks, half the weight held the
+    landmarks' own rotation error; a fifth lets the surface correct it. True TRE over the study's 24 cases
+    (mean / worst landmark, mean over cases / worst of all / cases with every landmark under 2 mm), re-registered
+    in a scratch script with nothing else changed: run 11's reconstructions 0.817 / 1.66 / 5.23 mm / 17 at 0.5,
+    0.761 / 1.54 / 4.69 / 18 at 0.3, 0.742 / 1.51 / 4.17 / 19 at 0.2, 0.751 / 1.52 / 3.66 / 18 at 0.1; run 12's
+    0.905 / 1.79 / 7.17 / 20 at 0.5, 0.849 / 1.67 / 6.86 / 21 at 0.3, 0.821 / 1.62 / 6.71 / 21 at 0.2, 0.816 /
+    1.63 / 6.61 / 20 at 0.1, 0.884 / 1.72 / 6.62 / 20 at 0.05."""
     iterations: int = 40
     """Most iterations; the fit stops earlier once a step moves it by under 1e-6."""
     guard_mm: float = 2.0
