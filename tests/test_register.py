@@ -520,6 +520,31 @@ def test_heldout_robust_refinement_beats_the_landmarks(heldout):
     assert runs["robust"]["checks"]["cameras"]["passed"]
 
 
+def test_heldout_landmarks_share_a_fifth_of_the_refinement(heldout):
+    """Half the weight on four anterior clicks held their rotation error (the study: true TRE 0.905 -> 0.821 mm
+    on run 12's 24 cases at a fifth); on the held-out check too, the default fifth beats half."""
+    from vict.register import RobustRefine, refine_anchored
+
+    tmp, pct, P, T = heldout
+    base = register_files(tmp / "landmarks_ct.fcsv", tmp / "landmarks_rec.fcsv", tmp / "recon.stl",
+                          tmp / "cameras.fcsv", tmp / "share", pct=pct, refine="none")
+    T_lm = np.array(base["rec_to_ct"])
+    surface = ct_surface(pct.hu, pct.origin, pct.spacing, np.eye(3), around_lps=P, margin_mm=8.0)
+    lm_rec = read_fcsv(tmp / "landmarks_rec.fcsv")
+    fixed = read_fcsv(tmp / "landmarks_ct.fcsv")
+    moving = apply_transform(T_lm, np.array([lm_rec.point(lab) for lab in lm_rec.labels]))
+    fixed_pts = np.array([fixed.point(lab) for lab in lm_rec.labels])
+    points = apply_transform(T_lm, np.asarray(read_stl(tmp / "recon.stl").vertices, float))
+    assert RobustRefine().landmark_share == 0.2
+    tre = {}
+    for share in (0.5, 0.2):
+        delta, info = refine_anchored(points, surface, moving, fixed_pts, settings=RobustRefine(landmark_share=share))
+        assert info["accepted"]
+        tre[share] = np.linalg.norm(apply_transform(delta @ T_lm, apply_transform(T, P)) - P, axis=1)
+    # measured: 0.358 mm mean (0.518 max) at half, 0.298 (0.432) at a fifth
+    assert tre[0.2].mean() < 0.9 * tre[0.5].mean() and tre[0.2].max() < tre[0.5].max(), tre
+
+
 def test_refinement_that_moves_the_clicks_is_refused(heldout):
     from vict.register import RobustRefine, refine_anchored
 
