@@ -119,6 +119,12 @@ class RobustRefine:
     """Most iterations; the fit stops earlier once a step moves it by under 1e-6."""
     guard_mm: float = 2.0
     """Refuse the refinement (keep the landmarks' transform) when it moves a clicked landmark farther."""
+    start_deg: float = 6.0
+    """Besides the landmarks' fit, start the refinement from that fit turned by +-``start_deg`` about each axis
+    through the clicked landmarks' centroid (7 starts; 0: the landmarks' fit alone), and keep the accepted
+    result whose surface fits best (mean Cauchy cost ``ln(1 + (min(d, cut) / sigma)^2)`` of the points). Four to
+    six anterior clicks fix the rotation about their centroid poorly, and one start left the fit in the valley
+    of the landmarks' own error (README "Results of the default study": run 14 against run 13)."""
     behind_mm: float = float("inf")
     """Pairs whose reconstruction point lies more than this behind the pCT's surface (inside its tissue,
     along the surface normal) are dropped: surgery only removes tissue, so the wall it leaves may lie
@@ -140,43 +146,9 @@ def _weighted_similarity(src: np.ndarray, dst: np.ndarray, w: np.ndarray, with_s
     return T
 
 
-def refine_anchored(points_ct: np.ndarray, surface: Any, moving_ct: np.ndarray, fixed: np.ndarray, *,
-                    mode: Mode = "similarity", settings: RobustRefine = RobustRefine()
-                    ) -> tuple[np.ndarray, dict[str, Any]]:
-    """Refine a landmark registration on the pCT's surface, anchored by the landmarks and robust to outliers.
-
-    Each iteration pairs every reconstruction point with its nearest pCT surface vertex, takes the foot of
-    the point on that vertex's tangent plane (point-to-plane), weighs the pair by a Cauchy kernel of their
-    distance (0 beyond ``cut_mm``), adds the clicked landmark pairs with ``landmark_share`` of the total
-    weight, and solves the weighted similarity in closed form. With a finite ``behind_mm``, pairs whose point
-    lies that far inside the pCT's tissue (where the surgery may have removed it) carry no weight.
-    Deterministic (no sampling).
-
-    Parameters
-    ----------
-    points_ct
-        Reconstruction points already mapped by the landmarks' transform (N, 3), LPS mm.
-    surface
-        The pCT's air/tissue surface (trimesh with vertex normals), from
-        :func:`~vict.register.surface.ct_surface`.
-    moving_ct, fixed
-        The clicked landmarks mapped by the landmarks' transform, and their pCT positions (K, 3).
-
-    Returns
-    -------
-    T_delta, info
-        ``T_delta`` maps the input to its refined position (identity when the guard refused it); ``info``
-        has ``accepted``, ``landmark_moved_max_mm``, ``inliers`` (fraction within ``cut_mm``),
-        ``median_distance_mm`` before and after, and ``iterations``.
-    """
-    from scipy.spatial import cKDTree
-
-    tgt = np.asarray(surface.vertices, float)
-    normals = np.asarray(surface.vertex_normals, float)
-    tree = cKDTree(tgt)
-    src = _subset(np.asarray(points_ct, float), ICP_MAX_POINTS)
-    moving_ct, fixed = np.asarray(moving_ct, float), np.asarray(fixed, float)
-    d0 = tree.query(src)[0]
+def _anchored_fit(src: np.ndarray, tree: Any, tgt: np.ndarray, normals: np.ndarray, moving_ct: np.ndarray,
+                  fixed: np.ndarray, mode: Mode, settings: RobustRefine) -> tuple[np.ndarray, int]:
+    """The iterations of :func:`refine_anchored` from one start: the 4x4 map of ``src`` and its iteration count."""
     T = np.eye(4)
     it = 0
     for it in range(1, settings.iterations + 1):  # noqa: B007 - `it` is the count reported after the loop
@@ -195,17 +167,90 @@ def refine_anchored(points_ct: np.ndarray, surface: Any, moving_ct: np.ndarray, 
         T = step @ T
         if np.abs(step - np.eye(4)).max() < 1e-6:
             break
-    moved = float(np.linalg.norm(apply_transform(T, moving_ct) - moving_ct, axis=1).max())
+    return T, it
+
+
+def _starts(centre: np.ndarray, deg: float) -> list[np.ndarray]:
+    """4x4 starts: the identity, then turns of -deg and +deg about x, y and z through ``centre``."""
+    out = [np.eye(4)]
+    if deg > 0:
+        from scipy.spatial.transform import Rotation
+
+        for axis in np.eye(3):
+            for sign in (-1.0, 1.0):
+                S = np.eye(4)
+                S[:3, :3] = Rotation.from_rotvec(np.radians(deg) * sign * axis).as_matrix()
+                S[:3, 3] = centre - S[:3, :3] @ centre
+                out.append(S)
+    return out
+
+
+def refine_anchored(points_ct: np.ndarray, surface: Any, moving_ct: np.ndarray, fixed: np.ndarray, *,
+                    mode: Mode = "similarity", settings: RobustRefine = RobustRefine()
+                    ) -> tuple[np.ndarray, dict[str, Any]]:
+    """Refine a landmark registration on the pCT's surface, anchored by the landmarks and robust to outliers.
+
+    Each iteration pairs every reconstruction point with its nearest pCT surface vertex, takes the foot of
+    the point on that vertex's tangent plane (point-to-plane), weighs the pair by a Cauchy kernel of their
+    distance (0 beyond ``cut_mm``), adds the clicked landmark pairs with ``landmark_share`` of the total
+    weight, and solves the weighted similarity in closed form. With a finite ``behind_mm``, pairs whose point
+    lies that far inside the pCT's tissue (where the surgery may have removed it) carry no weight. The fit
+    runs from the landmarks' registration and from it turned by ``start_deg`` about each axis through the
+    clicks' centroid; the result that moves no click beyond ``guard_mm`` and fits the surface best is kept.
+    Deterministic (no sampling).
+
+    Parameters
+    ----------
+    points_ct
+        Reconstruction points already mapped by the landmarks' transform (N, 3), LPS mm.
+    surface
+        The pCT's air/tissue surface (trimesh with vertex normals), from
+        :func:`~vict.register.surface.ct_surface`.
+    moving_ct, fixed
+        The clicked landmarks mapped by the landmarks' transform, and their pCT positions (K, 3).
+
+    Returns
+    -------
+    T_delta, info
+        ``T_delta`` maps the input to its refined position (identity when the guard refused every start);
+        ``info`` has ``accepted``, ``landmark_moved_max_mm``, ``inliers`` (fraction within ``cut_mm``),
+        ``median_distance_mm`` before and after, ``iterations``, ``starts``, ``start`` (the one kept, 0 = the
+        landmarks' fit) and ``surface_cost``.
+    """
+    from scipy.spatial import cKDTree
+
+    tgt = np.asarray(surface.vertices, float)
+    normals = np.asarray(surface.vertex_normals, float)
+    tree = cKDTree(tgt)
+    src = _subset(np.asarray(points_ct, float), ICP_MAX_POINTS)
+    moving_ct, fixed = np.asarray(moving_ct, float), np.asarray(fixed, float)
+    d0 = tree.query(src)[0]
+    starts = _starts(moving_ct.mean(0), settings.start_deg)
+    best, moved_first = None, None
+    for k, S in enumerate(starts):
+        T, it = _anchored_fit(apply_transform(S, src), tree, tgt, normals, apply_transform(S, moving_ct), fixed,
+                              mode, settings)
+        T = T @ S
+        moved = float(np.linalg.norm(apply_transform(T, moving_ct) - moving_ct, axis=1).max())
+        moved_first = moved if moved_first is None else moved_first
+        if moved > settings.guard_mm:
+            continue
+        cost = float(np.mean(np.log1p((np.minimum(tree.query(apply_transform(T, src))[0], settings.cut_mm)
+                                        / settings.sigma_mm) ** 2)))
+        if best is None or cost < best[0]:
+            best = (cost, T, k, it, moved)
+    cost, T, k, it, moved = best if best is not None else (None, np.eye(4), 0, 0, moved_first)
     d1 = tree.query(apply_transform(T, src))[0]
-    info = {"accepted": moved <= settings.guard_mm, "landmark_moved_max_mm": moved, "guard_mm": settings.guard_mm,
+    info = {"accepted": best is not None, "landmark_moved_max_mm": moved, "guard_mm": settings.guard_mm,
             "inliers": float(np.mean(d1 <= settings.cut_mm)), "median_distance_mm_before": float(np.median(d0)),
-            "median_distance_mm_after": float(np.median(d1)), "iterations": it,
+            "median_distance_mm_after": float(np.median(d1)), "iterations": it, "starts": len(starts), "start": k,
+            "start_deg": settings.start_deg, "surface_cost": cost,
             "landmark_share": settings.landmark_share, "sigma_mm": settings.sigma_mm, "cut_mm": settings.cut_mm,
             "behind_mm": settings.behind_mm if np.isfinite(settings.behind_mm) else None}
     if not info["accepted"]:
         log.warning("robust refinement refused: it moved a clicked landmark by %.2f mm (guard %.1f mm); keeping "
                     "the landmarks' registration", moved, settings.guard_mm)
         return np.eye(4), info
-    log.info("robust refinement: landmarks moved at most %.2f mm, median surface distance %.2f -> %.2f mm",
-             moved, info["median_distance_mm_before"], info["median_distance_mm_after"])
+    log.info("robust refinement (start %d of %d): landmarks moved at most %.2f mm, median surface distance %.2f -> "
+             "%.2f mm", k, len(starts), moved, info["median_distance_mm_before"], info["median_distance_mm_after"])
     return T, info
