@@ -124,7 +124,12 @@ class RobustRefine:
     through the clicked landmarks' centroid (7 starts; 0: the landmarks' fit alone), and keep the accepted
     result whose surface fits best (mean Cauchy cost ``ln(1 + (min(d, cut) / sigma)^2)`` of the points). Four to
     six anterior clicks fix the rotation about their centroid poorly, and one start left the fit in the valley
-    of the landmarks' own error (README "Results of the default study": run 14 against run 13)."""
+    of the landmarks' own error. With the landmarks at a fifth, re-registering the study's 24 cases: run 12's
+    reconstructions true TRE 0.821 -> 0.755 mm mean, worst landmark 1.62 -> 1.42 mm mean and 6.71 -> 2.66 mm at
+    most (synth03 complete R 6.71 -> 2.40, synth03 ethmoid R 4.27 -> 2.21; worse: synth02 complete L 1.56 -> 2.66,
+    synth01 complete L 1.57 -> 1.96, where the surgery changed most of the surface); run 11's 0.742 -> 0.703,
+    worst 4.17 -> 3.20 mm, cases with every landmark under 2 mm 19 -> 21 (README "Results of the default study",
+    run 14). About 5 s more a case."""
     behind_mm: float = float("inf")
     """Pairs whose reconstruction point lies more than this behind the pCT's surface (inside its tissue,
     along the surface normal) are dropped: surgery only removes tissue, so the wall it leaves may lie
