@@ -125,8 +125,8 @@ register:
   # similarity (COLMAP has no scale) or rigid (metric reconstructions).
   mode: similarity
   # Refinement after the landmarks, against the pCT's air/tissue surface: robust (the default; anchored by
-  # the landmarks, which keep a fifth of the weight; seven starts about the clicks, the best surface fit kept; Cauchy kernel, pairs over 3 mm dropped; refused when it moves
-  # a clicked landmark over 2 mm); icp (similarity ICP at each icp_max_distance_mm in turn, then
+  # the landmarks, which keep a fifth of the weight; seven starts about the clicks, the best surface fit
+  # kept; Cauchy kernel, pairs over 3 mm dropped; refused when it moves a clicked landmark over 2 mm); icp (similarity ICP at each icp_max_distance_mm in turn, then
   # point-to-plane); or none. icp_near_factor: only the mesh vertices within this factor x the median
   # vertex-to-camera distance take part (null: all). On the 2026-12-19 study's reconstructions the true TRE
   # was 1.59 mm with the landmarks alone, 1.46 robust (better in 7 of 9 cases) and 2.13 with icp, which

@@ -538,11 +538,34 @@ def test_heldout_landmarks_share_a_fifth_of_the_refinement(heldout):
     assert RobustRefine().landmark_share == 0.2
     tre = {}
     for share in (0.5, 0.2):
-        delta, info = refine_anchored(points, surface, moving, fixed_pts, settings=RobustRefine(landmark_share=share))
+        delta, info = refine_anchored(points, surface, moving, fixed_pts,
+                                      settings=RobustRefine(landmark_share=share, start_deg=0.0))
+        assert info["starts"] == 1 and info["start"] == 0
         assert info["accepted"]
         tre[share] = np.linalg.norm(apply_transform(delta @ T_lm, apply_transform(T, P)) - P, axis=1)
     # measured: 0.358 mm mean (0.518 max) at half, 0.298 (0.432) at a fifth
     assert tre[0.2].mean() < 0.9 * tre[0.5].mean() and tre[0.2].max() < tre[0.5].max(), tre
+    # The default's seven starts about the clicks: a wrong start that fits the surface worse is not kept.
+    delta, info = refine_anchored(points, surface, moving, fixed_pts)
+    assert info["accepted"] and info["starts"] == 7 and info["surface_cost"] is not None
+    multi = np.linalg.norm(apply_transform(delta @ T_lm, apply_transform(T, P)) - P, axis=1)
+    assert multi.mean() < tre[0.2].mean() + 0.02, (multi, tre[0.2])
+    # A landmark fit turned by 6 degrees about the clicks' centroid (as four anterior clicks' noise can turn it):
+    # this phantom surface holds the rotation well enough for one start too (0.300 mm mean against 0.298 with
+    # seven; the study's reconstructions, which hold it less, gained more: README, run 14); the seven must not
+    # do worse.
+    from scipy.spatial.transform import Rotation
+
+    c = moving.mean(0)
+    W = np.eye(4)
+    W[:3, :3] = Rotation.from_rotvec(np.radians(6.0) * np.array([0.0, 0.6, 0.8])).as_matrix()
+    W[:3, 3] = c - W[:3, :3] @ c
+    out = {}
+    for deg in (0.0, 6.0):
+        delta, info = refine_anchored(apply_transform(W, points), surface, apply_transform(W, moving), fixed_pts,
+                                      settings=RobustRefine(start_deg=deg))
+        out[deg] = np.linalg.norm(apply_transform(delta @ W @ T_lm, apply_transform(T, P)) - P, axis=1)
+    assert out[6.0].mean() <= out[0.0].mean() + 0.01 and out[6.0].max() < 0.6, out
 
 
 def test_refinement_that_moves_the_clicks_is_refused(heldout):
