@@ -231,21 +231,20 @@ def refine_anchored(points_ct: np.ndarray, surface: Any, moving_ct: np.ndarray, 
     moving_ct, fixed = np.asarray(moving_ct, float), np.asarray(fixed, float)
     d0 = tree.query(src)[0]
     starts = _starts(moving_ct.mean(0), settings.start_deg)
-    best, moved_first = None, None
+    best, moved_first = None, 0.0
     for k, S in enumerate(starts):
         T, it = _anchored_fit(apply_transform(S, src), tree, tgt, normals, apply_transform(S, moving_ct), fixed,
                               mode, settings)
         T = T @ S
         moved = float(np.linalg.norm(apply_transform(T, moving_ct) - moving_ct, axis=1).max())
-        moved_first = moved if moved_first is None else moved_first
+        moved_first = moved if k == 0 else moved_first
         if moved > settings.guard_mm:
             continue
-        cost = float(np.mean(np.log1p((np.minimum(tree.query(apply_transform(T, src))[0], settings.cut_mm)
-                                        / settings.sigma_mm) ** 2)))
+        d = tree.query(apply_transform(T, src))[0]
+        cost = float(np.mean(np.log1p((np.minimum(d, settings.cut_mm) / settings.sigma_mm) ** 2)))
         if best is None or cost < best[0]:
-            best = (cost, T, k, it, moved)
-    cost, T, k, it, moved = best if best is not None else (None, np.eye(4), 0, 0, moved_first)
-    d1 = tree.query(apply_transform(T, src))[0]
+            best = (cost, T, k, it, moved, d)
+    cost, T, k, it, moved, d1 = best if best is not None else (None, np.eye(4), 0, 0, moved_first, d0)
     info = {"accepted": best is not None, "landmark_moved_max_mm": moved, "guard_mm": settings.guard_mm,
             "inliers": float(np.mean(d1 <= settings.cut_mm)), "median_distance_mm_before": float(np.median(d0)),
             "median_distance_mm_after": float(np.median(d1)), "iterations": it, "starts": len(starts), "start": k,
