@@ -26,7 +26,7 @@ walls. The points each published camera can see are found by hidden point remova
 SIGGRAPH 2007); the nearest point in each 8-pixel cell is compared. The table gives the plain
 nearest-per-cell comparison as well.
 
-Usage: ``python bench/bench_real_depth.py [--step 4] [--docs] [--work DIR]``; with ``--work`` the stage
+Usage: ``python bench/bench_real_depth.py [--step 4] [--docs] [--swap] [--work DIR]``; with ``--work`` the stage
 outputs stay in DIR and a rerun reuses the ones already there.
 """
 
@@ -89,21 +89,66 @@ def project_points(points: np.ndarray, P: np.ndarray, K: np.ndarray, size: tuple
     return uv[ok], cam[ok, 2]
 
 
-def published_pose_sfm(out: Path, cams: dict, published, ref: list[int], visible_a: list[np.ndarray]) -> None:
-    """An SfM folder (cameras.json) of the same frames on the published poses, whose sparse observations are
-    the published points of ``visible_a`` (per frame), projected with those poses into the frames' pixels."""
+def projected_sfm(out: Path, cams: dict, poses: np.ndarray, points: np.ndarray, visible: list[np.ndarray]) -> None:
+    """An SfM folder (cameras.json) of the same frames on ``poses``, whose sparse observations are the ``points``
+    of ``visible`` (indices, per frame), projected with those poses into the frames' pixels."""
     K = np.asarray(cams["K"], float)
     w, h = int(cams["width"]), int(cams["height"])
     frames = []
-    for fr, k, idx in zip(cams["frames"], ref, visible_a, strict=True):
-        P = published.cam_from_world[k]
-        uv, z = project_points(published.points[idx], P, K, (w, h))
-        frames.append({"name": fr["name"], "cam_from_world": P.tolist(),
+    for fr, P, idx in zip(cams["frames"], poses, visible, strict=True):
+        uv, z = project_points(points[idx], P, K, (w, h))
+        frames.append({"name": fr["name"], "cam_from_world": np.asarray(P).tolist(),
                        "observations": np.column_stack([uv, z]).tolist()})
-    points = published.points[np.unique(np.concatenate(visible_a))]
     out.mkdir(parents=True)
     (out / "cameras.json").write_text(json.dumps({"width": w, "height": h, "K": K.tolist(), "frames": frames,
-                                                  "points": points.tolist()}))
+                                                  "points": points[np.unique(np.concatenate(visible))].tolist()}))
+
+
+def sfm_points(sfm_dir: Path, names: list[str], min_track: int, max_error_px: float | None
+               ) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The SfM's sparse points that the NeRF's sparse depth takes (seen in ``min_track`` frames or more, mean
+    reprojection error at most ``max_error_px``) and, per frame of ``names``, the indices of those it observes."""
+    import pycolmap
+
+    rec = pycolmap.Reconstruction(str(sfm_dir / "sparse"))
+    ids = [pid for pid, p in rec.points3D.items()
+           if p.track.length() >= min_track and (max_error_px is None or p.error <= max_error_px)]
+    index = {pid: i for i, pid in enumerate(ids)}
+    by_name = {im.name: im for im in rec.images.values()}
+    seen = []
+    for name in names:
+        im = by_name.get(name) or by_name.get(f"{Path(name).stem}.png")
+        seen.append(np.array(sorted({index[p.point3D_id] for p in im.points2D
+                                     if p.has_point3D() and p.point3D_id in index}), int))
+    return np.array([rec.points3D[pid].xyz for pid in ids]).reshape(-1, 3), seen
+
+
+def swapped_nerfs(tmp: Path, cams: dict, published, ref: list[int], vis_a: list[np.ndarray], nerf_cfg, times: dict
+                  ) -> dict[str, np.ndarray]:
+    """The NeRF on vict's poses with the published points of half A (brought into vict's frame by the similarity
+    of the two SfMs' cameras), and on the published poses with vict's own sparse points (brought into the
+    published frame): which of vict's poses and points holds the SfM's share. Their final depth maps."""
+    from vict.geometry import pose_similarity
+    from vict.recon.nerf_stage import run_nerf_stage
+
+    P_vict = np.array([f["cam_from_world"] for f in cams["frames"]], float)
+    P_pub = published.cam_from_world[ref]
+    s, R, t, _ = pose_similarity(P_vict, P_pub)  # x_published = s R x_vict + t
+    names = [str(f["name"]) for f in cams["frames"]]
+    pts_vict, seen = sfm_points(tmp / "sfm_sub", names, nerf_cfg.sparse_min_track, nerf_cfg.sparse_max_error_px)
+    variants = {"vict poses, published points": (P_vict, (published.points - t) @ R / s, vis_a),
+                "published poses, vict points": (P_pub, s * pts_vict @ R.T + t, seen)}
+    maps = {}
+    for k, (label, (poses, points, visible)) in enumerate(variants.items()):
+        out = tmp / f"nerf_swap{k + 1}"
+        if not (out / "qc.json").is_file():
+            if not (tmp / f"sfm_swap{k + 1}").is_dir():
+                projected_sfm(tmp / f"sfm_swap{k + 1}", cams, poses, points, visible)
+            with timer() as t_run:
+                run_nerf_stage(tmp / "frames_default", tmp / f"sfm_swap{k + 1}", out, config=nerf_cfg)
+            times[f"NeRF on {label}"] = t_run()
+        maps[label] = np.load(out / "depth.npz")["depth"]
+    return maps
 
 
 def points_consistency(published, poses: np.ndarray, K: np.ndarray, size: tuple[int, int],
@@ -167,6 +212,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--step", type=int, default=4, help="NeRF on every step-th registered frame")
     parser.add_argument("--docs", action="store_true", help="also write docs/images/real_fused_surface.png")
+    parser.add_argument("--swap", action="store_true",
+                        help="also train the NeRF on vict's poses with the published points, and on the published "
+                             "poses with vict's points (two more NeRF runs): which of the SfM's outputs costs the error")
     parser.add_argument("--work", default=None, help="keep the stage outputs here and reuse them (default: temporary)")
     args = parser.parse_args()
     if not SEQ.is_dir():
@@ -224,7 +272,7 @@ def main() -> None:
         vis_a, vis_b = [v[half_a[v]] for v in visible], [v[~half_a[v]] for v in visible]
         if not (tmp / "nerf_published" / "qc.json").is_file():
             if not (tmp / "sfm_published").is_dir():
-                published_pose_sfm(tmp / "sfm_published", cams, published, ref, vis_a)
+                projected_sfm(tmp / "sfm_published", cams, ref_poses, published.points, vis_a)
             with timer() as t_pub:
                 run_nerf_stage(tmp / "frames_default", tmp / "sfm_published", tmp / "nerf_published",
                                config=nerf_config(cfg["nerf"]))
@@ -234,6 +282,12 @@ def main() -> None:
                                                           visible=vis_b),
                 "vict": depth_against_points(depth["depth"], K, ref_poses, published.points, visible=vis_b)}
         fitted_on_a = depth_against_points(depth_pub["depth"], K, ref_poses, published.points, visible=vis_a)
+        swapped = {}
+        if args.swap:
+            for label, maps in swapped_nerfs(tmp, cams, published, ref, vis_a, nerf_config(cfg["nerf"]), times).items():
+                swapped[label] = depth_against_points(maps, K, ref_poses, published.points, visible=vis_b)
+        psnr = {d.name: json.loads((d / "qc.json").read_text())["rounds"][-1].get("heldout_psnr_db")
+                for d in sorted(tmp.glob("nerf*")) if (d / "qc.json").is_file()}
         consistency = {r: points_consistency(published, ref_poses, K, (int(cams["width"]), int(cams["height"])),
                                              vis_a, vis_b, r) for r in (4.0, 8.0)}
         png = RESULTS / "real_fused_surface.png"
@@ -269,6 +323,11 @@ def main() -> None:
         row("held-out half of the published points: NeRF on vict's SfM", round(100 * held["vict"]["median_rel_error"], 2),
             "%", note=f"p90 {100 * held['vict']['p90_rel_error']:.1f}%: this bench's NeRF (vict's SfM, its own points) on the "
                       "same held-out points; the difference to the row above is the SfM's share"),
+        *[row(f"held-out half of the published points: NeRF on {label}", round(100 * r["median_rel_error"], 2), "%",
+              note=f"p90 {100 * r['p90_rel_error']:.1f}%, usable frames {100 * r['usable_fraction']:.1f}%, held-out PSNR "
+                   f"{psnr.get(f'nerf_swap{k + 1}')} dB (vict's SfM {psnr.get('nerf')}, published "
+                   f"{psnr.get('nerf_published')}); `--swap`")
+          for k, (label, r) in enumerate(swapped.items())],
         row("published points' own consistency: a held-out point's depth from its 3 nearest given points",
             round(100 * consistency[4.0], 2), "%",
             note=f"within 4 px; {100 * consistency[8.0]:.2f}% within 8 px (a NeRF pixel is 8 frame pixels wide): "
