@@ -123,21 +123,30 @@ def sfm_points(sfm_dir: Path, names: list[str], min_track: int, max_error_px: fl
     return np.array([rec.points3D[pid].xyz for pid in ids]).reshape(-1, 3), seen
 
 
+def swap_frames(P_vict: np.ndarray, P_pub: np.ndarray, points_pub: np.ndarray, points_vict: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The published points in vict's world and vict's points in the published world, by the similarity of the two
+    SfMs' cameras of the same frames (:func:`vict.geometry.pose_similarity`: centres and orientations)."""
+    from vict.geometry import pose_similarity
+
+    s, R, t, _ = pose_similarity(P_vict, P_pub)  # x_published = s R x_vict + t
+    return (np.asarray(points_pub, float) - t) @ R / s, s * np.asarray(points_vict, float) @ R.T + t
+
+
 def swapped_nerfs(tmp: Path, cams: dict, published, ref: list[int], vis_a: list[np.ndarray], nerf_cfg, times: dict
                   ) -> dict[str, np.ndarray]:
     """The NeRF on vict's poses with the published points of half A (brought into vict's frame by the similarity
     of the two SfMs' cameras), and on the published poses with vict's own sparse points (brought into the
     published frame): which of vict's poses and points holds the SfM's share. Their final depth maps."""
-    from vict.geometry import pose_similarity
     from vict.recon.nerf_stage import run_nerf_stage
 
     P_vict = np.array([f["cam_from_world"] for f in cams["frames"]], float)
     P_pub = published.cam_from_world[ref]
-    s, R, t, _ = pose_similarity(P_vict, P_pub)  # x_published = s R x_vict + t
     names = [str(f["name"]) for f in cams["frames"]]
     pts_vict, seen = sfm_points(tmp / "sfm_sub", names, nerf_cfg.sparse_min_track, nerf_cfg.sparse_max_error_px)
-    variants = {"vict poses, published points": (P_vict, (published.points - t) @ R / s, vis_a),
-                "published poses, vict points": (P_pub, s * pts_vict @ R.T + t, seen)}
+    pub_in_vict, vict_in_pub = swap_frames(P_vict, P_pub, published.points, pts_vict)
+    variants = {"vict poses, published points": (P_vict, pub_in_vict, vis_a),
+                "published poses, vict points": (P_pub, vict_in_pub, seen)}
     maps = {}
     for k, (label, (poses, points, visible)) in enumerate(variants.items()):
         out = tmp / f"nerf_swap{k + 1}"
