@@ -583,3 +583,46 @@ def test_refinement_that_moves_the_clicks_is_refused(heldout):
     assert info["accepted"] and not np.allclose(T_ok, np.eye(4))
     T_no, info = refine_anchored(*args, settings=RobustRefine(guard_mm=0.01))
     assert not info["accepted"] and np.array_equal(T_no, np.eye(4)) and info["landmark_moved_max_mm"] > 0.01
+
+
+def test_heldout_gauss_newton_refinement_reaches_the_converged_fit(heldout):
+    """The Gauss-Newton solver reaches the optimum that the foot-point iterations reach only after many more
+    iterations, and from a start turned by 6 degrees too (run 15's 24 cases: one start 0.759 mm true TRE in both,
+    against 0.798 at the foot points' 40)."""
+    from scipy.spatial.transform import Rotation
+
+    from vict.register import RobustRefine, refine_anchored
+
+    tmp, pct, P, T = heldout
+    base = register_files(tmp / "landmarks_ct.fcsv", tmp / "landmarks_rec.fcsv", tmp / "recon.stl",
+                          tmp / "cameras.fcsv", tmp / "gn", pct=pct, refine="none")
+    T_lm = np.array(base["rec_to_ct"])
+    surface = ct_surface(pct.hu, pct.origin, pct.spacing, np.eye(3), around_lps=P, margin_mm=8.0)
+    lm_rec = read_fcsv(tmp / "landmarks_rec.fcsv")
+    fixed = read_fcsv(tmp / "landmarks_ct.fcsv")
+    moving = apply_transform(T_lm, np.array([lm_rec.point(lab) for lab in lm_rec.labels]))
+    fixed_pts = np.array([fixed.point(lab) for lab in lm_rec.labels])
+    points = apply_transform(T_lm, np.asarray(read_stl(tmp / "recon.stl").vertices, float))
+    c = moving.mean(0)
+    W = np.eye(4)
+    W[:3, :3] = Rotation.from_rotvec(np.radians(6.0) * np.array([0.0, 0.6, 0.8])).as_matrix()
+    W[:3, 3] = c - W[:3, :3] @ c
+
+    def tre(settings, turn=None):
+        turn = np.eye(4) if turn is None else turn
+        delta, info = refine_anchored(apply_transform(turn, points), surface, apply_transform(turn, moving),
+                                      fixed_pts, settings=settings)
+        assert info["accepted"] and info["solver"] == settings.solver
+        return np.linalg.norm(apply_transform(delta @ turn @ T_lm, apply_transform(T, P)) - P, axis=1), info
+
+    landmarks = np.linalg.norm(apply_transform(T_lm, apply_transform(T, P)) - P, axis=1)
+    long_fp, _ = tre(RobustRefine(start_deg=0.0, iterations=400))
+    gn, info = tre(RobustRefine(start_deg=0.0, solver="gauss-newton"))
+    gn_turned, _ = tre(RobustRefine(start_deg=0.0, solver="gauss-newton"), W)
+    # measured: landmarks 0.536 mm mean, foot points at 400 iterations 0.2984, Gauss-Newton 0.2983 in 11
+    # iterations, from the turned start 0.2983
+    assert info["iterations"] < RobustRefine().iterations
+    assert gn.mean() < 0.8 * landmarks.mean(), (gn, landmarks)
+    assert abs(gn.mean() - long_fp.mean()) < 0.02 and abs(gn_turned.mean() - gn.mean()) < 0.02, (gn, long_fp, gn_turned)
+    with pytest.raises(ValueError, match="solver"):
+        refine_anchored(points, surface, moving, fixed_pts, settings=RobustRefine(solver="newton"))

@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -130,6 +130,15 @@ class RobustRefine:
     synth01 complete L 1.57 -> 1.96, where the surgery changed most of the surface); run 11's 0.742 -> 0.703,
     worst 4.17 -> 3.20 mm, cases with every landmark under 2 mm 19 -> 21 (README "Results of the default study",
     run 14). About 5 s more a case."""
+    solver: Literal["foot-points", "gauss-newton"] = "foot-points"
+    """How each iteration steps: ``foot-points``, the weighted similarity (closed form) onto each point's foot on
+    its pair's tangent plane (the default); ``gauss-newton``, a Gauss-Newton step on the point-to-plane distances
+    and the clicks' squares with the same weights, which converges where the foot points crawl. On run 15's 24
+    cases (scratch script; true TRE mean / worst landmark mean / worst / cases under 2 mm) every study fit stopped
+    at its 40 iterations: one start 0.798 / 1.58 / 5.38 / 21, one start at 400 iterations 0.759 / 1.46 / 4.43 /
+    21, the seven starts (the default) 0.771 / 1.48 / 3.49 / 20; Gauss-Newton from one start 0.759 / 1.46 / 4.43 /
+    21, the 400 iterations' optimum, in 2.3 s a case. Not the default yet: worse at synth03 ethmoid R (README,
+    "Results of the default study")."""
     behind_mm: float = float("inf")
     """Pairs whose reconstruction point lies more than this behind the pCT's surface (inside its tissue,
     along the surface normal) are dropped: surgery only removes tissue, so the wall it leaves may lie
@@ -151,9 +160,37 @@ def _weighted_similarity(src: np.ndarray, dst: np.ndarray, w: np.ndarray, with_s
     return T
 
 
+def _gauss_newton_step(p: np.ndarray, foot: np.ndarray, normals: np.ndarray, w: np.ndarray, lm: np.ndarray,
+                       fixed: np.ndarray, w_lm: float, with_scale: bool) -> np.ndarray:
+    """One Gauss-Newton step (4x4) on sum w (n . (x - foot))^2 + w_lm sum |x_lm - fixed|^2 over a small similarity
+    about the weighted centroid of ``p``: rotation vector, translation and log-scale (fixed at 0 when rigid)."""
+    from scipy.spatial.transform import Rotation
+
+    c = (w @ p) / w.sum()
+    a = p - c
+    J = np.column_stack([np.cross(a, normals), normals, (normals * a).sum(1)])
+    r = ((p - foot) * normals).sum(1)
+    H, g = (J * w[:, None]).T @ J, (J * w[:, None]).T @ r
+    for x, f in zip(lm - c, lm - fixed, strict=True):  # the clicks: three residuals each
+        Jl = np.zeros((3, 7))
+        Jl[:, :3] = [[0.0, x[2], -x[1]], [-x[2], 0.0, x[0]], [x[1], -x[0], 0.0]]  # d(w x x)/dw = -[x]_x
+        Jl[:, 3:6], Jl[:, 6] = np.eye(3), x
+        H += w_lm * Jl.T @ Jl
+        g += w_lm * Jl.T @ f
+    k = 7 if with_scale else 6
+    delta = np.zeros(7)
+    delta[:k] = -np.linalg.solve(H[:k, :k] + 1e-12 * np.trace(H) * np.eye(k), g[:k])
+    S = np.eye(4)
+    S[:3, :3] = np.exp(delta[6]) * Rotation.from_rotvec(delta[:3]).as_matrix()
+    S[:3, 3] = c + delta[3:6] - S[:3, :3] @ c
+    return S
+
+
 def _anchored_fit(src: np.ndarray, tree: Any, tgt: np.ndarray, normals: np.ndarray, moving_ct: np.ndarray,
                   fixed: np.ndarray, mode: Mode, settings: RobustRefine) -> tuple[np.ndarray, int]:
     """The iterations of :func:`refine_anchored` from one start: the 4x4 map of ``src`` and its iteration count."""
+    if settings.solver not in ("foot-points", "gauss-newton"):
+        raise ValueError(f"RobustRefine.solver must be 'foot-points' or 'gauss-newton', not {settings.solver!r}")
     T = np.eye(4)
     it = 0
     for it in range(1, settings.iterations + 1):  # noqa: B007 - `it` is the count reported after the loop
@@ -167,8 +204,12 @@ def _anchored_fit(src: np.ndarray, tree: Any, tgt: np.ndarray, normals: np.ndarr
             break
         share = settings.landmark_share
         w_lm = np.full(len(fixed), share / (1.0 - share) * w.sum() / len(fixed))
-        step = _weighted_similarity(np.vstack([p, apply_transform(T, moving_ct)]), np.vstack([foot, fixed]),
-                                    np.concatenate([w, w_lm]), with_scale=mode == "similarity")
+        if settings.solver == "gauss-newton":
+            step = _gauss_newton_step(p[w > 0], foot[w > 0], normals[j[w > 0]], w[w > 0],
+                                      apply_transform(T, moving_ct), fixed, float(w_lm[0]), mode == "similarity")
+        else:
+            step = _weighted_similarity(np.vstack([p, apply_transform(T, moving_ct)]), np.vstack([foot, fixed]),
+                                        np.concatenate([w, w_lm]), with_scale=mode == "similarity")
         T = step @ T
         if np.abs(step - np.eye(4)).max() < 1e-6:
             break
@@ -248,7 +289,7 @@ def refine_anchored(points_ct: np.ndarray, surface: Any, moving_ct: np.ndarray, 
     info = {"accepted": best is not None, "landmark_moved_max_mm": moved, "guard_mm": settings.guard_mm,
             "inliers": float(np.mean(d1 <= settings.cut_mm)), "median_distance_mm_before": float(np.median(d0)),
             "median_distance_mm_after": float(np.median(d1)), "iterations": it, "starts": len(starts), "start": k,
-            "start_deg": settings.start_deg, "surface_cost": cost,
+            "start_deg": settings.start_deg, "surface_cost": cost, "solver": settings.solver,
             "landmark_share": settings.landmark_share, "sigma_mm": settings.sigma_mm, "cut_mm": settings.cut_mm,
             "behind_mm": settings.behind_mm if np.isfinite(settings.behind_mm) else None}
     if not info["accepted"]:
