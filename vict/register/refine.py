@@ -136,9 +136,9 @@ class RobustRefine:
     and the clicks' squares with the same weights, which converges where the foot points crawl. On run 15's 24
     cases (scratch script; true TRE mean / worst landmark mean / worst / cases under 2 mm) every study fit stopped
     at its 40 iterations: one start 0.798 / 1.58 / 5.38 / 21, one start at 400 iterations 0.759 / 1.46 / 4.43 /
-    21, the seven starts (the default) 0.771 / 1.48 / 3.49 / 20; Gauss-Newton from one start 0.759 / 1.46 / 4.43 /
-    21, the 400 iterations' optimum, in 2.3 s a case. Not the default yet: worse at synth03 ethmoid R (README,
-    "Results of the default study")."""
+    21, the seven starts (the default) 0.771 / 1.48 / 3.49 / 20; Gauss-Newton from one start 0.764 / 1.47 / 4.43 /
+    21 at these 40 iterations (1.7 s a case; 0.759 / 1.46 at 60, the 400 foot-point iterations' optimum). Not the
+    default yet: worse at synth03 ethmoid R (README, "Results of the default study")."""
     behind_mm: float = float("inf")
     """Pairs whose reconstruction point lies more than this behind the pCT's surface (inside its tissue,
     along the surface normal) are dropped: surgery only removes tissue, so the wall it leaves may lie
