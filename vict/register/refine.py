@@ -99,7 +99,8 @@ def refine_icp(mesh_rec_ct: Any, ct_surface: Any, *, max_distance_mm: float | Se
 
 @dataclass(frozen=True)
 class RobustRefine:
-    """Settings of :func:`refine_anchored`, the refinement after the landmarks that ``register: refine: robust`` asks for (off by default)."""
+    """Settings of :func:`refine_anchored`, the refinement after the landmarks that ``register: refine: robust`` asks for
+    (the study's default, and `vict register`'s when given the pCT)."""
 
     sigma_mm: float = 1.0
     """Scale of the Cauchy weight ``1 / (1 + (d / sigma)^2)`` of a surface correspondence at distance d."""
