@@ -520,14 +520,12 @@ def test_heldout_robust_refinement_beats_the_landmarks(heldout):
     assert runs["robust"]["checks"]["cameras"]["passed"]
 
 
-def test_heldout_landmarks_share_a_fifth_of_the_refinement(heldout):
-    """Half the weight on four anterior clicks held their rotation error (the study: true TRE 0.905 -> 0.821 mm
-    on run 12's 24 cases at a fifth); on the held-out check too, the default fifth beats half."""
-    from vict.register import RobustRefine, refine_anchored
-
-    tmp, pct, P, T = heldout
+def _heldout_refine_inputs(heldout, name: str):
+    """The held-out check's landmark fit and the inputs of :func:`refine_anchored` under it: ``T_lm``, the pCT
+    surface, the clicks mapped by ``T_lm``, their pCT positions and the reconstruction's vertices mapped by it."""
+    tmp, pct, P, _ = heldout
     base = register_files(tmp / "landmarks_ct.fcsv", tmp / "landmarks_rec.fcsv", tmp / "recon.stl",
-                          tmp / "cameras.fcsv", tmp / "share", pct=pct, refine="none")
+                          tmp / "cameras.fcsv", tmp / name, pct=pct, refine="none")
     T_lm = np.array(base["rec_to_ct"])
     surface = ct_surface(pct.hu, pct.origin, pct.spacing, np.eye(3), around_lps=P, margin_mm=8.0)
     lm_rec = read_fcsv(tmp / "landmarks_rec.fcsv")
@@ -535,6 +533,16 @@ def test_heldout_landmarks_share_a_fifth_of_the_refinement(heldout):
     moving = apply_transform(T_lm, np.array([lm_rec.point(lab) for lab in lm_rec.labels]))
     fixed_pts = np.array([fixed.point(lab) for lab in lm_rec.labels])
     points = apply_transform(T_lm, np.asarray(read_stl(tmp / "recon.stl").vertices, float))
+    return T_lm, surface, moving, fixed_pts, points
+
+
+def test_heldout_landmarks_share_a_fifth_of_the_refinement(heldout):
+    """Half the weight on four anterior clicks held their rotation error (the study: true TRE 0.905 -> 0.821 mm
+    on run 12's 24 cases at a fifth); on the held-out check too, the default fifth beats half."""
+    from vict.register import RobustRefine, refine_anchored
+
+    _, _, P, T = heldout
+    T_lm, surface, moving, fixed_pts, points = _heldout_refine_inputs(heldout, "share")
     assert RobustRefine().landmark_share == 0.2
     tre = {}
     for share in (0.5, 0.2):
@@ -593,16 +601,8 @@ def test_heldout_gauss_newton_refinement_reaches_the_converged_fit(heldout):
 
     from vict.register import RobustRefine, refine_anchored
 
-    tmp, pct, P, T = heldout
-    base = register_files(tmp / "landmarks_ct.fcsv", tmp / "landmarks_rec.fcsv", tmp / "recon.stl",
-                          tmp / "cameras.fcsv", tmp / "gn", pct=pct, refine="none")
-    T_lm = np.array(base["rec_to_ct"])
-    surface = ct_surface(pct.hu, pct.origin, pct.spacing, np.eye(3), around_lps=P, margin_mm=8.0)
-    lm_rec = read_fcsv(tmp / "landmarks_rec.fcsv")
-    fixed = read_fcsv(tmp / "landmarks_ct.fcsv")
-    moving = apply_transform(T_lm, np.array([lm_rec.point(lab) for lab in lm_rec.labels]))
-    fixed_pts = np.array([fixed.point(lab) for lab in lm_rec.labels])
-    points = apply_transform(T_lm, np.asarray(read_stl(tmp / "recon.stl").vertices, float))
+    _, _, P, T = heldout
+    T_lm, surface, moving, fixed_pts, points = _heldout_refine_inputs(heldout, "gn")
     c = moving.mean(0)
     W = np.eye(4)
     W[:3, :3] = Rotation.from_rotvec(np.radians(6.0) * np.array([0.0, 0.6, 0.8])).as_matrix()
