@@ -595,8 +595,8 @@ def test_refinement_that_moves_the_clicks_is_refused(heldout):
 
 def test_heldout_gauss_newton_refinement_reaches_the_converged_fit(heldout):
     """The Gauss-Newton solver reaches the optimum that the foot-point iterations reach only after many more
-    iterations, and from a start turned by 6 degrees too (run 15's 24 cases: one start 0.759 mm true TRE in both,
-    against 0.798 at the foot points' 40)."""
+    iterations, and from a start turned by 6 degrees too (run 15's 24 cases, one start: foot points 0.798 mm true
+    TRE at 40 iterations and 0.759 at 400, Gauss-Newton 0.764 at 40)."""
     from scipy.spatial.transform import Rotation
 
     from vict.register import RobustRefine, refine_anchored

@@ -145,6 +145,10 @@ class RobustRefine:
     along the surface normal) are dropped: surgery only removes tissue, so the wall it leaves may lie
     behind the pCT's surface, never in front of it. inf (the default) treats both sides alike."""
 
+    def __post_init__(self) -> None:
+        if self.solver not in ("foot-points", "gauss-newton"):
+            raise ValueError(f"RobustRefine.solver must be 'foot-points' or 'gauss-newton', not {self.solver!r}")
+
 
 def _weighted_similarity(src: np.ndarray, dst: np.ndarray, w: np.ndarray, with_scale: bool) -> np.ndarray:
     """Weighted Umeyama: the 4x4 similarity (or rigid) map minimising sum w |dst - (s R src + t)|^2."""
@@ -161,16 +165,16 @@ def _weighted_similarity(src: np.ndarray, dst: np.ndarray, w: np.ndarray, with_s
     return T
 
 
-def _gauss_newton_step(p: np.ndarray, foot: np.ndarray, normals: np.ndarray, w: np.ndarray, lm: np.ndarray,
+def _gauss_newton_step(p: np.ndarray, r: np.ndarray, normals: np.ndarray, w: np.ndarray, lm: np.ndarray,
                        fixed: np.ndarray, w_lm: float, with_scale: bool) -> np.ndarray:
-    """One Gauss-Newton step (4x4) on sum w (n . (x - foot))^2 + w_lm sum |x_lm - fixed|^2 over a small similarity
-    about the weighted centroid of ``p``: rotation vector, translation and log-scale (fixed at 0 when rigid)."""
+    """One Gauss-Newton step (4x4) on sum w r^2 + w_lm sum |x_lm - fixed|^2, ``r`` the points' signed distances to
+    their pairs' tangent planes (along ``normals``), over a small similarity about the weighted centroid of ``p``:
+    rotation vector, translation and log-scale (fixed at 0 when rigid)."""
     from scipy.spatial.transform import Rotation
 
     c = (w @ p) / w.sum()
     a = p - c
     J = np.column_stack([np.cross(a, normals), normals, (normals * a).sum(1)])
-    r = ((p - foot) * normals).sum(1)
     H, g = (J * w[:, None]).T @ J, (J * w[:, None]).T @ r
     for x, f in zip(lm - c, lm - fixed, strict=True):  # the clicks: three residuals each
         Jl = np.zeros((3, 7))
@@ -190,8 +194,6 @@ def _gauss_newton_step(p: np.ndarray, foot: np.ndarray, normals: np.ndarray, w: 
 def _anchored_fit(src: np.ndarray, tree: Any, tgt: np.ndarray, normals: np.ndarray, moving_ct: np.ndarray,
                   fixed: np.ndarray, mode: Mode, settings: RobustRefine) -> tuple[np.ndarray, int]:
     """The iterations of :func:`refine_anchored` from one start: the 4x4 map of ``src`` and its iteration count."""
-    if settings.solver not in ("foot-points", "gauss-newton"):
-        raise ValueError(f"RobustRefine.solver must be 'foot-points' or 'gauss-newton', not {settings.solver!r}")
     T = np.eye(4)
     it = 0
     for it in range(1, settings.iterations + 1):  # noqa: B007 - `it` is the count reported after the loop
@@ -206,7 +208,7 @@ def _anchored_fit(src: np.ndarray, tree: Any, tgt: np.ndarray, normals: np.ndarr
         share = settings.landmark_share
         w_lm = np.full(len(fixed), share / (1.0 - share) * w.sum() / len(fixed))
         if settings.solver == "gauss-newton":
-            step = _gauss_newton_step(p[w > 0], foot[w > 0], normals[j[w > 0]], w[w > 0],
+            step = _gauss_newton_step(p[w > 0], r[w > 0], normals[j[w > 0]], w[w > 0],
                                       apply_transform(T, moving_ct), fixed, float(w_lm[0]), mode == "similarity")
         else:
             step = _weighted_similarity(np.vstack([p, apply_transform(T, moving_ct)]), np.vstack([foot, fixed]),
