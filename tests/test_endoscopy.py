@@ -299,3 +299,29 @@ def test_mp4_round_trip(tube_video, tmp_path):
     assert back.shape == tube_video.frames.shape
     assert np.abs(back.astype(float) - tube_video.frames).mean() < 4.0
     assert [p.name for p in tmp_path.iterdir()] == ["v.mp4"]
+
+
+def test_realistic_motion_blur_follows_the_shutter(tube):
+    """The realistic look blurs each pixel along its image motion for the shutter's share of the frame interval
+    (:data:`vict.simulate.endoscopy.SHUTTER`, a 30 frames-a-second camera's exposure): a longer shutter gives
+    softer frames, none gives the sharpest, and the default lies between none and the 35% of a 10 frames-a-second
+    interval that the simulator had before. Same seeds, so only the blur differs."""
+    import cv2
+
+    from vict.simulate.endoscopy import SHUTTER
+
+    # The centre of the field: the motion there is a few pixels a frame, and the black beyond the stop is not
+    # smeared into it.
+    yy, xx = np.mgrid[0:180, 0:320]
+    inside = np.hypot(xx + 0.5 - 160, yy + 0.5 - 90) < 50
+
+    def sharpness(shutter):
+        video = render_video(tube.air_fraction, tube.origin_lps, tube.spacing_mm, tube.waypoints_lps,
+                             tube.targets_lps, width=320, height=180, n_frames=24, seed=1, texture_seed=2,
+                             shutter=shutter)
+        return np.mean([cv2.Laplacian(cv2.cvtColor(f, cv2.COLOR_RGB2GRAY).astype(np.float32), cv2.CV_32F)[inside].var()
+                        for f in video.frames[4:-4]])
+
+    none, default, long = sharpness(0.0), sharpness(SHUTTER), sharpness(0.35)
+    assert 0 < SHUTTER < 0.35
+    assert none > 1.05 * default and default > 1.05 * long, (none, default, long)

@@ -76,7 +76,17 @@ _WET_TILT = 0.006  # ripple of the liquid film, as a change of the highlight's c
 _EXPOSURE_TARGET = 0.22  # mean linear sensor level the auto-exposure aims at
 _EXPOSURE_RATE = 0.35  # fraction of the gap to its target the exposure closes each frame
 _EXPOSURE_DRIFT = 0.08  # standard deviation of the slow exposure drift, in log gain
-_SHUTTER = 0.35  # exposure time / frame interval: the length of the motion blur
+#: Exposure time / frame interval of the realistic look: the length of its motion blur as a fraction of a frame's
+#: image motion. A real endoscope films at 25-30 frames a second and exposes each frame for at most its 33 ms (at
+#: 30 frames a second); the preset's video has 10 frames a second so that 80 frames cover a surgical path, and
+#: its frames are those that the frames stage would keep of a 30 frames-a-second video (every third), each with
+#: a 30 frames-a-second camera's exposure: 35% of 1/30 s, 11.7 ms, which is 0.117 of the 10 frames-a-second
+#: interval. Before 2026-12-25 it was 0.35 of the 10 frames-a-second interval, 35 ms, an exposure no 30 frames-a-
+#: second camera can make: three times the blur (scratch renders of synth01 ethmoid L and synth03 complete L
+#: with the SfM's defaults, against run 15's: rotation 0.81 -> 0.31 and 0.85 -> 0.45 degrees, sparse points'
+#: depth 5.9 -> 5.1% and 7.7 -> 6.8% off the truth; bench/bench_sim_realism.py, seed 1: SIFT density 1.91x the
+#: real frames' at 320 px and 0.75x at 640, against 1.82x and 0.64x; README "Results of the default study").
+SHUTTER = 0.117
 _OPTICS_BLUR = 0.0025  # Gaussian sigma of the optics / field stop radius
 # Sensor noise, calibrated on the real sequence's noise (Immerkaer's estimate over the mask at 640x360, median
 # over frames; bench/bench_sim_realism.py): real 1.12 gray levels. At 1/400 and 0.004 the video had 2.65, more than
@@ -191,7 +201,7 @@ def scope_intrinsics(width: int, height: int, fov_deg: float | None = None, look
 
 def render_video(air_fraction: np.ndarray, origin_lps, spacing_mm: float, waypoints_lps, targets_lps, *,
                  width: int, height: int, n_frames: int, fov_deg: float | None = None, look: Look = "realistic",
-                 clearance_mm: float = 2.0, seed: int = 0, texture_seed: int = 0) -> Video:
+                 clearance_mm: float = 2.0, seed: int = 0, texture_seed: int = 0, shutter: float = SHUTTER) -> Video:
     """Render an endoscopic video along a scope path through the air of ``air_fraction``.
 
     Parameters
@@ -226,6 +236,9 @@ def render_video(air_fraction: np.ndarray, origin_lps, spacing_mm: float, waypoi
         Seeds the path's oscillation and roll, the exposure's drift and the sensor noise.
     texture_seed
         Seeds the mucosa texture; keep it fixed across the intervals of one specimen.
+    shutter
+        Realistic look: exposure time as a fraction of the frame interval, the length of each pixel's
+        motion blur along its image motion (0 = none); :data:`SHUTTER` by default.
 
     Returns
     -------
@@ -308,7 +321,8 @@ def render_video(air_fraction: np.ndarray, origin_lps, spacing_mm: float, waypoi
         return t_all, ok, t, cos, pts, light, attr[:, 3:]
 
     shade = _shade_textured if look == "textured" else _shade_realistic
-    frames, depth = shade(cast, texture, rng, width=width, height=height, n_frames=n_frames, K=K,
+    shade_options = {"shutter": float(shutter)} if look == "realistic" else {}
+    frames, depth = shade(cast, texture, rng, width=width, height=height, n_frames=n_frames, K=K, **shade_options,
                           footprint=footprint, centres=centres, cam_rot=cam_rot)
 
     cam_from_world = np.tile(np.eye(4), (n_frames, 1, 1))
@@ -372,7 +386,7 @@ def _shade_textured(cast, texture, rng, *, width, height, n_frames, K, footprint
     return frames.reshape(n_frames, height, width, 3), depth
 
 
-def _shade_realistic(cast, texture, rng, *, width, height, n_frames, K, footprint, centres, cam_rot):
+def _shade_realistic(cast, texture, rng, *, width, height, n_frames, K, footprint, centres, cam_rot, shutter=SHUTTER):
     """The ``realistic`` look: frames uint8 [N, H, W, 3] and z-depth [N, H * W] (inf outside the stop).
 
     Radiance of the tip light on wet mucosa, scaled by an auto-exposure gain, is blurred along
@@ -432,7 +446,7 @@ def _shade_realistic(cast, texture, rng, *, width, height, n_frames, K, footprin
         lin = np.zeros((n_pix, 3), dtype=np.float32)
         lin[hits] = tip_light(albedo, cos, light, wet) * gains[i]
         flow = np.zeros((n_pix, 2), dtype=np.float32)
-        flow[hits] = _image_motion(pts, i, K, centres, cam_rot) * np.float32(_SHUTTER)
+        flow[hits] = _image_motion(pts, i, K, centres, cam_rot) * np.float32(shutter)
         img = _motion_blur(lin.reshape(height, width, 3), flow.reshape(height, width, 2), jj, ii)
         if blur_px > 0.3:
             img = cv2.GaussianBlur(img, (0, 0), blur_px)
