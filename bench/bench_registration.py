@@ -2,8 +2,8 @@
 
 For every synthetic case `make study` reconstructed, the placed landmarks (results/recon/.../
 landmarks_rec.fcsv) and the fused surface are registered to the pCT again in a scratch folder with
-each variant: landmarks alone, landmarks refined robustly (anchored by the landmarks; also with Gauss-Newton
-steps from the landmarks' fit alone, and with the pairs
+each variant: landmarks alone, landmarks refined robustly (anchored by the landmarks; also from the landmarks'
+fit alone, with the foot-point steps of before 2026-12-25, and with the pairs
 that lie over 1 mm inside the pCT's tissue dropped, where the surgery may have removed it), and refined by
 plain ICP (coarse to fine, a single 2 mm distance, all vertices instead of the near ones). Each is
 scored against the truth as :mod:`vict.qc` scores the study's (TRE at every landmark of the side,
@@ -54,7 +54,9 @@ VARIANTS = {
     "landmarks only": {"refine": "none"},
     "landmarks + robust (anchored, guarded)": {"refine": "robust"},
     "landmarks + robust, Gauss-Newton steps from one start": {
-        "refine": "robust", "robust": RobustRefine(solver="gauss-newton", start_deg=0.0)},
+        "refine": "robust", "robust": RobustRefine(start_deg=0.0)},
+    "landmarks + robust, foot-point steps (the default before 2026-12-25)": {
+        "refine": "robust", "robust": RobustRefine(solver="foot-points")},
     "landmarks + robust, resection-aware (pairs > 1 mm inside pCT tissue dropped)": {
         "refine": "robust", "robust": RobustRefine(behind_mm=1.0)},
     "landmarks + ICP (study: 2 then 1 mm, near vertices)": {"icp": True, "icp_max_distance_mm": (2.0, 1.0),

@@ -551,7 +551,8 @@ def test_heldout_landmarks_share_a_fifth_of_the_refinement(heldout):
         assert info["starts"] == 1 and info["start"] == 0
         assert info["accepted"]
         tre[share] = np.linalg.norm(apply_transform(delta @ T_lm, apply_transform(T, P)) - P, axis=1)
-    # measured: 0.358 mm mean (0.518 max) at half, 0.298 (0.432) at a fifth
+    # measured with the foot-point steps (the default until 2026-12-25): 0.358 mm mean (0.518 max) at half, 0.298
+    # (0.432) at a fifth
     assert tre[0.2].mean() < 0.9 * tre[0.5].mean() and tre[0.2].max() < tre[0.5].max(), tre
     # The default's seven starts about the clicks: a wrong start that fits the surface worse is not kept.
     delta, info = refine_anchored(points, surface, moving, fixed_pts)
@@ -594,9 +595,9 @@ def test_refinement_that_moves_the_clicks_is_refused(heldout):
 
 
 def test_heldout_gauss_newton_refinement_reaches_the_converged_fit(heldout):
-    """The Gauss-Newton solver reaches the optimum that the foot-point iterations reach only after many more
-    iterations, and from a start turned by 6 degrees too (run 15's 24 cases, one start: foot points 0.798 mm true
-    TRE at 40 iterations and 0.759 at 400, Gauss-Newton 0.764 at 40)."""
+    """The Gauss-Newton solver (the default) reaches the optimum that the foot-point iterations reach only after
+    many more iterations, and from a start turned by 6 degrees too (run 15's 24 cases, one start: foot points
+    0.798 mm true TRE at 40 iterations and 0.759 at 400, Gauss-Newton 0.764 at 40)."""
     from scipy.spatial.transform import Rotation
 
     from vict.register import RobustRefine, refine_anchored
@@ -616,9 +617,10 @@ def test_heldout_gauss_newton_refinement_reaches_the_converged_fit(heldout):
         return np.linalg.norm(apply_transform(delta @ turn @ T_lm, apply_transform(T, P)) - P, axis=1), info
 
     landmarks = np.linalg.norm(apply_transform(T_lm, apply_transform(T, P)) - P, axis=1)
-    long_fp, _ = tre(RobustRefine(start_deg=0.0, iterations=400))
-    gn, info = tre(RobustRefine(start_deg=0.0, solver="gauss-newton"))
-    gn_turned, _ = tre(RobustRefine(start_deg=0.0, solver="gauss-newton"), W)
+    assert RobustRefine().solver == "gauss-newton"
+    long_fp, _ = tre(RobustRefine(start_deg=0.0, iterations=400, solver="foot-points"))
+    gn, info = tre(RobustRefine(start_deg=0.0))
+    gn_turned, _ = tre(RobustRefine(start_deg=0.0), W)
     # measured: landmarks 0.536 mm mean, foot points at 400 iterations 0.2984, Gauss-Newton 0.2983 in 11
     # iterations, from the turned start 0.2983
     assert info["iterations"] < RobustRefine().iterations

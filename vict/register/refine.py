@@ -131,15 +131,16 @@ class RobustRefine:
     synth01 complete L 1.57 -> 1.96, where the surgery changed most of the surface); run 11's 0.742 -> 0.703,
     worst 4.17 -> 3.20 mm, cases with every landmark under 2 mm 19 -> 21 (README "Results of the default study",
     run 14). About 5 s more a case."""
-    solver: Literal["foot-points", "gauss-newton"] = "foot-points"
-    """How each iteration steps: ``foot-points``, the weighted similarity (closed form) onto each point's foot on
-    its pair's tangent plane (the default); ``gauss-newton``, a Gauss-Newton step on the point-to-plane distances
-    and the clicks' squares with the same weights, which converges where the foot points crawl. On run 15's 24
-    cases (scratch script; true TRE mean / worst landmark mean / worst / cases under 2 mm) every study fit stopped
-    at its 40 iterations: one start 0.798 / 1.58 / 5.38 / 21, one start at 400 iterations 0.759 / 1.46 / 4.43 /
-    21, the seven starts (the default) 0.771 / 1.48 / 3.49 / 20; Gauss-Newton from one start 0.764 / 1.47 / 4.43 /
-    21 at these 40 iterations (1.7 s a case; 0.759 / 1.46 at 60, the 400 foot-point iterations' optimum). Not the
-    default yet: worse at synth03 ethmoid R (README, "Results of the default study")."""
+    solver: Literal["foot-points", "gauss-newton"] = "gauss-newton"
+    """How each iteration steps: ``gauss-newton`` (the default since 2026-12-25), a Gauss-Newton step on the
+    point-to-plane distances and the clicks' squares, with the Cauchy weights, the cut and the landmarks' share
+    above; ``foot-points``, the weighted similarity (closed form) onto each point's foot on its pair's tangent
+    plane, which crawls: every fit of run 15's 24 cases stopped at its 40 iterations. True TRE mean / worst
+    landmark mean / worst / cases with every landmark under 2 mm, re-registering the study's cases in a scratch
+    script with nothing else changed, seven starts: run 15's reconstructions foot points 0.771 / 1.48 / 3.49 / 20,
+    Gauss-Newton 0.751 / 1.43 / 3.82 / 21; run 16's 0.782 / 1.54 / 3.64 / 20 and 0.756 / 1.49 / 3.64 / 20 (README,
+    "Results of the default study"). From one start: foot points 0.798 / 1.58 / 5.38 / 21 at 40 iterations and
+    0.759 / 1.46 / 4.43 / 21 at 400, Gauss-Newton 0.764 / 1.47 / 4.43 / 21 at 40 (run 15)."""
     behind_mm: float = float("inf")
     """Pairs whose reconstruction point lies more than this behind the pCT's surface (inside its tissue,
     along the surface normal) are dropped: surgery only removes tissue, so the wall it leaves may lie
