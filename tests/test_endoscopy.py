@@ -325,3 +325,5 @@ def test_realistic_motion_blur_follows_the_shutter(tube):
     none, default, long = sharpness(0.0), sharpness(SHUTTER), sharpness(0.35)
     assert 0 < SHUTTER < 0.35
     assert none > 1.05 * default and default > 1.05 * long, (none, default, long)
+    with pytest.raises(ValueError, match="shutter"):
+        sharpness(1.5)

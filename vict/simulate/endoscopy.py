@@ -41,7 +41,8 @@ from vict.errors import VictError
 from vict.fsutil import atomic_file
 
 __all__ = ["Video", "TubeScene", "render_video", "write_mp4", "read_mp4", "tube_cavity",
-           "intrinsics_matrix", "scope_intrinsics", "field_stop_radius", "radial_gain", "Look", "LOOKS", "LOOK_FOV_DEG"]
+           "intrinsics_matrix", "scope_intrinsics", "field_stop_radius", "radial_gain", "Look", "LOOKS", "LOOK_FOV_DEG",
+           "SHUTTER"]
 
 log = logging.getLogger(__name__)
 
@@ -260,6 +261,8 @@ def render_video(air_fraction: np.ndarray, origin_lps, spacing_mm: float, waypoi
         raise ValueError("need at least 2 waypoints")
     if n_frames < 2 or width < 8 or height < 8:
         raise ValueError("need n_frames >= 2 and an image of at least 8 x 8 pixels")
+    if not 0.0 <= shutter <= 1.0:
+        raise ValueError(f"shutter is the exposure's share of the frame interval, in [0, 1]; got {shutter}")
     rng = np.random.default_rng(seed)
 
     centres, cam_rot = _camera_path(air, origin, spacing_mm, waypoints, targets, n_frames=n_frames,
