@@ -201,19 +201,20 @@ def _anchored_fit(src: np.ndarray, tree: Any, tgt: np.ndarray, normals: np.ndarr
         p = apply_transform(T, src)
         d, j = tree.query(p)
         r = ((p - tgt[j]) * normals[j]).sum(1)
-        foot = p - r[:, None] * normals[j]
         w = np.where((d <= settings.cut_mm) & (r >= -settings.behind_mm),
                      1.0 / (1.0 + (d / settings.sigma_mm) ** 2), 0.0)
         if w.sum() <= 0:
             break
         share = settings.landmark_share
-        w_lm = np.full(len(fixed), share / (1.0 - share) * w.sum() / len(fixed))
+        w_lm = share / (1.0 - share) * w.sum() / len(fixed)  # each click's weight
         if settings.solver == "gauss-newton":
-            step = _gauss_newton_step(p[w > 0], r[w > 0], normals[j[w > 0]], w[w > 0],
-                                      apply_transform(T, moving_ct), fixed, float(w_lm[0]), mode == "similarity")
+            on = w > 0
+            step = _gauss_newton_step(p[on], r[on], normals[j[on]], w[on], apply_transform(T, moving_ct), fixed,
+                                      w_lm, mode == "similarity")
         else:
+            foot = p - r[:, None] * normals[j]
             step = _weighted_similarity(np.vstack([p, apply_transform(T, moving_ct)]), np.vstack([foot, fixed]),
-                                        np.concatenate([w, w_lm]), with_scale=mode == "similarity")
+                                        np.concatenate([w, np.full(len(fixed), w_lm)]), with_scale=mode == "similarity")
         T = step @ T
         if np.abs(step - np.eye(4)).max() < 1e-6:
             break

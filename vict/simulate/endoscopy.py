@@ -389,7 +389,7 @@ def _shade_textured(cast, texture, rng, *, width, height, n_frames, K, footprint
     return frames.reshape(n_frames, height, width, 3), depth
 
 
-def _shade_realistic(cast, texture, rng, *, width, height, n_frames, K, footprint, centres, cam_rot, shutter=SHUTTER):
+def _shade_realistic(cast, texture, rng, *, width, height, n_frames, K, footprint, centres, cam_rot, shutter):
     """The ``realistic`` look: frames uint8 [N, H, W, 3] and z-depth [N, H * W] (inf outside the stop).
 
     Radiance of the tip light on wet mucosa, scaled by an auto-exposure gain, is blurred along
