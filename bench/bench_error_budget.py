@@ -179,7 +179,7 @@ def truth_surface(results: Path, spec: str, interval: str, side: str, work: Path
     out.mkdir(exist_ok=True)
     mesh = trimesh.load(work / "fuse" / "recon.stl", process=False)
     _write_mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), out / "registered.stl")
-    (out / "registered_cameras.json").write_text(json.dumps(cams))
+    (out / "registered_cameras.json").write_text(json.dumps({**cams, "depth_scale": 1.0}))  # mm already
     return out
 
 
@@ -208,8 +208,10 @@ def true_pose_nerf(results: Path, spec: str, interval: str, side: str, work: Pat
     return work / "nerf" / "depth.npz", sfm / "cameras.json"
 
 
-def registered_dirs(variant: str, results: Path, spec: str, interval: str, work: Path, cfg: dict) -> list[Path]:
-    """Per side, the folder with registered.stl and registered_cameras.json of ``variant``."""
+def registered_dirs(variant: str, results: Path, spec: str, interval: str, work: Path,
+                    cfg: dict) -> list[tuple[Path, Path]]:
+    """Per side, the folder with registered.stl and registered_cameras.json of ``variant`` and the depth.npz
+    whose maps the update carves with."""
     from vict.qc import align_to_truth
 
     dirs = []
@@ -218,10 +220,11 @@ def registered_dirs(variant: str, results: Path, spec: str, interval: str, work:
         if variant == "as run":  # the study's depth and poses, fused, clicked and registered by this checkout
             recon = results / "recon" / spec / f"{interval}_{side}"
             case.mkdir(parents=True, exist_ok=True)
-            dirs.append(reconstruct_and_register(results, spec, interval, side, recon / "nerf" / "depth.npz",
-                                                 recon / "sfm" / "cameras.json", case, cfg))
+            dirs.append((reconstruct_and_register(results, spec, interval, side, recon / "nerf" / "depth.npz",
+                                                  recon / "sfm" / "cameras.json", case, cfg), recon / "nerf" / "depth.npz"))
         elif variant == "true registration":
-            dirs.append(registered_by_truth(results, spec, interval, side, case, cfg))
+            recon = results / "recon" / spec / f"{interval}_{side}"
+            dirs.append((registered_by_truth(results, spec, interval, side, case, cfg), recon / "nerf" / "depth.npz"))
         elif variant == "true depth":
             recon = results / "recon" / spec / f"{interval}_{side}"
             _, _, _, (s, _R, _t, _res) = align_to_truth(recon / "sfm", results / "specimens" / spec / "truth",
@@ -229,17 +232,18 @@ def registered_dirs(variant: str, results: Path, spec: str, interval: str, work:
             case.mkdir(parents=True, exist_ok=True)
             npz = true_depth_npz(results, spec, interval, side, case / "depth_true.npz", scale=s,
                                  names_of=recon / "sfm" / "cameras.json")
-            dirs.append(reconstruct_and_register(results, spec, interval, side, npz, recon / "sfm" / "cameras.json",
-                                                 case, cfg))
+            dirs.append((reconstruct_and_register(results, spec, interval, side, npz, recon / "sfm" / "cameras.json",
+                                                  case, cfg), npz))
         elif variant == "true poses":
             npz, cams = true_pose_nerf(results, spec, interval, side, case, cfg)
-            dirs.append(reconstruct_and_register(results, spec, interval, side, npz, cams, case, cfg))
+            dirs.append((reconstruct_and_register(results, spec, interval, side, npz, cams, case, cfg), npz))
         else:
-            dirs.append(truth_surface(results, spec, interval, side, case, cfg))
+            dirs.append((truth_surface(results, spec, interval, side, case, cfg), case / "depth_true.npz"))
     return dirs
 
 
-def run_variant(variant: str, results: Path, spec: str, intervals: list[str], work: Path, cfg: dict) -> list[dict]:
+def run_variant(variant: str, results: Path, spec: str, intervals: list[str], work: Path, cfg: dict,
+                mesh_free_space: bool = False) -> list[dict]:
     """Update (sequential chain, both sides) and evaluate every interval of ``spec``; one dict per side."""
     from vict.evaluate import evaluate_files
     from vict.update import UpdateConfig, update_ct_files
@@ -252,11 +256,12 @@ def run_variant(variant: str, results: Path, spec: str, intervals: list[str], wo
             continue
         case = work / interval
         t0 = time.perf_counter()
-        regs = registered_dirs(variant, results, spec, interval, case, cfg)
+        regs, depths = zip(*registered_dirs(variant, results, spec, interval, case, cfg))
         src = prev if (upd.chain == "sequential" and prev is not None) else root / "pct"
         (case / "mrec").mkdir(parents=True, exist_ok=True)
         update_ct_files(src, case / "vict", meshes=[r / "registered.stl" for r in regs],
                         cameras=[r / "registered_cameras.json" for r in regs], config=upd,
+                        depths=None if mesh_free_space else list(depths),
                         mrec_path=case / "mrec.nrrd", removed_path=case / "removed.nrrd",
                         side_mrec_paths=[case / "mrec" / f"mrec_{s}.nrrd" for s in SIDES])
         prev = case / "vict"
@@ -306,6 +311,9 @@ def main(argv=None) -> int:
     ap.add_argument("--name", default="error_budget", help="results name: bench/results/NAME.json and NAME.md")
     ap.add_argument("--set", nargs="*", default=[], metavar="BLOCK.KEY=VALUE",
                     help="override a config.yaml key for every variant, e.g. update.min_views=2 (YAML values)")
+    ap.add_argument("--mesh-free-space", action="store_true",
+                    help="the update casts its rays on the registered meshes instead of carving the depth maps' free "
+                         "space (the study's way before 2026-12-25)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     cfg = study_config()
@@ -323,7 +331,8 @@ def main(argv=None) -> int:
         work = args.work or Path(tmp)
         for v in variants:
             for spec in specs:
-                cases += run_variant(v, results, spec, args.intervals, work / v.replace(" ", "_") / spec, cfg)
+                cases += run_variant(v, results, spec, args.intervals, work / v.replace(" ", "_") / spec, cfg,
+                                     mesh_free_space=args.mesh_free_space)
     table = markdown(cases, variants)
     print(table)
     rows = []

@@ -37,8 +37,9 @@ RESULTS = Path(os.environ.get("VICT_RESULTS", "results"))
 INTERVALS = ("maxillary", "ethmoid", "complete")
 
 
-def _run(spec: str, options: dict, chain: str, scratch: Path) -> list[dict]:
-    """Update + evaluate every interval and side of one specimen; the metrics dicts."""
+def _run(spec: str, options: dict, chain: str, scratch: Path, depth_maps: bool = True) -> list[dict]:
+    """Update + evaluate every interval and side of one specimen (free space from the NeRF's depth maps, as the
+    study, or with ``depth_maps`` False from rays cast on the registered meshes); the metrics dicts."""
     root = RESULTS / "specimens" / spec
     out, prev = [], None
     for interval in INTERVALS:
@@ -51,7 +52,9 @@ def _run(spec: str, options: dict, chain: str, scratch: Path) -> list[dict]:
         update_ct_files(src, case / "vict", meshes=[r / "registered.stl" for r in regs],
                         cameras=[r / "registered_cameras.fcsv" for r in regs], mrec_path=case / "mrec.nrrd",
                         removed_path=case / "removed.nrrd",
-                        side_mrec_paths=[case / "mrec_sides" / f"mrec_{s}.nrrd" for s in "LR"], **options)
+                        side_mrec_paths=[case / "mrec_sides" / f"mrec_{s}.nrrd" for s in "LR"],
+                        depths=[RESULTS / "recon" / spec / f"{interval}_{s}" / "nerf" / "depth.npz" for s in "LR"]
+                        if depth_maps else None, **options)
         prev = case / "vict"
         ct_reg = RESULTS / "register_ct" / spec / f"{interval}.json"
         for side in "LR":
@@ -77,27 +80,30 @@ def main(specimens: list[str]) -> int:
     base = {k: v for k, v in cfg["update"].items() if k != "chain"}
     base["occlusion_pixels"] = tuple(base["occlusion_pixels"])
     specimens = specimens or sorted(p.name for p in (RESULTS / "register").iterdir() if p.is_dir())
+    chain = cfg["update"]["chain"]
     variants = {
-        "study config": (base, cfg["update"]["chain"]),
-        "paper mode (one origin, rays to every vertex)": ({**base, "mode": "paper"}, cfg["update"]["chain"]),
-        "every interval from the pCT": (base, "from_pct" if cfg["update"]["chain"] == "sequential" else "sequential"),
-        "dilation 0.5 mm": ({**base, "dilation_mm": 0.5}, cfg["update"]["chain"]),
+        "study config": (base, chain, True),
+        "paper mode (one origin, rays to every vertex)": ({**base, "mode": "paper"}, chain, True),
+        "every interval from the pCT": (base, "from_pct" if chain == "sequential" else "sequential", True),
+        "dilation 0.5 mm": ({**base, "dilation_mm": 0.5}, chain, True),
+        "free space from rays cast on the meshes (the study before 2026-12-25), min views 8, margin 0.05":
+            ({**base, "min_views": 8, "margin_rel": 0.05}, chain, False),
     }
     # Confidence (issue 12 item 3): cameras that must agree against a margin that grows with the depth.
-    chain = cfg["update"]["chain"]
-    for views in (4, 6, 8, 10):
-        for rel in (0.0, 0.05, 0.15):
+    for views in (4, 5, 6, 7, 8, 10):
+        for rel in (0.0, 0.05):
             if (views, rel) != (base["min_views"], base["margin_rel"]):
-                variants[f"min views {views}, margin {rel:g}"] = ({**base, "min_views": views, "margin_rel": rel}, chain)
+                variants[f"min views {views}, margin {rel:g}"] = ({**base, "min_views": views, "margin_rel": rel}, chain,
+                                                                  True)
     only = os.environ.get("VICT_VARIANTS")
     if only:
         variants = {k: v for k, v in variants.items() if any(w in k for w in only.split(","))}
     rows, table = [], []
     halves = (specimens[: (len(specimens) + 1) // 2], specimens[(len(specimens) + 1) // 2:])
     with tempfile.TemporaryDirectory() as tmp:
-        for k, (name, (options, chain)) in enumerate(variants.items()):
+        for k, (name, (options, chain, maps)) in enumerate(variants.items()):
             with timer() as t:
-                ms = [m for spec in specimens for m in _run(spec, options, chain, Path(tmp) / f"variant{k:02d}")]
+                ms = [m for spec in specimens for m in _run(spec, options, chain, Path(tmp) / f"variant{k:02d}", maps)]
             if not ms:
                 print("no registered reconstructions under results/register: run the study first", file=sys.stderr)
                 return 2

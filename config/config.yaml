@@ -165,12 +165,14 @@ update:
   occlusion_pixels: [64, 48]
   # Confidence of the carving (occlusion mode). min_views: a voxel is carved only where the free space of
   # this many cameras crosses it; margin_rel: rays stop this fraction of their length short of the surface.
-  # Unchecked, the rays carve through walls where the depth overshoots. On run 9's reconstructions
-  # (bench/bench_update_variants.py) 4 views / 0.15 gave removal precision 0.71, recall 0.41, removal DSC
-  # 0.51, false air deeper than 0.5 mm 0.10 mL a side; 8 views / 0.05 give 0.90, 0.41, 0.55 and 0.02 mL
+  # The free space is what each camera's NeRF depth map saw (the registration records the maps in
+  # registered_cameras.json); unchecked, the rays carve through walls where the depth overshoots. On run 17's
+  # reconstructions (bench/bench_update_variants.py) 6 views and no margin give removal precision 0.91,
+  # recall 0.48, removal DSC 0.62, false air deeper than 0.5 mm 0.035 mL a side; 8 views / 0.05 0.97, 0.37,
+  # 0.52; the rays cast on the fused mesh (the study before 2026-12-25) 0.88, 0.42, 0.55 and 0.038 mL
   # (vict.update.UpdateConfig).
-  min_views: 8
-  margin_rel: 0.05
+  min_views: 6
+  margin_rel: 0.0
   # Write the viCT without the pCT's patient identity (DICOM basic confidentiality profile: pseudonymous
   # patient, new study / frame-of-reference UIDs, no dates or institution), for sharing. Default: the pCT's
   # patient and study, so the viCT files in beside the pCT in a PACS or in Slicer.

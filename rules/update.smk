@@ -75,6 +75,10 @@ rule update:
         registered=lambda wc: [
             f"{RESULTS}/register/{wc.specimen}/{wc.interval}_{side}" for side in SPECIMENS[wc.specimen].sides
         ],
+        # the depth maps the registration recorded in registered_cameras.json, which the update carves by
+        nerf=lambda wc: [
+            f"{RESULTS}/recon/{wc.specimen}/{wc.interval}_{side}/nerf" for side in SPECIMENS[wc.specimen].sides
+        ],
     output:
         vict=directory(f"{RESULTS}/update/{{specimen}}/{{interval}}/vict"),
         mrec=f"{RESULTS}/update/{{specimen}}/{{interval}}/mrec.nrrd",

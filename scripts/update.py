@@ -20,6 +20,8 @@ report = update_ct_files(
     description=f"vict viCT after {wc.interval}",
     series_uid=p.series_uid,
     rays_path=out.rays,  # the rays carved, which the update figure draws
+    # each side's NeRF depth maps, the free space its cameras saw: those the registration recorded in
+    # registered_cameras.json (depths=None), as `vict update` by hand finds them
     config=UpdateConfig.from_options(p.options),  # config.yaml's `update`; unset keys: the same defaults
 )
 Path(out.report).write_text(json.dumps(report, indent=2, default=str))

@@ -9,6 +9,7 @@ along its scope path (exact depth), in the pCT frame, so that registration is th
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -72,7 +73,9 @@ def _register_as_identity(work: Path) -> None:
     reg.mkdir(parents=True)
     shutil.copy(work / RECON / "fuse/recon.stl", reg / "registered.stl")
     shutil.copy(work / RECON / "fuse/cameras.fcsv", reg / "registered_cameras.fcsv")
-    shutil.copy(work / RECON / "nerf/cameras.json", reg / "registered_cameras.json")
+    cams = json.loads((work / RECON / "nerf/cameras.json").read_text())
+    cams.update(depth_scale=1.0, depth_maps=os.path.relpath(work / RECON / "nerf/depth.npz", reg))
+    (reg / "registered_cameras.json").write_text(json.dumps(cams))
 
 
 @pytest.fixture(scope="module")

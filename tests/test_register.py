@@ -258,6 +258,8 @@ def test_registered_cameras_json_poses_in_ct_mm(tmp_path):
     assert [f["name"] for f in mapped["frames"]] == ["frame_0000", "frame_0001", "frame_0002"]
     assert mapped["frames"][2]["index"] == 2
     scale = np.cbrt(np.linalg.det(T[:3, :3]))
+    assert mapped["depth_scale"] == pytest.approx(scale, rel=1e-9)  # the depth maps' unit -> mm
+    assert "depth_maps" not in mapped  # no fuse_report.json beside the mesh tells where they are
     points_rec = rng.normal(size=(5, 3)) * 2.0
     for pose, frame in zip(poses, mapped["frames"]):
         pose_ct = np.array(frame["cam_from_world"])
@@ -274,6 +276,14 @@ def test_registered_cameras_json_poses_in_ct_mm(tmp_path):
             # Camera coordinates are metric: depth scales by s.
             depth_ct = (pose_ct[:3, :3] @ p_ct + pose_ct[:3, 3])[2]
             assert depth_ct == pytest.approx(scale * (pose[:3, :3] @ p + pose[:3, 3])[2], rel=1e-9)
+    # The fusion's report names its depth maps: the registered cameras point to them, relative to their folder.
+    (tmp_path / "nerf").mkdir()
+    np.savez(tmp_path / "nerf" / "depth.npz", names=np.array(["frame_0000"]), depth=np.ones((1, 4, 4)))
+    (tmp_path / "fuse_report.json").write_text(json.dumps({"depth": str(tmp_path / "nerf" / "depth.npz")}))
+    register_files(tmp_path / "landmarks_ct.fcsv", tmp_path / "landmarks_rec_maxillary_L.fcsv",
+                   tmp_path / "recon.stl", tmp_path / "cameras.fcsv", out, cameras_json=sfm / "cameras.json")
+    mapped = json.loads((out / "registered_cameras.json").read_text())
+    assert mapped["depth_maps"] == "../nerf/depth.npz"
     # A pure scale of 2 keeps the rotation and doubles the translation.
     pose = np.eye(4)
     pose[:3, 3] = [1.0, -2.0, 0.5]

@@ -149,9 +149,11 @@ def _cmd_update(args: argparse.Namespace) -> int:
 
     if len(args.mesh) != len(args.cameras):
         raise VictError(f"give one --cameras per --mesh (got {len(args.mesh)} meshes, {len(args.cameras)} camera files)")
+    if args.depth is not None and len(args.depth) != len(args.mesh):
+        raise VictError(f"give one --depth per --mesh (got {len(args.mesh)} meshes, {len(args.depth)} depth files)")
     config = UpdateConfig.from_options({k: getattr(args, k) for k in _UPDATE_OPTIONS})
     _print_json(update_ct_files(args.pct, args.out, meshes=args.mesh, cameras=args.cameras, config=config,
-                                series_uid=args.series))
+                                series_uid=args.series, depths=args.depth))
     return 0
 
 
@@ -345,6 +347,10 @@ def _parser_update(sub) -> None:
     p.add_argument("--cameras", action="append", required=True, metavar="FCSV",
                    help="registered_cameras.fcsv of `vict register`, one per --mesh: occlusion mode reads the "
                         "registered_cameras.json beside it, paper mode its `origin`")
+    p.add_argument("--depth", action="append", metavar="NPZ",
+                   help="occlusion mode: the depth.npz of `vict nerf`, one per --mesh: carve the free space the "
+                        "cameras' depth maps saw, as the study does (without: rays cast on the mesh, which cross "
+                        "walls where the fusion left holes)")
     from vict.update import UpdateConfig
 
     upd = UpdateConfig()  # the study's settings (config.yaml's `update`)

@@ -18,7 +18,10 @@ In the pCT's native grid, with the geometry of docs/design.md §5
      sampled exactly like the paper's rays. Tissue outside every camera's field of view, or behind the
      first surface a camera saw, is never on a segment, even where the open reconstruction has no faces
      there (a fused mesh holds only what the scope saw). Rays with no hit, or whose first hit is a back
-     face (the ray left the reconstructed cavity through a hole), carve nothing.
+     face (the ray left the reconstructed cavity through a hole), carve nothing. Given the cameras' own
+     depth maps (``depth_maps``; the study's way, :func:`depth_map_segments`), each pixel ray ends at the
+     depth its map gives instead, and the mesh is not consulted: a fused mesh loses thin plates seen from
+     both sides and pieces seen at grazing angles, and a ray through such a hole carves the wall behind it.
 
 3. ``M_rec = fill_holes(closing(dilation(carve, B_d), B_c))`` with ellipsoidal structuring elements of
    radius ``dilation_mm`` / ``closing_mm`` expressed per axis in voxels (anisotropic spacing), face
@@ -54,6 +57,7 @@ from vict.errors import VictError
 from vict.settings import known_options
 
 __all__ = ["UpdateConfig", "UpdateResult", "update_volume", "update_ct_files", "structuring_element", "depth_segments",
+           "depth_map_segments", "read_depth_maps", "recorded_depth_maps",
            "camera_poses", "read_rays", "TAU_HU"]
 
 log = logging.getLogger(__name__)
@@ -94,19 +98,21 @@ class UpdateConfig:
     """Occlusion mode: ``(n_u, n_v)`` pixel rays cast from each camera."""
     occlusion_depth_filter: int = 3
     """Occlusion mode: ray depths become their minimum over this many neighbours per image axis."""
-    min_views: int = 8
+    min_views: int = 6
     """Occlusion mode: a voxel is carved only when the free space of at least this many cameras crosses it
     (several views agree); 1 carves what any camera saw through. Agreement is the better lever than the
-    margin: on run 9's 24 registered reconstructions (``python bench/bench_update_variants.py``), 4 views and
-    ``margin_rel`` 0.15 gave removal precision 0.710, recall 0.406, removal DSC 0.510, false air deeper than
-    0.5 mm 0.104 mL a side and 0.007 mL on protected structures; 8 views and 0.05 give 0.899, 0.412, 0.554,
-    0.024 and 0.006 mL, in both halves of the specimens alike. 8 views and no margin carve more (recall
-    0.471, removal DSC 0.590) but double the protected false air (0.014 mL); 10 or more views lose recall.
-    A side whose video gave fewer cameras than this carves nothing (a warning says so)."""
-    margin_rel: float = 0.05
+    margin. With the free space from the NeRF's depth maps, on run 17's 24 registered reconstructions
+    (``python bench/bench_update_variants.py``; removal precision / recall / DSC, false air deeper than 0.5 mm
+    a side): 6 views and no margin 0.914 / 0.481 / 0.616 and 0.035 mL, in both halves of the specimens alike
+    (0.914 / 0.914 precision); 8 views and 0.05, the default for rays on the mesh, 0.972 / 0.366 / 0.522;
+    5 views 0.861 / 0.510 / 0.625; 4 views 0.765 / 0.536 / 0.616 and 0.105 mL. The rays on the fused mesh
+    with 8 views and 0.05 gave 0.879 / 0.416 / 0.554 and 0.038 mL. A side whose video gave fewer cameras than
+    this carves nothing (a warning says so)."""
+    margin_rel: float = 0.0
     """Rays stop ``surface_offset + margin_rel * l`` short of the surface they reach (``l`` their length): a
-    margin that grows with the depth, whose error grows with it (0 = the fixed offset alone); see
-    ``min_views`` for what the two do together."""
+    margin that grows with the depth, whose error grows with it (0 = the fixed offset alone, the default: with
+    the depth maps' free space a margin of 0.05 cut recall more than it raised precision, 6 views 0.944 /
+    0.423 / 0.571); see ``min_views``."""
     anonymize: bool = False
     """Write the viCT without the pCT's patient identity (DICOM basic confidentiality profile)."""
 
@@ -339,6 +345,52 @@ def depth_segments(vertices_lps: np.ndarray, faces: np.ndarray, cameras: CameraP
     return np.ascontiguousarray(starts_lps[keep]), ends_lps, info
 
 
+def depth_map_segments(depth_mm: np.ndarray, cameras: CameraPoses, *, max_cameras: int, pixels: tuple[int, int],
+                       depth_filter: int) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """Observed free space from the cameras' own depth maps: (starts, ends) of the pixel rays of the
+    chosen cameras up to the depth their map gives (as :func:`depth_segments`, without a mesh).
+
+    ``depth_mm`` is (K, H, W) z-depth along each camera's optical axis in mm, one map per pose of
+    ``cameras`` (any resolution: a ray reads the map's pixel under it); NaN, infinite or non-positive
+    where the camera has no depth (outside the field stop, rays the NeRF is unsure of), and such a ray
+    carves nothing. The same ``depth_filter`` minimum as for the mesh shortens rays beside a gap. A
+    fused mesh loses what its TSDF averages away (thin plates seen from both sides, pieces at grazing
+    angles) and a ray through such a hole carves the wall behind it; the maps keep what each camera saw:
+    on synth01 maxillary (true depth, true poses, every camera that saw a voxel carving it) removal
+    precision 0.98-0.99 from the maps against 0.54 (L) and 0.83 (R) from the surface fused from them.
+    """
+    from scipy import ndimage
+
+    poses, K, width, height = cameras
+    depth_mm = np.asarray(depth_mm, float)
+    if depth_mm.ndim != 3 or len(depth_mm) != len(poses):
+        raise VictError(f"update: {depth_mm.shape} depth maps for {len(poses)} cameras; give one (H, W) map a camera")
+    pick = _pick_cameras(len(poses), max_cameras)
+    n_u, n_v = pixels
+    pix = _pixel_grid(int(width), int(height), n_u, n_v)
+    rays_cam = pix @ np.linalg.inv(K).T  # z = 1 in the camera
+    h_d, w_d = depth_mm.shape[1:]
+    col = np.clip((pix[:, 0] * w_d / int(width)).astype(int), 0, w_d - 1)
+    row = np.clip((pix[:, 1] * h_d / int(height)).astype(int), 0, h_d - 1)
+    z = depth_mm[pick][:, row, col]
+    z = np.where(np.isfinite(z) & (z > 0), z, 0.0).reshape(len(pick), n_v, n_u)
+    if depth_filter > 1:
+        z = ndimage.minimum_filter(z, size=(1, depth_filter, depth_filter), mode="nearest")
+    z = z.reshape(len(pick), -1)
+    keep = z > 0
+    rot = poses[pick, :3, :3]
+    centres = np.einsum("kji,kj->ki", rot, -poses[pick, :3, 3])  # -R^T t
+    cam_idx, ray_idx = np.nonzero(keep)
+    points_cam = rays_cam[ray_idx] * z[cam_idx, ray_idx, None]
+    ends = np.einsum("pj,pji->pi", points_cam, rot[cam_idx]) + centres[cam_idx]  # R^T x_c + c
+    starts = centres[cam_idx]
+    info = {"camera_of_ray": cam_idx, "n_cameras_used": int(len(pick)),
+            "n_pixel_rays": int(keep.size), "n_free_rays": int(keep.sum())}
+    if len(pick) < len(poses):
+        log.info("occlusion mode (depth maps): %d of %d cameras, %dx%d pixel rays each", len(pick), len(poses), n_u, n_v)
+    return np.ascontiguousarray(starts), np.ascontiguousarray(ends), info
+
+
 def _open3d() -> Any:
     """open3d, imported without its plotting front end when no one has imported it yet.
 
@@ -460,11 +512,15 @@ class _RayGrid:
 
 
 def _side_rays(mode: str, vertices_lps: np.ndarray, faces: Any, source: Any, *, max_cameras: int,
-               pixels: tuple[int, int] | None, depth_filter: int) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+               pixels: tuple[int, int] | None, depth_filter: int, depth_mm: np.ndarray | None = None,
+               ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """One side's rays as (starts, ends, info): ``o_c`` to every vertex (paper), or the cameras' pixel rays
-    up to the surface they saw (occlusion, info as :func:`depth_segments`)."""
+    up to the surface they saw (occlusion: in their depth maps when given, :func:`depth_map_segments`, else
+    on the mesh, :func:`depth_segments`)."""
     if mode == "paper":
         return np.broadcast_to(source[0], vertices_lps.shape), vertices_lps, {}
+    if depth_mm is not None:
+        return depth_map_segments(depth_mm, source, max_cameras=max_cameras, pixels=pixels, depth_filter=depth_filter)
     return depth_segments(vertices_lps, np.asarray(faces).reshape(-1, 3), source, max_cameras=max_cameras,
                            pixels=pixels, depth_filter=depth_filter)
 
@@ -553,13 +609,14 @@ def update_volume(
     occlusion_depth_filter: int = _DEFAULTS.occlusion_depth_filter,
     min_views: int = 1,
     margin_rel: float = 0.0,
+    depth_maps: list[np.ndarray | None] | None = None,
 ) -> UpdateResult:
     """Apply the viCT rule to a CT volume (module docstring for the formulas).
 
     Defaults are :class:`UpdateConfig`'s, the study's (``update_volume(..., **config.volume_options())``),
     except the confidence of the carving: ``min_views`` 1 and ``margin_rel`` 0 here are the rule itself,
     every ray carving to its surface; the study, ``vict update`` and :func:`update_ct_files` pass
-    UpdateConfig's (8 views, 0.05).
+    UpdateConfig's (6 views, no margin).
 
     Parameters
     ----------
@@ -610,6 +667,10 @@ def update_volume(
     margin_rel
         Rays stop a further ``margin_rel`` times their length short of the surface (depth errors grow
         with depth).
+    depth_maps
+        Occlusion mode: per side None or the (K, H, W) z-depth maps in mm of that side's ``camera_poses``
+        (:func:`depth_map_segments`); a side with maps carves the free space they saw, one without
+        casts its rays on its mesh.
 
     Returns
     -------
@@ -648,7 +709,8 @@ def update_volume(
         t0 = time.perf_counter()
         starts_lps, ends_lps, info = _side_rays(mode, vertices[k], meshes_faces[k] if mode == "occlusion" else None,
                                                 sources[k], max_cameras=occlusion_max_cameras, pixels=pixels,
-                                                depth_filter=int(occlusion_depth_filter))
+                                                depth_filter=int(occlusion_depth_filter),
+                                                depth_mm=None if depth_maps is None else depth_maps[k])
         camera_of_ray = info.pop("camera_of_ray", None)
         if mode == "occlusion" and int(min_views) > info.get("n_cameras_used", 0):
             log.warning("side %d: %d cameras but min_views %d: no voxel can be carved; lower update min_views "
@@ -732,6 +794,80 @@ def camera_poses(path: Path) -> CameraPoses:
     return poses, K, int(width), int(height)
 
 
+def read_depth_maps(depth_npz: str | os.PathLike, cameras_json: str | os.PathLike) -> np.ndarray:
+    """A NeRF stage's depth maps (``depth.npz``: ``names``, ``depth``) as (K, H, W) mm, one per frame of the
+    registered ``cameras_json`` (a .fcsv stands for the registered_cameras.json beside it), by frame name.
+
+    The maps are in the reconstruction's units; the cameras' ``depth_scale`` (mm per unit, written by
+    ``vict register``; else the ``scale`` of the rec_to_ct.json beside them) converts them. Frames without a
+    map get an empty one (no ray).
+    """
+    path, cam_path = Path(depth_npz), Path(cameras_json)
+    if cam_path.suffix.lower() == ".fcsv":
+        cam_path = cam_path.with_name("registered_cameras.json")
+    try:
+        cams = json.loads(cam_path.read_text(encoding="utf-8"))
+        with np.load(path) as z:
+            names, depth = [Path(str(n)).stem for n in z["names"]], np.asarray(z["depth"], np.float32)
+    except (OSError, ValueError, KeyError) as exc:
+        raise VictError(f"{path}, {cam_path}: need a depth.npz of `vict nerf` (names, depth) and the "
+                        f"registered_cameras.json of `vict register` ({exc})") from exc
+    scale = cams.get("depth_scale")
+    beside = cam_path.with_name("rec_to_ct.json")
+    if scale is None and beside.is_file():  # a registration written before registered cameras carried it
+        scale = json.loads(beside.read_text(encoding="utf-8")).get("scale")
+    if scale is None:
+        raise VictError(f"{cam_path}: no depth_scale (mm per reconstruction unit); rerun `vict register`, which "
+                        "writes it, or leave out the depth maps")
+    index = {n: k for k, n in enumerate(names)}
+    frames = [Path(str(f["name"])).stem for f in cams["frames"]]
+    missing = [n for n in frames if n not in index]
+    if len(missing) == len(frames):
+        raise VictError(f"{path}: none of the {len(frames)} registered cameras' frames has a depth map; give the "
+                        "depth.npz of the same reconstruction")
+    out = np.full((len(frames), *depth.shape[1:]), np.nan, np.float32)
+    for k, n in enumerate(frames):
+        if n in index:
+            out[k] = depth[index[n]] * float(scale)
+    if missing:
+        log.info("%s: %d of %d cameras have no depth map and carve nothing", path, len(missing), len(frames))
+    return out
+
+
+def recorded_depth_maps(cameras: str | os.PathLike) -> Path | None:
+    """The depth.npz that ``vict register`` recorded in the registered cameras (``depth_maps``, relative to
+    their folder); None when it recorded none. A .fcsv stands for the registered_cameras.json beside it."""
+    path = Path(cameras)
+    if path.suffix.lower() == ".fcsv":
+        path = path.with_name("registered_cameras.json")
+    try:
+        rel = json.loads(path.read_text(encoding="utf-8")).get("depth_maps")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if rel is None:
+        return None
+    depth = (path.parent / rel).resolve()
+    if not depth.is_file():
+        raise VictError(f"{path}: its depth maps {rel} ({depth}) are not there; keep the results tree whole, give "
+                        "the depth.npz of `vict nerf` (--depth), or register again")
+    return depth
+
+
+def _side_depth_maps(depths: list | None, cameras: list, n_sides: int) -> list[np.ndarray | None] | None:
+    """Each side's depth maps in mm (:func:`read_depth_maps`): those given, else those the registration recorded
+    (:func:`recorded_depth_maps`); None for a side without, None when no side has any."""
+    if depths is None:
+        depths = [recorded_depth_maps(c) for c in cameras]
+        if all(d is None for d in depths):
+            log.warning("update: no depth maps given or recorded by the registration; the free space comes from rays "
+                        "cast on the fused meshes, which cross walls where the fusion left holes (give each side's "
+                        "depth.npz of `vict nerf`)")
+            return None
+    if len(depths) != n_sides:
+        raise VictError(f"update: give one depth.npz per mesh (got {len(depths)} for {n_sides} meshes)")
+    return [None if d is None else read_depth_maps(d, c) for d, c in zip(depths, cameras)]
+
+
 def _refuse_overwrite(pct: Path, target: Path, what: str) -> None:
     p, t = pct.resolve(), target.resolve()
     if t == p or p.is_relative_to(t) or (p.is_dir() and t.is_relative_to(p)):
@@ -771,6 +907,7 @@ def update_ct_files(
     description: str = "vict viCT",
     series_uid: str | None = None,
     rays_path: str | os.PathLike | None = None,
+    depths: list[str | os.PathLike | None] | None = None,
     **options: Any,
 ) -> dict[str, Any]:
     """Update a pCT on disk: read it, apply :func:`update_volume`, write a derived DICOM series and masks.
@@ -800,6 +937,12 @@ def update_ct_files(
         ``<out_dir>_mrec.nrrd`` and ``<out_dir>_removed.nrrd`` beside the series folder.
     side_mrec_paths
         Optional: one path per mesh for that side's own ``M_rec`` (.nrrd), the ROI of its evaluation.
+    depths
+        Occlusion mode: one depth.npz of the NeRF stage per mesh (or None for a side): the update carves the
+        free space each camera's depth map saw instead of casting rays on the mesh (:func:`depth_map_segments`;
+        the study's way). None: the maps ``vict register`` recorded in the registered cameras
+        (:func:`recorded_depth_maps`), and rays on the mesh where it recorded none. The maps are in the
+        reconstruction's units; the registered cameras' ``depth_scale`` (mm per unit) makes them mm.
     rays_path
         Optional .npz of the rays carved (``mode``, ``starts_<k>``, ``ends_<k>`` per side k, as
         :attr:`UpdateResult.rays`), which the update figure draws instead of casting them again.
@@ -847,11 +990,12 @@ def update_ct_files(
         else:
             origins.append(_origin(cam_path.with_suffix(".fcsv") if cam_path.suffix.lower() == ".json"
                                    else cam_path))
+    maps = _side_depth_maps(depths, cameras, len(meshes)) if mode == "occlusion" else None
     t1 = time.perf_counter()
 
     result = update_volume(ct.hu, origin_xyz=ct.origin, spacing_xyz=ct.spacing, direction=ct.direction,
                            meshes_vertices_lps=vertices, origins_lps=origins or None, mode=mode,
-                           meshes_faces=faces, camera_poses=poses or None,
+                           meshes_faces=faces, camera_poses=poses or None, depth_maps=maps,
                            **{k: v for k, v in cfg.volume_options().items() if k != "mode"})
     t2 = time.perf_counter()
 
@@ -869,6 +1013,8 @@ def update_ct_files(
                "write_dicom_s": t_dicom - t2, "write_masks_s": t3 - t_dicom, "total_s": t3 - t0,
                **{f"compute_{k}": v for k, v in result.stats["timings"].items()}}
     report = {"pct": str(pct), "vict": str(out), "mrec": str(mrec), "removed": str(gone), "mode": mode,
+              "free_space": None if mode != "occlusion" else
+              ["depth maps" if maps is not None and maps[k] is not None else "mesh" for k in range(len(meshes))],
               "removed_voxels": result.stats["removed_voxels"], "removed_ml": result.stats["removed_ml"],
               "n_rays": result.stats["n_rays"], "n_samples": result.stats["n_samples"],
               "roi_bbox": list(result.roi_bbox), "config": asdict(cfg), "timings": timings}

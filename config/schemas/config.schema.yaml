@@ -126,8 +126,8 @@ properties:
         minItems: 2
         maxItems: 2
         default: [64, 48]
-      min_views: {type: integer, minimum: 1, default: 8}
-      margin_rel: {type: number, minimum: 0, exclusiveMaximum: 1, default: 0.05}
+      min_views: {type: integer, minimum: 1, default: 6}
+      margin_rel: {type: number, minimum: 0, exclusiveMaximum: 1, default: 0.0}
       anonymize: {type: boolean, default: false}
   evaluate:
     type: object

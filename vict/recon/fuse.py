@@ -344,7 +344,8 @@ def _needed_block_count(inp: _FuseInputs, voxel_size: float, d_max: float, cfg: 
 
     K_t = o3d.core.Tensor(inp.K, o3d.core.float64)
     probe = _tsdf_grid(voxel_size, 1024, cfg.device)
-    coords = [probe.compute_unique_block_coordinates(img, K_t, T, 1.0, d_max, cfg.sdf_trunc_voxels).cpu().numpy()
+    trunc = float(cfg.sdf_trunc_voxels)  # pybind takes no int here (a YAML "2")
+    coords = [probe.compute_unique_block_coordinates(img, K_t, T, 1.0, d_max, trunc).cpu().numpy()
               for img, T in _frames(inp, cfg.device)]
     n_blocks = len(np.unique(np.concatenate(coords, axis=0), axis=0))
     return int(n_blocks * 1.2) + 256
@@ -356,8 +357,8 @@ def _integrate(grid: Any, inp: _FuseInputs, d_max: float, cfg: FuseConfig) -> No
 
     K_t = o3d.core.Tensor(inp.K, o3d.core.float64)
     for img, T in _frames(inp, cfg.device):
-        blocks = grid.compute_unique_block_coordinates(img, K_t, T, 1.0, d_max, cfg.sdf_trunc_voxels)
-        grid.integrate(blocks, img, K_t, T, 1.0, d_max, cfg.sdf_trunc_voxels)
+        blocks = grid.compute_unique_block_coordinates(img, K_t, T, 1.0, d_max, float(cfg.sdf_trunc_voxels))
+        grid.integrate(blocks, img, K_t, T, 1.0, d_max, float(cfg.sdf_trunc_voxels))
 
 
 def _extract_mesh(grid: Any, min_observations: int) -> tuple[np.ndarray | None, np.ndarray | None]:

@@ -306,10 +306,28 @@ def register_files(fixed_fcsv: str | os.PathLike | None, moving_fcsv: str | os.P
                                                  automatic=automatic)}
     else:
         log.info("no pCT given: the registration is not checked against it (give --pct)")
+    if poses is not None:
+        poses = _with_depth_maps(poses, mesh_stl, out_dir)
     _write_registration(out_dir, registered, cams, poses, rec_to_ct, report, mode=mode, fre=fre, scale=scale)
     log.info("registered %s to the pCT (%s): scale %.4g mm/unit, FRE %s mm", mesh_stl, report["method"], scale,
              "n/a" if fre is None else f"{fre:.3f}")
     return report
+
+
+def _with_depth_maps(poses: dict[str, Any], mesh_stl: str | os.PathLike, out_dir: str | os.PathLike) -> dict[str, Any]:
+    """The cameras with ``depth_maps``: where the depth maps fused into ``mesh_stl`` lie (the ``depth`` of the
+    fuse_report.json beside it), relative to ``out_dir``, so that ``vict update`` carves the free space they
+    saw (and the path survives moving the results tree whole). Unchanged when the report or the maps are absent."""
+    report = Path(mesh_stl).with_name("fuse_report.json")
+    try:
+        depth = json.loads(report.read_text(encoding="utf-8")).get("depth")
+    except (OSError, ValueError):
+        depth = None
+    if not depth or not Path(depth).is_file():
+        log.info("%s: no depth maps recorded beside the mesh; `vict update` will cast its rays on the mesh "
+                 "(or give it --depth)", report)
+        return poses
+    return {**poses, "depth_maps": os.path.relpath(Path(depth).resolve(), Path(out_dir).resolve())}
 
 
 def _write_registration(out_dir, registered, cams: Markups, poses, rec_to_ct: np.ndarray, report: dict[str, Any],

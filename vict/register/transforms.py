@@ -79,7 +79,8 @@ def cameras_to_ct(cameras: dict[str, Any], rec_to_ct: np.ndarray) -> dict[str, A
 
     The camera keeps its rotation relative to the scene and its intrinsics: with ``rec_to_ct``
     ``= [[s R, t], [0, 1]]``, ``cam_from_world_ct = [[R_c R^T, s t_c - R_c R^T t], [0, 1]]``, i.e. the
-    camera frame scaled by ``s`` so that camera coordinates are in mm (pixels are unchanged).
+    camera frame scaled by ``s`` so that camera coordinates are in mm (pixels are unchanged), and
+    ``depth_scale`` = ``s``: what turns the reconstruction's depth maps (z in the camera) into mm.
     Other keys of the file and of each frame are kept.
     """
     T = np.asarray(rec_to_ct, dtype=float)
@@ -97,4 +98,5 @@ def cameras_to_ct(cameras: dict[str, Any], rec_to_ct: np.ndarray) -> dict[str, A
         frames.append({**frame, "cam_from_world": mapped.tolist()})
     out["frames"] = frames
     out["units"] = "mm"
+    out["depth_scale"] = float(scale)
     return out
