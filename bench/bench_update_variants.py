@@ -86,7 +86,7 @@ def main(specimens: list[str]) -> int:
         "paper mode (one origin, rays to every vertex)": ({**base, "mode": "paper"}, chain, True),
         "every interval from the pCT": (base, "from_pct" if chain == "sequential" else "sequential", True),
         "dilation 0.5 mm": ({**base, "dilation_mm": 0.5}, chain, True),
-        "free space from rays cast on the meshes (the study before 2026-12-25), min views 8, margin 0.05":
+        "rays cast on the meshes, min views 8, margin 0.05 (the study before 2026-12-25)":
             ({**base, "min_views": 8, "margin_rel": 0.05}, chain, False),
     }
     # Confidence (issue 12 item 3): cameras that must agree against a margin that grows with the depth.
