@@ -53,8 +53,9 @@ def _run(spec: str, options: dict, chain: str, scratch: Path, depth_maps: bool =
                         cameras=[r / "registered_cameras.fcsv" for r in regs], mrec_path=case / "mrec.nrrd",
                         removed_path=case / "removed.nrrd",
                         side_mrec_paths=[case / "mrec_sides" / f"mrec_{s}.nrrd" for s in "LR"],
-                        depths=[RESULTS / "recon" / spec / f"{interval}_{s}" / "nerf" / "depth.npz" for s in "LR"]
-                        if depth_maps else None, **options)
+                        depths=[RESULTS / "recon" / spec / f"{interval}_{s}" / "nerf" / "depth.npz" if depth_maps
+                                else None for s in "LR"],  # None for a side: rays on its mesh, not recorded maps
+                        **options)
         prev = case / "vict"
         ct_reg = RESULTS / "register_ct" / spec / f"{interval}.json"
         for side in "LR":

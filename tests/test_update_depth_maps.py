@@ -151,3 +151,5 @@ def test_update_ct_files_finds_the_depth_maps_the_registration_recorded(tmp_path
              depth=_render_depth(verts, faces, poses, K, w, h).astype(np.float32))
     rep = update_ct_files(pct, tmp_path / "b", **opts)
     assert rep["free_space"] == ["depth maps"] and rep["removed_voxels"] > 1000
+    # None for a side asks for the mesh's rays even where maps are recorded (the benches' old-update variants).
+    assert update_ct_files(pct, tmp_path / "c", depths=[None], **opts)["free_space"] == ["mesh"]
