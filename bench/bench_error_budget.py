@@ -249,7 +249,7 @@ def run_variant(variant: str, results: Path, spec: str, intervals: list[str], wo
     from vict.update import UpdateConfig, update_ct_files
 
     root = results / "specimens" / spec
-    upd = UpdateConfig.from_options(cfg.get("update") or {})
+    upd = UpdateConfig.from_options(cfg.get("update") or {}, free_space="mesh" if mesh_free_space else None)
     prev, out = None, []
     for interval in INTERVALS:
         if interval not in intervals:
@@ -261,7 +261,7 @@ def run_variant(variant: str, results: Path, spec: str, intervals: list[str], wo
         (case / "mrec").mkdir(parents=True, exist_ok=True)
         update_ct_files(src, case / "vict", meshes=[r / "registered.stl" for r in regs],
                         cameras=[r / "registered_cameras.json" for r in regs], config=upd,
-                        depths=[None] * len(regs) if mesh_free_space else list(depths),  # None: the mesh's rays
+                        depths=None if mesh_free_space else list(depths),
                         mrec_path=case / "mrec.nrrd", removed_path=case / "removed.nrrd",
                         side_mrec_paths=[case / "mrec" / f"mrec_{s}.nrrd" for s in SIDES])
         prev = case / "vict"

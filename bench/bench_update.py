@@ -6,8 +6,10 @@ Input: a synthetic head (soft tissue, a bony shell, an air cavity, noise) at 0.4
 reconstructed-surface mesh of about 60k vertices over a 40 mm region in one corner, as a sinus cavity is.
 
 The I/O floor: SimpleITK reading the same pCT series and writing it again (bench/sitk_dicom_floor.py), run as
-a command beside the ``vict update`` command (both modes) in the same run, alternately; target: the command
-at most 1.5x the floor (issue 15).
+a command beside the ``vict update`` command in the same run, alternately: paper mode, occlusion mode with the
+free space of depth maps that the registered cameras record (80 x 60, rendered from the mesh; the study's way),
+and occlusion mode with rays cast on the mesh (``--free-space mesh``); target: the command at most 1.5x the
+floor (issue 15).
 
 Usage: ``python bench/bench_update.py [--repeats N] [--commands-only]``.
 """
@@ -36,6 +38,7 @@ from vict.update_reference import reference_update_volume  # noqa: E402
 _STUDY = UpdateConfig()
 
 SHAPE_ZYX = (300, 512, 512)
+DEPTH_SIZE = (80, 60)  # the NeRF stage's depth maps: its training width, 80, at the bench cameras' 4:3
 SPACING_XYZ = (0.45, 0.45, 0.8)
 
 
@@ -105,7 +108,7 @@ def _files_run(pct_dir: str, work: str, repeats: int, profile: bool) -> dict:
     def once(k: int) -> dict:
         start = time.perf_counter()
         rep = update_ct_files(pct_dir, Path(work) / f"vict{k}", meshes=[Path(work) / "recon.stl"],
-                              cameras=[Path(work) / "cameras.fcsv"], mode="paper")
+                              cameras=[Path(work) / "cameras.fcsv"])  # the study's: the recorded depth maps
         rep["wall_s"] = time.perf_counter() - start
         return rep
 
@@ -137,11 +140,12 @@ def _command_runs(work: Path, repeats: int, before: Path | None
 
     floor = [sys.executable, str(Path(__file__).with_name("sitk_dicom_floor.py")), str(work / "pct"),
              str(work / "sitk_out")]
-    def update(mode: str, tag: str) -> list[str]:
+    def update(mode: str, tag: str, *more: str) -> list[str]:
         return [sys.executable, "-m", "vict.cli", "-q", "update", str(work / "pct"), str(work / f"cmd_{tag}"),
-                "--mesh", str(work / "recon.stl"), "--cameras", str(work / "cameras.fcsv"), "--mode", mode]
+                "--mesh", str(work / "recon.stl"), "--cameras", str(work / "cameras.fcsv"), "--mode", mode, *more]
 
-    commands = {"floor": floor, **{mode: update(mode, mode) for mode in ("paper", "occlusion")}}
+    commands = {"floor": floor, **{mode: update(mode, mode) for mode in ("paper", "occlusion")},
+                "occlusion mesh": update("occlusion", "occlusion_mesh", "--free-space", "mesh")}
     if before is not None:
         commands.update({f"{mode} before": update(mode, f"{mode}_before") for mode in ("paper", "occlusion")})
     # cwd: the work folder, so that `python -m` finds vict installed, or in PYTHONPATH for `before`
@@ -171,13 +175,14 @@ def _command_rows(work: Path, repeats: int, reference: Path | None, before: Path
     rows = [row("SimpleITK DICOM read + write (I/O floor)", round(floor, 2), "s",
                 note=f"median of {repeats}, command incl. Python start and import (bench/sitk_dicom_floor.py); "
                      f"runs s: {', '.join(f'{w:.2f}' for w in walls['floor'])}; CPU {floor_cpu:.2f} s")]
-    for mode in [m for m in ("paper", "occlusion", "paper before", "occlusion before") if m in walls]:
+    labels = {"occlusion": "occlusion (depth maps, the study's)", "occlusion mesh": "occlusion --free-space mesh"}
+    for mode in [m for m in ("paper", "occlusion", "occlusion mesh", "paper before", "occlusion before") if m in walls]:
         wall, cpu = statistics.median(walls[mode]), statistics.median(cpus[mode])
         same = ""
-        if reference is not None and mode == "paper":
+        if reference is not None and mode == "occlusion":
             same = f"; viCT pixels equal to update_ct_files': " \
-                   f"{bool(np.array_equal(read_ct(work / 'cmd_paper').hu, read_ct(reference).hu))}"
-        label = mode
+                   f"{bool(np.array_equal(read_ct(work / 'cmd_occlusion').hu, read_ct(reference).hu))}"
+        label = labels.get(mode, mode)
         if mode.endswith("before"):
             plain = mode.split()[0]
             equal = np.array_equal(read_ct(work / f"cmd_{plain}_before").hu, read_ct(work / f"cmd_{plain}").hu)
@@ -191,8 +196,24 @@ def _command_rows(work: Path, repeats: int, reference: Path | None, before: Path
     return rows
 
 
+def depth_maps(vertices, faces, poses: np.ndarray, K: np.ndarray, width: int, height: int,
+               size: tuple[int, int] = DEPTH_SIZE) -> np.ndarray:
+    """(K, h, w) z-depth (mm, float32, NaN where a ray misses) of the mesh seen by the cameras at ``size``, the
+    NeRF stage's depth maps as it writes them (its training width, 80)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)), o3d.core.Tensor(np.asarray(faces, np.uint32)))
+    w, h = size
+    Ks = np.diag([w / width, h / height, 1.0]) @ K
+    out = [scene.cast_rays(o3d.t.geometry.RaycastingScene.create_rays_pinhole(
+        o3d.core.Tensor(Ks), o3d.core.Tensor(T), w, h))["t_hit"].numpy() for T in poses]  # z = 1 rays: z-depth
+    return np.where(np.isfinite(out), out, np.nan).astype(np.float32)
+
+
 def _write_inputs(work: Path, hu, origin, spacing, direction, vertices, faces, cavity_origin, cameras) -> None:
-    """pct/ (DICOM), recon.stl, cameras.fcsv and registered_cameras.json (occlusion mode) in ``work``."""
+    """pct/ (DICOM), recon.stl, cameras.fcsv, nerf/depth.npz (as `vict nerf` writes it) and
+    registered_cameras.json recording it (occlusion mode, as `vict register` writes them) in ``work``."""
     import trimesh
 
     from vict.io import CT, Markups, write_ct_dicom, write_fcsv, write_stl
@@ -203,8 +224,14 @@ def _write_inputs(work: Path, hu, origin, spacing, direction, vertices, faces, c
     write_fcsv(Markups(labels=["origin", *[f"cam{k:03d}" for k in range(len(cameras))]],
                        points_lps=np.vstack([cavity_origin, cameras])), work / "cameras.fcsv")
     poses, K, width, height = camera_poses(cameras, cameras[-1] + 10 * (cameras[-1] - cameras[0]))
+    depth = depth_maps(vertices, faces, poses, K, width, height)
+    (work / "nerf").mkdir()
+    extra = {name: np.zeros_like(depth) for name in ("depth_nerf", "depth_stereo", "spread", "opacity")}
+    np.savez_compressed(work / "nerf" / "depth.npz", names=np.array([f"cam{k:03d}" for k in range(len(poses))]),
+                        depth=depth, valid=np.isfinite(depth), **extra)
     (work / "registered_cameras.json").write_text(json.dumps(
-        {"units": "mm", "width": width, "height": height, "K": K.tolist(),
+        {"units": "mm", "width": width, "height": height, "K": K.tolist(), "depth_maps": "nerf/depth.npz",
+         "depth_scale": 1.0,
          "frames": [{"name": f"cam{k:03d}", "cam_from_world": p.tolist()} for k, p in enumerate(poses)]}))
 
 
@@ -265,21 +292,20 @@ def main() -> None:
     rows.append(row("removed tissue", round(st["removed_ml"], 2), "mL", note=f"{st['removed_voxels']} voxels"))
     del ref_hu, ref_mrec
 
-    occ = []
-    occ_stats = None
     poses = camera_poses(cameras, cameras[-1] + 10 * (cameras[-1] - cameras[0]))  # looking along the path
-    for _ in range(max(1, min(3, args.repeats))):
-        with timer() as t:
-            occ_res = update_volume(hu, **geometry, meshes_vertices_lps=[vertices], mode="occlusion",
-                                    meshes_faces=[faces], camera_poses=[poses])
-        occ.append(t())
-        occ_stats = occ_res.stats
-    rows.append(row("update compute (occlusion mode)", round(statistics.median(occ), 3), "s",
-                    note=f"median of {len(occ)}; {occ_stats['n_cameras_used']} of {len(cameras)} cameras, "
-                         f"{occ_stats['n_pixel_rays']} pixel rays, {occ_stats['n_free_rays']} carved, "
-                         f"ray casting {occ_stats['timings']['raycast_s']:.3f} s, "
-                         f"{occ_stats['removed_ml']:.2f} mL removed"))
-    del occ_res
+    maps = depth_maps(vertices, faces, *poses)
+    for source, extra in (("rays on the mesh", {}), ("depth maps, the study's", {"depth_maps": [maps]})):
+        occ, occ_stats = [], None
+        for _ in range(max(1, min(3, args.repeats))):
+            with timer() as t:
+                occ_stats = update_volume(hu, **geometry, meshes_vertices_lps=[vertices], mode="occlusion",
+                                          meshes_faces=[faces], camera_poses=[poses], **extra).stats
+            occ.append(t())
+        rows.append(row(f"update compute (occlusion mode, {source})", round(statistics.median(occ), 3), "s",
+                        note=f"median of {len(occ)}; {occ_stats['n_cameras_used']} of {len(cameras)} cameras, "
+                             f"{occ_stats['n_pixel_rays']} pixel rays, {occ_stats['n_free_rays']} carved, "
+                             f"ray casting / depth lookup {occ_stats['timings']['raycast_s']:.3f} s, "
+                             f"{occ_stats['removed_ml']:.2f} mL removed"))
 
     with tempfile.TemporaryDirectory() as work:
         _write_inputs(Path(work), hu, origin, spacing, direction, vertices, faces, cavity_origin, cameras)

@@ -37,9 +37,9 @@ RESULTS = Path(os.environ.get("VICT_RESULTS", "results"))
 INTERVALS = ("maxillary", "ethmoid", "complete")
 
 
-def _run(spec: str, options: dict, chain: str, scratch: Path, depth_maps: bool = True) -> list[dict]:
+def _run(spec: str, options: dict, chain: str, scratch: Path) -> list[dict]:
     """Update + evaluate every interval and side of one specimen (free space from the NeRF's depth maps, as the
-    study, or with ``depth_maps`` False from rays cast on the registered meshes); the metrics dicts."""
+    study, or with ``free_space="mesh"`` from rays cast on the registered meshes); the metrics dicts."""
     root = RESULTS / "specimens" / spec
     out, prev = [], None
     for interval in INTERVALS:
@@ -53,9 +53,8 @@ def _run(spec: str, options: dict, chain: str, scratch: Path, depth_maps: bool =
                         cameras=[r / "registered_cameras.fcsv" for r in regs], mrec_path=case / "mrec.nrrd",
                         removed_path=case / "removed.nrrd",
                         side_mrec_paths=[case / "mrec_sides" / f"mrec_{s}.nrrd" for s in "LR"],
-                        depths=[RESULTS / "recon" / spec / f"{interval}_{s}" / "nerf" / "depth.npz" if depth_maps
-                                else None for s in "LR"],  # None for a side: rays on its mesh, not recorded maps
-                        **options)
+                        depths=None if options.get("free_space") == "mesh" else  # given: older runs recorded none
+                        [RESULTS / "recon" / spec / f"{interval}_{s}" / "nerf" / "depth.npz" for s in "LR"], **options)
         prev = case / "vict"
         ct_reg = RESULTS / "register_ct" / spec / f"{interval}.json"
         for side in "LR":
@@ -83,28 +82,27 @@ def main(specimens: list[str]) -> int:
     specimens = specimens or sorted(p.name for p in (RESULTS / "register").iterdir() if p.is_dir())
     chain = cfg["update"]["chain"]
     variants = {
-        "study config": (base, chain, True),
-        "paper mode (one origin, rays to every vertex)": ({**base, "mode": "paper"}, chain, True),
-        "every interval from the pCT": (base, "from_pct" if chain == "sequential" else "sequential", True),
-        "dilation 0.5 mm": ({**base, "dilation_mm": 0.5}, chain, True),
+        "study config": (base, chain),
+        "paper mode (one origin, rays to every vertex)": ({**base, "mode": "paper"}, chain),
+        "every interval from the pCT": (base, "from_pct" if chain == "sequential" else "sequential"),
+        "dilation 0.5 mm": ({**base, "dilation_mm": 0.5}, chain),
         "rays cast on the meshes, min views 8, margin 0.05 (the study before 2026-12-25)":
-            ({**base, "min_views": 8, "margin_rel": 0.05}, chain, False),
+            ({**base, "min_views": 8, "margin_rel": 0.05, "free_space": "mesh"}, chain),
     }
     # Confidence (issue 12 item 3): cameras that must agree against a margin that grows with the depth.
     for views in (4, 5, 6, 7, 8, 10):
         for rel in (0.0, 0.05):
             if (views, rel) != (base["min_views"], base["margin_rel"]):
-                variants[f"min views {views}, margin {rel:g}"] = ({**base, "min_views": views, "margin_rel": rel}, chain,
-                                                                  True)
+                variants[f"min views {views}, margin {rel:g}"] = ({**base, "min_views": views, "margin_rel": rel}, chain)
     only = os.environ.get("VICT_VARIANTS")
     if only:
         variants = {k: v for k, v in variants.items() if any(w in k for w in only.split(","))}
     rows, table = [], []
     halves = (specimens[: (len(specimens) + 1) // 2], specimens[(len(specimens) + 1) // 2:])
     with tempfile.TemporaryDirectory() as tmp:
-        for k, (name, (options, chain, maps)) in enumerate(variants.items()):
+        for k, (name, (options, chain)) in enumerate(variants.items()):
             with timer() as t:
-                ms = [m for spec in specimens for m in _run(spec, options, chain, Path(tmp) / f"variant{k:02d}", maps)]
+                ms = [m for spec in specimens for m in _run(spec, options, chain, Path(tmp) / f"variant{k:02d}")]
             if not ms:
                 print("no registered reconstructions under results/register: run the study first", file=sys.stderr)
                 return 2

@@ -173,6 +173,9 @@ update:
   # (vict.update.UpdateConfig).
   min_views: 6
   margin_rel: 0.0
+  # Where each camera's free space ends: depth, at its NeRF depth map's depth (the maps the registration
+  # recorded); mesh, at the fused registered mesh (rays cast on it, the study before 2026-12-25).
+  free_space: depth
   # Write the viCT without the pCT's patient identity (DICOM basic confidentiality profile: pseudonymous
   # patient, new study / frame-of-reference UIDs, no dates or institution), for sharing. Default: the pCT's
   # patient and study, so the viCT files in beside the pCT in a PACS or in Slicer.

@@ -11,7 +11,7 @@ import pytest
 from test_update import _box_sdf, _centres_lps, _look_at, _mesh_of
 
 from vict.errors import VictError
-from vict.update import depth_map_segments, read_depth_maps, update_ct_files, update_volume
+from vict.update import UpdateConfig, depth_map_segments, read_depth_maps, update_ct_files, update_volume
 
 K90 = np.array([[32.0, 0.0, 32.0], [0.0, 32.0, 32.0], [0.0, 0.0, 1.0]])  # 90 degrees, 64 x 64 pixels
 
@@ -151,5 +151,11 @@ def test_update_ct_files_finds_the_depth_maps_the_registration_recorded(tmp_path
              depth=_render_depth(verts, faces, poses, K, w, h).astype(np.float32))
     rep = update_ct_files(pct, tmp_path / "b", **opts)
     assert rep["free_space"] == ["depth maps"] and rep["removed_voxels"] > 1000
-    # None for a side asks for the mesh's rays even where maps are recorded (the benches' old-update variants).
+    # None for a side, or the setting free_space="mesh", asks for the mesh's rays even where maps are recorded.
     assert update_ct_files(pct, tmp_path / "c", depths=[None], **opts)["free_space"] == ["mesh"]
+    mesh = update_ct_files(pct, tmp_path / "d", free_space="mesh", **opts)
+    assert mesh["free_space"] == ["mesh"] and mesh["config"]["free_space"] == "mesh"
+    with pytest.raises(VictError, match="free_space 'mesh'"):
+        update_ct_files(pct, tmp_path / "e", free_space="mesh", depths=[nerf / "depth.npz"], **opts)
+    with pytest.raises(VictError, match="free_space"):
+        UpdateConfig(free_space="rays")

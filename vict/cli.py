@@ -141,7 +141,7 @@ def _cmd_landmarks_template(args: argparse.Namespace) -> int:
 
 
 _UPDATE_OPTIONS = ("mode", "tau_hu", "step_fraction", "dilation_mm", "closing_mm", "fill_holes",
-                   "occlusion_max_cameras", "occlusion_pixels", "min_views", "margin_rel", "anonymize")
+                   "occlusion_max_cameras", "occlusion_pixels", "min_views", "margin_rel", "free_space", "anonymize")
 
 
 def _cmd_update(args: argparse.Namespace) -> int:
@@ -349,8 +349,8 @@ def _parser_update(sub) -> None:
                         "registered_cameras.json beside it, paper mode its `origin`")
     p.add_argument("--depth", action="append", metavar="NPZ",
                    help="occlusion mode: the depth.npz of `vict nerf`, one per --mesh: carve the free space the "
-                        "cameras' depth maps saw, as the study does (without: rays cast on the mesh, which cross "
-                        "walls where the fusion left holes)")
+                        "cameras' depth maps saw, as the study does (default: the maps `vict register` recorded in "
+                        "registered_cameras.json; rays cast on the mesh where it recorded none)")
     from vict.update import UpdateConfig
 
     upd = UpdateConfig()  # the study's settings (config.yaml's `update`)
@@ -378,6 +378,10 @@ def _parser_update(sub) -> None:
     p.add_argument("--margin-rel", type=float, default=upd.margin_rel,
                    help="rays stop this fraction of their length short of the surface, a margin that grows "
                         f"with the depth (default {upd.margin_rel:g})")
+    p.add_argument("--free-space", choices=["depth", "mesh"], default=upd.free_space,
+                   help="occlusion mode: the cameras' free space ends at their depth maps' depth, or at the mesh "
+                        "(rays cast on it; they cross walls where the fusion left holes; the update before "
+                        f"2026-12-25) (default {upd.free_space})")
     p.add_argument("--anonymize", action="store_true", default=upd.anonymize,
                    help="write the viCT without the pCT's patient identity (DICOM basic profile), for sharing "
                         "(default: the pCT's patient and study)")

@@ -113,12 +113,19 @@ class UpdateConfig:
     margin that grows with the depth, whose error grows with it (0 = the fixed offset alone, the default: with
     the depth maps' free space a margin of 0.05 cut recall more than it raised precision, 6 views 0.944 /
     0.423 / 0.571); see ``min_views``."""
+    free_space: Literal["depth", "mesh"] = "depth"
+    """Occlusion mode, :func:`update_ct_files`: where each camera's free space ends. depth: at the depth its
+    NeRF depth map gives (the maps given, else those ``vict register`` recorded; rays on the mesh, with a
+    warning, for a side without); mesh: at the fused, registered mesh, whose holes let rays through thin walls
+    (the update before 2026-12-25; on run 17 removal precision 0.879 against 0.914 with the maps)."""
     anonymize: bool = False
     """Write the viCT without the pCT's patient identity (DICOM basic confidentiality profile)."""
 
     def __post_init__(self) -> None:
         if self.mode not in ("paper", "occlusion"):
             raise VictError(f"update mode must be 'paper' or 'occlusion', got {self.mode!r}")
+        if self.free_space not in ("depth", "mesh"):
+            raise VictError(f"update free_space must be 'depth' or 'mesh', got {self.free_space!r}")
         if self.chain not in ("sequential", "from_pct"):
             raise VictError(f"update chain must be 'sequential' or 'from_pct', got {self.chain!r}")
         if not 0 < self.step_fraction <= 1:
@@ -143,8 +150,8 @@ class UpdateConfig:
         return cls(**values)
 
     def volume_options(self) -> dict[str, Any]:
-        """The keywords of :func:`update_volume` (every field but ``chain`` and ``anonymize``)."""
-        return {k: v for k, v in asdict(self).items() if k not in ("chain", "anonymize")}
+        """The keywords of :func:`update_volume` (every field but ``chain``, ``free_space`` and ``anonymize``)."""
+        return {k: v for k, v in asdict(self).items() if k not in ("chain", "free_space", "anonymize")}
 
 
 _DEFAULTS = UpdateConfig()
@@ -942,7 +949,8 @@ def update_ct_files(
         free space each camera's depth map saw instead of casting rays on the mesh (:func:`depth_map_segments`;
         the study's way). None: the maps ``vict register`` recorded in the registered cameras
         (:func:`recorded_depth_maps`), and rays on the mesh where it recorded none. The maps are in the
-        reconstruction's units; the registered cameras' ``depth_scale`` (mm per unit) makes them mm.
+        reconstruction's units; the registered cameras' ``depth_scale`` (mm per unit) makes them mm. The
+        setting ``free_space="mesh"`` casts every side's rays on its mesh and leaves the maps unread.
     rays_path
         Optional .npz of the rays carved (``mode``, ``starts_<k>``, ``ends_<k>`` per side k, as
         :attr:`UpdateResult.rays`), which the update figure draws instead of casting them again.
@@ -990,7 +998,10 @@ def update_ct_files(
         else:
             origins.append(_origin(cam_path.with_suffix(".fcsv") if cam_path.suffix.lower() == ".json"
                                    else cam_path))
-    maps = _side_depth_maps(depths, cameras, len(meshes)) if mode == "occlusion" else None
+    if mode == "occlusion" and cfg.free_space == "mesh" and depths is not None and any(d is not None for d in depths):
+        raise VictError("update: depth maps given with free_space 'mesh'; give one or the other")
+    maps = _side_depth_maps(depths, cameras, len(meshes)) if mode == "occlusion" and cfg.free_space == "depth" \
+        else None
     t1 = time.perf_counter()
 
     result = update_volume(ct.hu, origin_xyz=ct.origin, spacing_xyz=ct.spacing, direction=ct.direction,

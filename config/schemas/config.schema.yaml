@@ -128,6 +128,7 @@ properties:
         default: [64, 48]
       min_views: {type: integer, minimum: 1, default: 6}
       margin_rel: {type: number, minimum: 0, exclusiveMaximum: 1, default: 0.0}
+      free_space: {type: string, enum: [depth, mesh], default: depth}
       anonymize: {type: boolean, default: false}
   evaluate:
     type: object
