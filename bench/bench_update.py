@@ -7,9 +7,9 @@ reconstructed-surface mesh of about 60k vertices over a 40 mm region in one corn
 
 The I/O floor: SimpleITK reading the same pCT series and writing it again (bench/sitk_dicom_floor.py), run as
 a command beside the ``vict update`` command in the same run, alternately: paper mode, occlusion mode with the
-free space of depth maps that the registered cameras record (80 x 60, rendered from the mesh; the study's way),
-and occlusion mode with rays cast on the mesh (``--free-space mesh``); target: the command at most 1.5x the
-floor (issue 15).
+free space of depth maps that the registered cameras record (rendered from the mesh 80 wide and brought to
+the frames' 320 x 240, as the NeRF stage writes them; the study's way), and occlusion mode with rays cast on
+the mesh (``--free-space mesh``); target: the command at most 1.5x the floor (issue 15).
 
 Usage: ``python bench/bench_update.py [--repeats N] [--commands-only]``.
 """
@@ -38,7 +38,6 @@ from vict.update_reference import reference_update_volume  # noqa: E402
 _STUDY = UpdateConfig()
 
 SHAPE_ZYX = (300, 512, 512)
-DEPTH_SIZE = (80, 60)  # the NeRF stage's depth maps: its training width, 80, at the bench cameras' 4:3
 SPACING_XYZ = (0.45, 0.45, 0.8)
 
 
@@ -197,18 +196,21 @@ def _command_rows(work: Path, repeats: int, reference: Path | None, before: Path
 
 
 def depth_maps(vertices, faces, poses: np.ndarray, K: np.ndarray, width: int, height: int,
-               size: tuple[int, int] = DEPTH_SIZE) -> np.ndarray:
-    """(K, h, w) z-depth (mm, float32, NaN where a ray misses) of the mesh seen by the cameras at ``size``, the
-    NeRF stage's depth maps as it writes them (its training width, 80)."""
+               render_width: int = 80) -> np.ndarray:
+    """(K, height, width) z-depth (mm, float32, NaN where a ray misses) of the mesh seen by the cameras, as the
+    NeRF stage writes its maps: rendered ``render_width`` wide (its training width) and brought to the frames'
+    size by nearest neighbour."""
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)), o3d.core.Tensor(np.asarray(faces, np.uint32)))
-    w, h = size
+    w, h = render_width, round(height * render_width / width)
     Ks = np.diag([w / width, h / height, 1.0]) @ K
-    out = [scene.cast_rays(o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-        o3d.core.Tensor(Ks), o3d.core.Tensor(T), w, h))["t_hit"].numpy() for T in poses]  # z = 1 rays: z-depth
-    return np.where(np.isfinite(out), out, np.nan).astype(np.float32)
+    out = np.array([scene.cast_rays(o3d.t.geometry.RaycastingScene.create_rays_pinhole(
+        o3d.core.Tensor(Ks), o3d.core.Tensor(T), w, h))["t_hit"].numpy() for T in poses])  # z = 1 rays: z-depth
+    rows = (np.arange(height) * h // height)[:, None]
+    cols = (np.arange(width) * w // width)[None, :]
+    return np.where(np.isfinite(out), out, np.nan).astype(np.float32)[:, rows, cols]
 
 
 def _write_inputs(work: Path, hu, origin, spacing, direction, vertices, faces, cavity_origin, cameras) -> None:
