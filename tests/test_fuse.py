@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -107,6 +108,8 @@ def test_cameras_fcsv(scene, fused):
     assert rep["origin"]["frame"] == scene["names"][k]
     saved = json.loads((out / "fuse_report.json").read_text())
     assert saved["vertices"] == rep["vertices"] and saved["timing_s"]["total"] > 0
+    # the depth maps fused, found from the report's own folder (as `vict register` reads it, from any folder)
+    assert (out / saved["depth_from_report"]).resolve() == Path(saved["depth"]).resolve()
     # the cameras fused with, beside cameras.fcsv, where `vict register` looks for them
     assert (out / "cameras.json").read_bytes() == (scene["dir"] / "cameras.json").read_bytes()
 

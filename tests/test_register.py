@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 
 import numpy as np
 import pytest
@@ -225,7 +226,7 @@ def _project(K: np.ndarray, cam_from_world: np.ndarray, point: np.ndarray) -> np
     return uvw[:2] / uvw[2]
 
 
-def test_registered_cameras_json_poses_in_ct_mm(tmp_path):
+def test_registered_cameras_json_poses_in_ct_mm(tmp_path, caplog):
     T_true = similarity(12.3, [10.0, 80.0, -20.0], [-30.0, 12.0, 55.0])
     write_inputs(tmp_path, T_true)
     K = [[300.0, 0.0, 160.0], [0.0, 310.0, 120.0], [0.0, 0.0, 1.0]]
@@ -284,6 +285,19 @@ def test_registered_cameras_json_poses_in_ct_mm(tmp_path):
                    tmp_path / "recon.stl", tmp_path / "cameras.fcsv", out, cameras_json=sfm / "cameras.json")
     mapped = json.loads((out / "registered_cameras.json").read_text())
     assert mapped["depth_maps"] == "../nerf/depth.npz"
+    # A fusion run from another folder named its maps relative to that folder: the report's own relative path
+    # finds them wherever the registration runs, and one that finds nothing says so.
+    (tmp_path / "fuse_report.json").write_text(json.dumps({"depth": "elsewhere/nerf/depth.npz",
+                                                           "depth_from_report": "nerf/depth.npz"}))
+    register_files(tmp_path / "landmarks_ct.fcsv", tmp_path / "landmarks_rec_maxillary_L.fcsv",
+                   tmp_path / "recon.stl", tmp_path / "cameras.fcsv", out, cameras_json=sfm / "cameras.json")
+    assert json.loads((out / "registered_cameras.json").read_text())["depth_maps"] == "../nerf/depth.npz"
+    (tmp_path / "fuse_report.json").write_text(json.dumps({"depth": "elsewhere/nerf/depth.npz"}))
+    with caplog.at_level(logging.WARNING, logger="vict"):
+        register_files(tmp_path / "landmarks_ct.fcsv", tmp_path / "landmarks_rec_maxillary_L.fcsv",
+                       tmp_path / "recon.stl", tmp_path / "cameras.fcsv", out, cameras_json=sfm / "cameras.json")
+    assert "depth_maps" not in json.loads((out / "registered_cameras.json").read_text())
+    assert "elsewhere/nerf/depth.npz) are not there" in caplog.text
     # A pure scale of 2 keeps the rotation and doubles the translation.
     pose = np.eye(4)
     pose[:3, 3] = [1.0, -2.0, 0.5]

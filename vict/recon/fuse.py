@@ -240,6 +240,8 @@ def fuse_depth(depth_npz: str | os.PathLike, cameras_json: str | os.PathLike, ou
     markups, origin = _camera_markups(inp.poses)
     report = {
         "depth": str(depth_path), "cameras": str(cam_path), "units": inp.units, "config": asdict(cfg),
+        # From the report's own folder, which `vict register` reads whatever folder it runs in.
+        "depth_from_report": os.path.relpath(Path(depth_path).resolve(), Path(out_dir).resolve()),
         "note": f"recon.stl and cameras.fcsv are in the cameras' frame and units ({inp.units}), not LPS mm, "
                 "until registration maps them",
         "frames_fused": int(inp.ok.any(axis=(1, 2)).sum()), "depth_maps": inp.n_maps, "cameras_total": len(inp.poses),
