@@ -170,7 +170,8 @@ update:
   # reconstructions (bench/bench_update_variants.py) 6 views and no margin give removal precision 0.91,
   # recall 0.48, removal DSC 0.62, false air deeper than 0.5 mm 0.035 mL a side; 8 views / 0.05 0.97, 0.37,
   # 0.52; the rays cast on the fused mesh (the study before 2026-12-25) 0.88, 0.42, 0.55 and 0.038 mL
-  # (vict.update.UpdateConfig).
+  # (vict.update.UpdateConfig). A camera counts where one of its occlusion_pixels rays samples the voxel, so
+  # change the two together (128 x 96 rays with 6 views: precision 0.46).
   min_views: 6
   margin_rel: 0.0
   # Where each camera's free space ends: depth, at its NeRF depth map's depth (the maps the registration

@@ -107,7 +107,10 @@ class UpdateConfig:
     (0.914 / 0.914 precision); 8 views and 0.05, the default for rays on the mesh, 0.972 / 0.366 / 0.522;
     5 views 0.861 / 0.510 / 0.625; 4 views 0.765 / 0.536 / 0.616 and 0.105 mL. The rays on the fused mesh
     with 8 views and 0.05 gave 0.879 / 0.416 / 0.554 and 0.038 mL. A side whose video gave fewer cameras than
-    this carves nothing (a warning says so)."""
+    this carves nothing (a warning says so). A camera counts where one of its ``occlusion_pixels`` rays samples
+    the voxel, so the count depends on the ray grid as well as on the cameras: far voxels fall between a coarse
+    grid's rays. At 128 x 96 rays the same 6 views gave precision 0.457 and recall 0.611 (run 17): change the
+    two together."""
     margin_rel: float = 0.0
     """Rays stop ``surface_offset + margin_rel * l`` short of the surface they reach (``l`` their length): a
     margin that grows with the depth, whose error grows with it (0 = the fixed offset alone, the default: with
