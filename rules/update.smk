@@ -75,7 +75,8 @@ rule update:
         registered=lambda wc: [
             f"{RESULTS}/register/{wc.specimen}/{wc.interval}_{side}" for side in SPECIMENS[wc.specimen].sides
         ],
-        # the depth maps the registration recorded in registered_cameras.json, which the update carves by
+        # each side's NeRF depth maps: the registration records them in registered_cameras.json and the
+        # update carves the free space they saw
         nerf=lambda wc: [
             f"{RESULTS}/recon/{wc.specimen}/{wc.interval}_{side}/nerf" for side in SPECIMENS[wc.specimen].sides
         ],

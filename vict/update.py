@@ -300,6 +300,25 @@ def _pixel_grid(width: int, height: int, n_u: int, n_v: int) -> np.ndarray:
     return np.column_stack([uu.ravel(), vv.ravel(), np.ones(uu.size)])
 
 
+def _camera_rays(cameras: CameraPoses, max_cameras: int, pixels: tuple[int, int]
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The cameras an occlusion-mode side casts from and their pixel rays: (pick, pixel centres (P, 3),
+    rays with z = 1 in the camera (P, 3), camera centres of the picked (k, 3) = -R^T t)."""
+    poses, K, width, height = cameras
+    pick = _pick_cameras(len(poses), max_cameras)
+    pix = _pixel_grid(int(width), int(height), *pixels)
+    centres = np.einsum("kji,kj->ki", poses[pick, :3, :3], -poses[pick, :3, 3])
+    return pick, pix, pix @ np.linalg.inv(K).T, centres
+
+
+def _nearest_depth_minimum(z: np.ndarray, depth_filter: int) -> np.ndarray:
+    """Each camera's ray depths (k, n_v, n_u; 0 = no depth) as their minimum over ``depth_filter`` x
+    ``depth_filter`` neighbours: a ray beside a gap, a miss or a hole stops at its neighbours' depth."""
+    from scipy import ndimage
+
+    return ndimage.minimum_filter(z, size=(1, depth_filter, depth_filter), mode="nearest") if depth_filter > 1 else z
+
+
 def depth_segments(vertices_lps: np.ndarray, faces: np.ndarray, cameras: CameraPoses, *, max_cameras: int,
                     pixels: tuple[int, int], depth_filter: int) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """Observed free space: (starts, ends) of the pixel rays of the chosen cameras up to their first hit.
@@ -314,15 +333,11 @@ def depth_segments(vertices_lps: np.ndarray, faces: np.ndarray, cameras: CameraP
     the neighbours' depth. At true occluding edges that gives up a little free space, which other
     cameras see. ``info["camera_of_ray"]`` is the index (among the cameras used) of each segment's camera.
     """
-    from scipy import ndimage
-
     o3d = _open3d()
-    poses, K, width, height = cameras
-    pick = _pick_cameras(len(poses), max_cameras)
+    poses = cameras[0]
     n_u, n_v = pixels
-    rays_cam = _pixel_grid(int(width), int(height), n_u, n_v) @ np.linalg.inv(K).T  # z = 1 in the camera
+    pick, _, rays_cam, centres = _camera_rays(cameras, max_cameras, pixels)
     norm = np.linalg.norm(rays_cam, axis=1)
-    centres = np.einsum("kji,kj->ki", poses[pick, :3, :3], -poses[pick, :3, 3])  # -R^T t
     dirs = np.einsum("pj,kji->kpi", rays_cam / norm[:, None], poses[pick, :3, :3])  # R^T d, unit
     starts_lps = np.repeat(centres, len(rays_cam), axis=0)
     dirs_lps = dirs.reshape(-1, 3)
@@ -338,9 +353,8 @@ def depth_segments(vertices_lps: np.ndarray, faces: np.ndarray, cameras: CameraP
     if np.count_nonzero(front & hit) < np.count_nonzero(~front & hit):
         front = ~front  # the mesh is wound with normals into tissue
     # No depth counts as depth 0 in the filter: a ray beside a hole or a miss is dropped too.
-    z = np.where(hit & front, t_hit, 0.0).reshape(len(pick), n_v, n_u) / norm.reshape(n_v, n_u)
-    if depth_filter > 1:
-        z = ndimage.minimum_filter(z, size=(1, depth_filter, depth_filter), mode="nearest")
+    z = _nearest_depth_minimum(np.where(hit & front, t_hit, 0.0).reshape(len(pick), n_v, n_u) / norm.reshape(n_v, n_u),
+                               depth_filter)
     t_free = (z * norm.reshape(n_v, n_u)).ravel()
     keep = t_free > 0
     ends_lps = starts_lps[keep] + dirs_lps[keep] * t_free[keep, None]
@@ -369,27 +383,20 @@ def depth_map_segments(depth_mm: np.ndarray, cameras: CameraPoses, *, max_camera
     on synth01 maxillary (true depth, true poses, every camera that saw a voxel carving it) removal
     precision 0.98-0.99 from the maps against 0.54 (L) and 0.83 (R) from the surface fused from them.
     """
-    from scipy import ndimage
-
-    poses, K, width, height = cameras
+    poses, _, width, height = cameras
     depth_mm = np.asarray(depth_mm, float)
     if depth_mm.ndim != 3 or len(depth_mm) != len(poses):
         raise VictError(f"update: {depth_mm.shape} depth maps for {len(poses)} cameras; give one (H, W) map a camera")
-    pick = _pick_cameras(len(poses), max_cameras)
     n_u, n_v = pixels
-    pix = _pixel_grid(int(width), int(height), n_u, n_v)
-    rays_cam = pix @ np.linalg.inv(K).T  # z = 1 in the camera
+    pick, pix, rays_cam, centres = _camera_rays(cameras, max_cameras, pixels)
     h_d, w_d = depth_mm.shape[1:]
     col = np.clip((pix[:, 0] * w_d / int(width)).astype(int), 0, w_d - 1)
     row = np.clip((pix[:, 1] * h_d / int(height)).astype(int), 0, h_d - 1)
     z = depth_mm[pick][:, row, col]
-    z = np.where(np.isfinite(z) & (z > 0), z, 0.0).reshape(len(pick), n_v, n_u)
-    if depth_filter > 1:
-        z = ndimage.minimum_filter(z, size=(1, depth_filter, depth_filter), mode="nearest")
+    z = _nearest_depth_minimum(np.where(np.isfinite(z) & (z > 0), z, 0.0).reshape(len(pick), n_v, n_u), depth_filter)
     z = z.reshape(len(pick), -1)
     keep = z > 0
     rot = poses[pick, :3, :3]
-    centres = np.einsum("kji,kj->ki", rot, -poses[pick, :3, 3])  # -R^T t
     cam_idx, ray_idx = np.nonzero(keep)
     points_cam = rays_cam[ray_idx] * z[cam_idx, ray_idx, None]
     ends = np.einsum("pj,pji->pi", points_cam, rot[cam_idx]) + centres[cam_idx]  # R^T x_c + c

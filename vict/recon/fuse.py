@@ -87,6 +87,8 @@ class FuseConfig:
             value = getattr(self, name)
             if value is not None and not value > 0:
                 raise VictError(f"fuse {name} must be positive (or null), got {value}")
+        # Open3D's bindings take no int where they want a float (a YAML "2").
+        object.__setattr__(self, "sdf_trunc_voxels", float(self.sdf_trunc_voxels))
         if not self.voxels_across > 0 or not self.sdf_trunc_voxels > 0:
             raise VictError(f"fuse voxels_across and sdf_trunc_voxels must be positive, got "
                             f"{self.voxels_across}, {self.sdf_trunc_voxels}")
@@ -346,8 +348,7 @@ def _needed_block_count(inp: _FuseInputs, voxel_size: float, d_max: float, cfg: 
 
     K_t = o3d.core.Tensor(inp.K, o3d.core.float64)
     probe = _tsdf_grid(voxel_size, 1024, cfg.device)
-    trunc = float(cfg.sdf_trunc_voxels)  # pybind takes no int here (a YAML "2")
-    coords = [probe.compute_unique_block_coordinates(img, K_t, T, 1.0, d_max, trunc).cpu().numpy()
+    coords = [probe.compute_unique_block_coordinates(img, K_t, T, 1.0, d_max, cfg.sdf_trunc_voxels).cpu().numpy()
               for img, T in _frames(inp, cfg.device)]
     n_blocks = len(np.unique(np.concatenate(coords, axis=0), axis=0))
     return int(n_blocks * 1.2) + 256
@@ -359,8 +360,8 @@ def _integrate(grid: Any, inp: _FuseInputs, d_max: float, cfg: FuseConfig) -> No
 
     K_t = o3d.core.Tensor(inp.K, o3d.core.float64)
     for img, T in _frames(inp, cfg.device):
-        blocks = grid.compute_unique_block_coordinates(img, K_t, T, 1.0, d_max, float(cfg.sdf_trunc_voxels))
-        grid.integrate(blocks, img, K_t, T, 1.0, d_max, float(cfg.sdf_trunc_voxels))
+        blocks = grid.compute_unique_block_coordinates(img, K_t, T, 1.0, d_max, cfg.sdf_trunc_voxels)
+        grid.integrate(blocks, img, K_t, T, 1.0, d_max, cfg.sdf_trunc_voxels)
 
 
 def _extract_mesh(grid: Any, min_observations: int) -> tuple[np.ndarray | None, np.ndarray | None]:

@@ -318,22 +318,21 @@ def _with_depth_maps(poses: dict[str, Any], mesh_stl: str | os.PathLike, out_dir
     """The cameras with ``depth_maps``: where the depth maps fused into ``mesh_stl`` lie (the ``depth`` of the
     fuse_report.json beside it), relative to ``out_dir``, so that ``vict update`` carves the free space they
     saw (and the path survives moving the results tree whole). The report's ``depth_from_report`` is found from
-    its own folder; its ``depth`` (as `vict fuse` was given it) from the current folder, else from the report's.
-    Unchanged when the report or the maps are absent."""
+    its own folder; a report written before it, by its ``depth`` as `vict fuse` was given it (from the current
+    folder). Unchanged when the report or the maps are absent."""
     report = Path(mesh_stl).with_name("fuse_report.json")
     try:
         rep = json.loads(report.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         rep = {}
     rel, given = rep.get("depth_from_report"), rep.get("depth")
-    found = [p for p in ([report.parent / rel] if rel else []) + ([Path(given), report.parent / given] if given else [])
-             if p.is_file()]
-    if not found:
+    depth = report.parent / rel if rel else Path(given) if given else None
+    if depth is None or not depth.is_file():
         (log.warning if given else log.info)(
             "%s: %s; `vict update` will cast its rays on the mesh (or give it --depth)", report,
             f"the depth maps it names ({given}) are not there" if given else "no depth maps recorded beside the mesh")
         return poses
-    return {**poses, "depth_maps": os.path.relpath(found[0].resolve(), Path(out_dir).resolve())}
+    return {**poses, "depth_maps": os.path.relpath(depth.resolve(), Path(out_dir).resolve())}
 
 
 def _write_registration(out_dir, registered, cams: Markups, poses, rec_to_ct: np.ndarray, report: dict[str, Any],
