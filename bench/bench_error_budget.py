@@ -242,14 +242,13 @@ def registered_dirs(variant: str, results: Path, spec: str, interval: str, work:
     return dirs
 
 
-def run_variant(variant: str, results: Path, spec: str, intervals: list[str], work: Path, cfg: dict,
-                mesh_free_space: bool = False) -> list[dict]:
+def run_variant(variant: str, results: Path, spec: str, intervals: list[str], work: Path, cfg: dict) -> list[dict]:
     """Update (sequential chain, both sides) and evaluate every interval of ``spec``; one dict per side."""
     from vict.evaluate import evaluate_files
     from vict.update import UpdateConfig, update_ct_files
 
     root = results / "specimens" / spec
-    upd = UpdateConfig.from_options(cfg.get("update") or {}, free_space="mesh" if mesh_free_space else None)
+    upd = UpdateConfig.from_options(cfg.get("update") or {})
     prev, out = None, []
     for interval in INTERVALS:
         if interval not in intervals:
@@ -261,7 +260,7 @@ def run_variant(variant: str, results: Path, spec: str, intervals: list[str], wo
         (case / "mrec").mkdir(parents=True, exist_ok=True)
         update_ct_files(src, case / "vict", meshes=[r / "registered.stl" for r in regs],
                         cameras=[r / "registered_cameras.json" for r in regs], config=upd,
-                        depths=None if mesh_free_space else list(depths),
+                        depths=list(depths) if upd.free_space == "depth" else None,  # mesh: --set update.free_space=mesh
                         mrec_path=case / "mrec.nrrd", removed_path=case / "removed.nrrd",
                         side_mrec_paths=[case / "mrec" / f"mrec_{s}.nrrd" for s in SIDES])
         prev = case / "vict"
@@ -311,9 +310,6 @@ def main(argv=None) -> int:
     ap.add_argument("--name", default="error_budget", help="results name: bench/results/NAME.json and NAME.md")
     ap.add_argument("--set", nargs="*", default=[], metavar="BLOCK.KEY=VALUE",
                     help="override a config.yaml key for every variant, e.g. update.min_views=2 (YAML values)")
-    ap.add_argument("--mesh-free-space", action="store_true",
-                    help="the update casts its rays on the registered meshes instead of carving the depth maps' free "
-                         "space (the study's way before 2026-12-25)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     cfg = study_config()
@@ -331,8 +327,7 @@ def main(argv=None) -> int:
         work = args.work or Path(tmp)
         for v in variants:
             for spec in specs:
-                cases += run_variant(v, results, spec, args.intervals, work / v.replace(" ", "_") / spec, cfg,
-                                     mesh_free_space=args.mesh_free_space)
+                cases += run_variant(v, results, spec, args.intervals, work / v.replace(" ", "_") / spec, cfg)
     table = markdown(cases, variants)
     print(table)
     rows = []
